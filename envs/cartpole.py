@@ -1,0 +1,73 @@
+"""CartPole task families on top of gymnax's CartPole-v1.
+
+Both families reuse gymnax's dynamics (`gymnax.environments.classic_control.cartpole`)
+unchanged; they only add a task parameter to `EnvParams` and, for CartPole-Goal, replace the
+reward. Observations are gymnax's (x, x_dot, theta, theta_dot): they never contain the task.
+
+- CartPole-Goal: reward exp(-|x - x_goal|) per step (the paper prints exp|x - x_goal|, a sign
+  slip; the authors' code uses the minus), x_goal ~ N(mean, s^2).
+- CartPole-Mass: gymnasium's +1 per step; the cart mass m_c ~ N(mean, std^2), floored at
+  `min_mass`. `total_mass` follows the sampled mass (`polemass_length` depends only on the pole).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from gymnax.environments.classic_control import cartpole as gx_cartpole
+
+
+@struct.dataclass
+class EnvParams(gx_cartpole.EnvParams):
+    """gymnax's CartPole parameters plus the goal position (0 for CartPole-Mass)."""
+
+    x_goal: float = 0.0
+
+
+EnvState = gx_cartpole.EnvState
+
+
+def with_masscart(params: EnvParams, masscart: jax.Array) -> EnvParams:
+    """Returns `params` with cart mass `masscart` and every quantity derived from it."""
+    return params.replace(
+        masscart=masscart,
+        total_mass=masscart + params.masspole,
+        polemass_length=params.masspole * params.length,
+    )
+
+
+class CartPoleGoal(gx_cartpole.CartPole):
+    """gymnax CartPole whose reward is exp(-|x - x_goal|) on every step.
+
+    The reward uses the cart position after the transition, as gymnasium's reward is computed
+    on the new state.
+    """
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def step_env(self, key: jax.Array, state: EnvState, action: Any, params: EnvParams):
+        prev_terminal = self.is_terminal(state, params)
+        obs, new_state, _, done, info = super().step_env(key, state, action, params)
+        reward = jnp.where(prev_terminal, 0.0, jnp.exp(-jnp.abs(new_state.x - params.x_goal)))
+        return obs, new_state, reward, done, info
+
+    @property
+    def name(self) -> str:
+        return "CartPole-Goal"
+
+
+class CartPoleMass(gx_cartpole.CartPole):
+    """gymnax CartPole (reward +1 per step) whose cart mass is a task parameter."""
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    @property
+    def name(self) -> str:
+        return "CartPole-Mass"

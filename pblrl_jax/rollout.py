@@ -1,0 +1,136 @@
+"""Masked fixed-horizon rollouts: E episodes of one policy in parallel, no auto-reset.
+
+Episodes stop at termination; a `lax.while_loop` writes into fixed-size [H, E] buffers and
+exits as soon as every episode of the batch is done (under `vmap` over seeds: every episode of
+every seed), so padding after the last episode ends costs nothing. Steps after an episode's end
+have mask 0 and reward 0; the env state is frozen there so no garbage (NaN) can appear.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from pblrl_jax.policy import Policy
+
+
+@struct.dataclass
+class Trajectory:
+    """A batch of episodes, time-major.
+
+    Attributes:
+      obs: f32[H, E, o] observation at each step.
+      actions: i32[H, E] (discrete) or f32[H, E, a] (continuous).
+      rewards: f32[H, E], 0 after the episode ended.
+      mask: bool[H, E], True while the episode is running (including its last step).
+    """
+
+    obs: jax.Array
+    actions: jax.Array
+    rewards: jax.Array
+    mask: jax.Array
+
+    @property
+    def returns(self) -> jax.Array:
+        """f32[E] undiscounted return of each episode."""
+        return jnp.sum(self.rewards, axis=0)
+
+    @property
+    def lengths(self) -> jax.Array:
+        """i32[E] steps of each episode."""
+        return jnp.sum(self.mask, axis=0, dtype=jnp.int32)
+
+
+def rollout(
+    key: jax.Array,
+    theta: jax.Array,
+    env,
+    env_params,
+    policy: Policy,
+    n_episodes: int,
+    horizon: int,
+    block: int = 20,
+    stochastic_step: bool = True,
+) -> Trajectory:
+    """Runs `n_episodes` episodes of the policy `theta` in one task for at most `horizon` steps.
+
+    The steps run in blocks of `block` (a `lax.scan`) inside a `lax.while_loop` over blocks that
+    stops once every episode is done. Under `vmap` the loop's predicate is batched and JAX then
+    selects the whole carry (buffers included) on every iteration; looping over blocks instead of
+    steps pays that once per block (measured on 2 CPU cores: 85 us per step-iteration vmapped
+    over 10 seeds, against 18 us unbatched).
+
+    Args:
+      key: PRNG key.
+      theta: f32[d] flat policy parameters (shared by all episodes).
+      env: a gymnax environment (its `reset_env` and `step_env` are used).
+      env_params: the task's `EnvParams`.
+      policy: from `make_policy`.
+      n_episodes: E (static).
+      horizon: H (static).
+      block: steps per loop iteration (static).
+      stochastic_step: whether `env.step_env` uses its key; if not, no step keys are drawn.
+    Returns:
+      A `Trajectory` with [H, E] buffers.
+    """
+    block = max(1, min(block, horizon))
+    n_blocks = -(-horizon // block)
+    padded = n_blocks * block
+    k_reset, k_noise, k_step = jax.random.split(key, 3)
+    obs0, state0 = jax.vmap(env.reset_env, in_axes=(0, None))(
+        jax.random.split(k_reset, n_episodes), env_params
+    )
+    obs0 = obs0.astype(jnp.float32)
+
+    act_shape = () if policy.kind == "discrete" else (policy.action_dim,)
+    act_dtype = jnp.int32 if policy.kind == "discrete" else jnp.float32
+    bufs = Trajectory(
+        obs=jnp.zeros((padded, n_episodes) + obs0.shape[1:], jnp.float32),
+        actions=jnp.zeros((padded, n_episodes) + act_shape, act_dtype),
+        rewards=jnp.zeros((padded, n_episodes), jnp.float32),
+        mask=jnp.zeros((padded, n_episodes), jnp.bool_),
+    )
+    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+
+    def one_step(carry, xs):
+        obs, state, alive = carry
+        t, z, k = xs
+        alive = alive & (t < horizon)
+        action = policy.act(policy.head(theta, obs), z)
+        next_obs, next_state, reward, terminated, _ = step(k, state, action, env_params)
+        reward = jnp.where(alive, reward.astype(jnp.float32), 0.0)
+        out = Trajectory(obs=obs, actions=action, rewards=reward, mask=alive)
+        new_alive = alive & ~terminated
+
+        def keep(new, old):
+            sel = new_alive.reshape(new_alive.shape + (1,) * (new.ndim - 1))
+            return jnp.where(sel, new, old)
+
+        state = jax.tree.map(keep, next_state, state)
+        obs = keep(next_obs.astype(jnp.float32), obs)
+        return (obs, state, new_alive), out
+
+    def cond(carry):
+        b, _, _, alive, _ = carry
+        return (b < n_blocks) & jnp.any(alive)
+
+    def body(carry):
+        b, obs, state, alive, bufs = carry
+        t0 = b * block
+        # Noise and step keys are drawn per block, so blocks that never run cost nothing.
+        noise = policy.noise(jax.random.fold_in(k_noise, b), (block, n_episodes))
+        if stochastic_step:
+            step_keys = jax.random.split(jax.random.fold_in(k_step, b), (block, n_episodes))
+        else:
+            step_keys = jnp.broadcast_to(k_step, (block, n_episodes) + k_step.shape)
+        xs = (t0 + jnp.arange(block), noise, step_keys)
+        (obs, state, alive), out = jax.lax.scan(one_step, (obs, state, alive), xs)
+        bufs = jax.tree.map(
+            lambda buf, o: jax.lax.dynamic_update_slice_in_dim(buf, o, t0, axis=0), bufs, out
+        )
+        return b + 1, obs, state, alive, bufs
+
+    alive0 = jnp.ones((n_episodes,), jnp.bool_)
+    _, _, _, _, bufs = jax.lax.while_loop(cond, body, (jnp.int32(0), obs0, state0, alive0, bufs))
+    return jax.tree.map(lambda x: x[:horizon], bufs)
