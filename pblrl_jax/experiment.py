@@ -63,6 +63,7 @@ def run(
     on_chunk: Optional[Callable[[int, dict, float], None]] = None,
     trainer: Optional[Trainer] = None,
     seed_ids: Optional[np.ndarray] = None,
+    state: Optional[LoopState] = None,
 ) -> Results:
     """Runs `n_tasks` tasks for `n_seeds` seeds (vmapped) in chunks of `chunk_size` tasks.
 
@@ -73,6 +74,9 @@ def run(
       chunk_size: tasks per jitted call (default T); results do not depend on it.
       on_chunk: called as on_chunk(tasks_done, chunk_metrics, seconds) after each chunk.
       trainer: a `make_train(config)` to reuse (saves its compilation).
+      seed_ids: i32[S] seed ids (default 0..S-1); seed i's results do not depend on S.
+      state: a `LoopState` (leading axis S) to continue from, e.g. a restored checkpoint; then
+        `n_tasks` more tasks are run from `state.task_index`, and the metrics cover only those.
     """
     for name, v in (("n_seeds", n_seeds), ("n_tasks", n_tasks)):
         if not isinstance(v, (int, np.integer)) or v < 1:
@@ -82,8 +86,13 @@ def run(
         raise ValueError(f"chunk_size={chunk_size!r} must be an integer >= 1")
     trainer = trainer or make_train(config)
     hyper = config.hyper()
-    ids = jnp.arange(n_seeds) if seed_ids is None else jnp.asarray(seed_ids)
-    state = trainer.init(ids)
+    if state is None:
+        ids = jnp.arange(n_seeds) if seed_ids is None else jnp.asarray(seed_ids)
+        state = trainer.init(ids)
+    elif state.task_index.shape != (n_seeds,):
+        raise ValueError(
+            f"state has {state.task_index.shape} seeds, but n_seeds={n_seeds}"
+        )
 
     compiled = {}
     compile_s = 0.0
