@@ -1,0 +1,365 @@
+"""Load and validate experiment YAML files into `Config`s plus run settings.
+
+An experiment file is a flat mapping. Any `Config` field may appear at the top level
+(`env`, `env_kwargs`, `N`, `alpha`, `horizon`, ...), plus:
+
+  seeds             int >= 1, seeds run side by side (vmapped), ids 0..seeds-1   (default 10)
+  tasks             int >= 1, tasks per seed                                     (default 2000)
+  chunk             int >= 1, tasks per jitted call (results do not depend on it) (default min(tasks, 50))
+  checkpoint_every  int >= 1, a multiple of chunk                                (default chunk)
+  keep              int >= 1, checkpoints kept                                   (default 3)
+  episodes          {cost: int, finetune: int, per_update: int}: short names for
+                    cost_episodes, finetune_episodes, episodes_per_update
+  method            a method name, or a list of them (each runs into DIR/<method>)
+  sweep             {key: [v1, v2, ...], ...}: a grid over Config keys (or env_kwargs.X);
+                    each point runs into DIR/key=v (DIR/<method>/key=v with a method list)
+  preset            "default" (Config's defaults) or "paper" (config.PAPER: the paper's SGD,
+                    lr 1e-4, sum reduction, standard-normal init); explicit keys win
+  description       free text, kept in the run's config.yaml
+
+`load(path, overrides)` returns an `Experiment` holding one `RunSpec` per grid point; every
+point is validated by `Config`'s own checks before anything runs. Errors are `ConfigError`s
+naming the file, the key, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+from typing import Any, Iterable, Optional
+
+import yaml
+
+from pblrl_jax import config as config_mod
+from pblrl_jax.config import Config
+from pblrl_jax.errors import ConfigError
+
+CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
+RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3}
+EXTRA_KEYS = ("episodes", "sweep", "preset", "description")
+ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
+EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
+                "per_update": "episodes_per_update"}
+PRESETS = ("default", "paper")
+# Keys that change results: a resume refuses a config.yaml whose values differ from the
+# checkpoint's here. tasks / chunk / checkpoint_every / keep / description may change.
+IDENTITY_RUN_KEYS = ("seeds",)
+DEFAULT_CHUNK = 50
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads `1e-4` as a float (YAML 1.1 wants `1.0e-4`)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+][0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def parse_value(text: str) -> Any:
+    """A `--set` value, read as YAML (`0.5` -> float, `[25, 50]` -> list, `pblrl` -> str)."""
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError:
+        return text
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One run: a `Config` plus how many seeds and tasks, and how to chunk/checkpoint it."""
+
+    config: Config
+    seeds: int
+    tasks: int
+    chunk: int
+    checkpoint_every: int
+    keep: int
+    name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        """The resolved, flat mapping written to a run's config.yaml."""
+        d = {"description": self.description} if self.description else {}
+        d.update(self.config.to_dict())
+        d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
+                 checkpoint_every=self.checkpoint_every, keep=self.keep)
+        return d
+
+    def identity(self) -> dict:
+        """What determines the results (Config + seeds): a resume must match it exactly."""
+        d = self.config.to_dict()
+        d.update({k: getattr(self, k) for k in IDENTITY_RUN_KEYS})
+        return d
+
+    def identity_hash(self) -> str:
+        return identity_hash(self.identity())
+
+
+def identity_hash(identity: dict) -> str:
+    blob = json.dumps(identity, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A loaded experiment file: its mapping (after overrides) and its grid of runs."""
+
+    source: str
+    spec: dict
+    runs: tuple
+    grouped: bool  # True when `method` is a list or `sweep` is given: runs go to subdirs
+
+
+def _err(source: str, msg: str) -> ConfigError:
+    return ConfigError(f"{source}: {msg}")
+
+
+def _bad(source: str, key: str, value: Any, allowed: str) -> ConfigError:
+    return _err(source, f"config {key}={value!r} is invalid: allowed {allowed}")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_known(source: str, keys: Iterable[str], allowed: Iterable[str], where: str = "") -> None:
+    allowed = sorted(allowed)
+    for k in keys:
+        if k not in allowed:
+            close = difflib.get_close_matches(str(k), allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise _err(source, f"unknown key {where}{k!r}{hint}; allowed: {allowed}")
+
+
+def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set") -> dict:
+    """Applies `key=value` strings (dotted keys reach into mappings: `env_kwargs.s=0.5`)."""
+    spec = json.loads(json.dumps(spec))  # deep copy of plain data
+    for item in overrides or ():
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set N=25")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not key or not all(parts):
+            raise ConfigError(f"--set {item!r}: empty key")
+        _check_known(f"--set {item}", [parts[0]], ALLOWED_KEYS)
+        node = spec
+        for p in parts[:-1]:
+            if node.get(p) is None:
+                node[p] = {}
+            if not isinstance(node[p], dict):
+                raise ConfigError(f"--set {item!r}: {p!r} is not a mapping")
+            node = node[p]
+        node[parts[-1]] = parse_value(text)
+    return spec
+
+
+def read_yaml(path: str) -> dict:
+    if not os.path.isfile(path):
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        with open(path) as f:
+            spec = yaml.load(f, Loader=_Loader)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if spec is None:
+        spec = {}
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{path}: the top level must be a mapping of keys, got "
+                          f"{type(spec).__name__}")
+    return spec
+
+
+def load(path: str, overrides: Iterable[str] = ()) -> Experiment:
+    """Reads, overrides and validates an experiment file."""
+    spec = apply_overrides(read_yaml(path), overrides)
+    return parse(spec, source=path)
+
+
+def _run_int(source: str, spec: dict, key: str, default):
+    v = spec.get(key, default)
+    if v is None:
+        return None
+    if not _is_int(v) or v < 1:
+        raise _bad(source, key, v, "an integer >= 1")
+    return v
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def parse(spec: dict, source: str = "<config>") -> Experiment:
+    """Validates a mapping (see the module doc) and expands it into its grid of runs."""
+    _check_known(source, spec, ALLOWED_KEYS)
+    base: dict = {}
+
+    preset = spec.get("preset", "default")
+    if preset not in PRESETS:
+        raise _bad(source, "preset", preset, f"one of {PRESETS}")
+    if preset == "paper":
+        base.update(config_mod.PAPER)
+
+    description = spec.get("description", "")
+    if not isinstance(description, str):
+        raise _bad(source, "description", description, "a string")
+
+    episodes = spec.get("episodes")
+    if episodes is not None:
+        if not isinstance(episodes, dict):
+            raise _bad(source, "episodes", episodes,
+                       "a mapping like {cost: 10, finetune: 10, per_update: 2}")
+        _check_known(source, episodes, EPISODE_KEYS, where="episodes.")
+        for short, full in EPISODE_KEYS.items():
+            if short in episodes:
+                if full in spec:
+                    raise _err(source, f"episodes.{short} and {full} both given; keep one")
+                base[full] = episodes[short]
+
+    for k in CONFIG_KEYS:
+        if k in spec and k != "method":
+            base[k] = spec[k]
+
+    if "env_kwargs" in base:
+        if base["env_kwargs"] is None:
+            base["env_kwargs"] = {}
+        if not isinstance(base["env_kwargs"], dict):
+            raise _bad(source, "env_kwargs", base["env_kwargs"],
+                       "a mapping of task arguments, e.g. {s: 0.1}")
+    if "hidden" in base:
+        h = base["hidden"]
+        if not isinstance(h, (list, tuple)) or not h or not all(_is_int(x) and x >= 1 for x in h):
+            raise _bad(source, "hidden", h, "a non-empty list of positive integers")
+
+    methods = spec.get("method", Config.method)
+    method_list = isinstance(methods, list)
+    if method_list:
+        if not methods:
+            raise _bad(source, "method", methods, f"a method or a non-empty list of {config_mod.METHODS}")
+        if len(set(map(str, methods))) != len(methods):
+            raise _bad(source, "method", methods, "a list without repeats")
+    else:
+        methods = [methods]
+    for m in methods:
+        if m not in config_mod.METHODS:
+            raise _bad(source, "method", m, f"one of {config_mod.METHODS} (or a list of them)")
+
+    sweep = spec.get("sweep")
+    grid: list = [()]
+    if sweep is not None:
+        if not isinstance(sweep, dict) or not sweep:
+            raise _bad(source, "sweep", sweep, "a mapping {key: [values, ...]}, e.g. {N: [25, 50]}")
+        axes = []
+        for key, values in sweep.items():
+            top = str(key).split(".")[0]
+            if key == "method":
+                raise _err(source, "sweep over method: give method as a list instead")
+            if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
+                allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
+                raise _bad(source, f"sweep.{key}", values, f"a sweep over one of {allowed}")
+            if not isinstance(values, list) or not values:
+                raise _bad(source, f"sweep.{key}", values, "a non-empty list of values")
+            if len(set(map(_fmt, values))) != len(values):
+                raise _bad(source, f"sweep.{key}", values, "a list without repeats")
+            axes.append([(str(key), v) for v in values])
+        grid = list(itertools.product(*axes))
+
+    seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
+    tasks = _run_int(source, spec, "tasks", RUN_DEFAULTS["tasks"])
+    chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
+    ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
+    keep = _run_int(source, spec, "keep", RUN_DEFAULTS["keep"])
+    if ckpt % chunk:
+        raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
+
+    runs = []
+    for m in methods:
+        for point in grid:
+            d = json.loads(json.dumps(base))
+            d["method"] = m
+            for key, v in point:
+                if key.startswith("env_kwargs."):
+                    d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
+                else:
+                    d[key] = v
+            name_parts = ([str(m)] if method_list else []) + [
+                ",".join(f"{k}={_fmt(v)}" for k, v in point)] if point else (
+                [str(m)] if method_list else [])
+            name = "/".join(p for p in name_parts if p)
+            where = f"{source}" + (f" [{name}]" if name else "")
+            cfg = _make_config(d, where)
+            runs.append(RunSpec(config=cfg, seeds=seeds, tasks=tasks, chunk=chunk,
+                                checkpoint_every=ckpt, keep=keep, name=name,
+                                description=description))
+    return Experiment(source=source, spec=spec, runs=tuple(runs),
+                      grouped=method_list or sweep is not None)
+
+
+def _make_config(d: dict, where: str) -> Config:
+    """`Config.from_dict` with env_kwargs completed by the env's defaults (so it is resolved)."""
+    from envs import registry
+
+    env = d.get("env", Config.env)
+    if "env_kwargs" not in d:
+        d["env_kwargs"] = dict(Config().env_kwargs) if env == Config.env else {}
+    if isinstance(env, str) and env in registry.names():
+        kw = registry.task_kwargs(env)
+        _check_known(where, d["env_kwargs"], kw, where="env_kwargs.")
+        kw.update(d["env_kwargs"])
+        d["env_kwargs"] = kw
+    try:
+        return Config.from_dict(d)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def load_run_spec(path: str) -> RunSpec:
+    """Reads a run directory's resolved config.yaml (one run, no method list, no sweep)."""
+    exp = parse(read_yaml(path), source=path)
+    if exp.grouped or len(exp.runs) != 1:
+        raise ConfigError(f"{path}: a run's config.yaml must describe one run "
+                          "(no method list, no sweep)")
+    return exp.runs[0]
+
+
+def dump_yaml(data: dict, path: str, header: str = "") -> None:
+    """Writes `data` as YAML atomically (tmp file + rename)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        if header:
+            f.write("".join(f"# {line}\n" for line in header.splitlines()))
+        yaml.safe_dump(_plain(data), f, sort_keys=False, default_flow_style=None)
+    os.replace(tmp, path)
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, float) and math.isfinite(x) and x == int(x) and abs(x) < 1e15:
+        return x  # keep 1.0 as 1.0
+    return x
+
+
+def diff_identity(a: dict, b: dict) -> list:
+    """Keys whose values differ between two identity dicts: [(key, a_value, b_value)]."""
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if json.dumps(a.get(k), sort_keys=True) != json.dumps(b.get(k), sort_keys=True):
+            out.append((k, a.get(k, "<absent>"), b.get(k, "<absent>")))
+    return out
