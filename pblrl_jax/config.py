@@ -36,6 +36,7 @@ class Hyper:
       delta: confidence parameter of the bound, in (0, 1).
       n: N, the meta-update period in tasks (a float holding an integer >= 1).
       gamma: discount of the fine-tuning VPG.
+      maml_lr: MAML's inner (adaptation) SGD learning rate.
     """
 
     alpha: Any
@@ -44,6 +45,7 @@ class Hyper:
     delta: Any
     n: Any
     gamma: Any
+    maml_lr: Any = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,8 +62,8 @@ class Config:
     episodes_per_update: int = 2
     hidden: tuple = (32, 32)
     # Traced hyper-parameters.
-    alpha: float = 0.01
-    beta: float = 0.01
+    alpha: float = 0.003
+    beta: float = 0.03
     lam: float = 0.5
     delta: float = 0.01
     N: int = 50
@@ -71,8 +73,10 @@ class Config:
     inner_optimizer: str = "adam"
     grad_reduction: str = "mean"
     init: str = "flax"
-    init_std: float = 0.01
+    init_std: float = 0.1
     baseline: str = "normalize"
+    maml_order: int = 2
+    maml_lr: float = 0.1
 
     def __post_init__(self):
         if isinstance(self.env_kwargs, dict):
@@ -89,7 +93,7 @@ class Config:
         f = lambda v: jnp.asarray(v, jnp.float32)
         return Hyper(
             alpha=f(self.alpha), beta=f(self.beta), lam=f(self.lam), delta=f(self.delta),
-            n=f(self.N), gamma=f(self.gamma),
+            n=f(self.N), gamma=f(self.gamma), maml_lr=f(self.maml_lr),
         )
 
     def replace(self, **kw) -> "Config":
@@ -164,7 +168,16 @@ def validate(c: Config) -> None:
         _fail("hidden", c.hidden, "a non-empty list of positive integers")
     if not _is_int(c.N) or c.N < 1:
         _fail("N", c.N, "an integer >= 1")
-    for key in ("alpha", "beta", "init_std"):
+    if c.method == "maml" and c.cost_episodes < 2:
+        _fail("cost_episodes", c.cost_episodes,
+              "an integer >= 2 for method 'maml' (adaptation + evaluation episodes)")
+    if c.maml_order not in (1, 2):
+        _fail("maml_order", c.maml_order, "1 or 2")
+    if c.method == "single_task" and c.episodes_per_task % c.episodes_per_update:
+        _fail("episodes_per_update", c.episodes_per_update,
+              f"a divisor of cost_episodes + finetune_episodes = {c.episodes_per_task} "
+              "for method 'single_task'")
+    for key in ("alpha", "beta", "init_std", "maml_lr"):
         v = getattr(c, key)
         if not _is_num(v) or v <= 0:
             _fail(key, v, "a finite number > 0")

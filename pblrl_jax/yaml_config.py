@@ -24,12 +24,12 @@ naming the file, the key, the value and what is allowed.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import hashlib
 import itertools
 import json
-import math
 import os
 import re
 from typing import Any, Iterable, Optional
@@ -139,13 +139,13 @@ def _check_known(source: str, keys: Iterable[str], allowed: Iterable[str], where
     for k in keys:
         if k not in allowed:
             close = difflib.get_close_matches(str(k), allowed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise _err(source, f"unknown key {where}{k!r}{hint}; allowed: {allowed}")
+            hint = f" (did you mean {where + close[0]!r}?)" if close else ""
+            raise _err(source, f"unknown key {where + str(k)!r}{hint}; allowed: {allowed}")
 
 
 def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set") -> dict:
     """Applies `key=value` strings (dotted keys reach into mappings: `env_kwargs.s=0.5`)."""
-    spec = json.loads(json.dumps(spec))  # deep copy of plain data
+    spec = copy.deepcopy(spec)
     for item in overrides or ():
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set N=25")
@@ -289,16 +289,16 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     runs = []
     for m in methods:
         for point in grid:
-            d = json.loads(json.dumps(base))
+            d = copy.deepcopy(base)
             d["method"] = m
             for key, v in point:
                 if key.startswith("env_kwargs."):
                     d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
                 else:
                     d[key] = v
-            name_parts = ([str(m)] if method_list else []) + [
-                ",".join(f"{k}={_fmt(v)}" for k, v in point)] if point else (
-                [str(m)] if method_list else [])
+            name_parts = [str(m)] if method_list else []
+            if point:
+                name_parts.append(",".join(f"{k}={_fmt(v)}" for k, v in point))
             name = "/".join(p for p in name_parts if p)
             where = f"{source}" + (f" [{name}]" if name else "")
             cfg = _make_config(d, where)
@@ -342,18 +342,8 @@ def dump_yaml(data: dict, path: str, header: str = "") -> None:
     with open(tmp, "w") as f:
         if header:
             f.write("".join(f"# {line}\n" for line in header.splitlines()))
-        yaml.safe_dump(_plain(data), f, sort_keys=False, default_flow_style=None)
+        yaml.safe_dump(data, f, sort_keys=False, default_flow_style=None)
     os.replace(tmp, path)
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    if isinstance(x, float) and math.isfinite(x) and x == int(x) and abs(x) < 1e15:
-        return x  # keep 1.0 as 1.0
-    return x
 
 
 def diff_identity(a: dict, b: dict) -> list:

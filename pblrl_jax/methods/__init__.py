@@ -10,7 +10,7 @@ import dataclasses
 from functools import partial
 from typing import Callable
 
-from pblrl_jax.methods import pblrl
+from pblrl_jax.methods import maml, pblrl, single_task
 from pblrl_jax.methods.common import MethodContext
 
 
@@ -20,7 +20,7 @@ class Method:
     task_step: Callable
 
 
-_MODULES = {"pblrl": pblrl}
+_MODULES = {"pblrl": pblrl, "single_task": single_task, "maml": maml}
 
 
 def make(ctx: MethodContext) -> Method:

@@ -48,3 +48,10 @@ def meta_period_done(task_index: jax.Array, n: jax.Array) -> jax.Array:
     """bool[]: task `task_index` (0-based) closes a window of N tasks."""
     n_int = jnp.maximum(jnp.round(n).astype(jnp.int32), 1)
     return jnp.mod(task_index + 1, n_int) == 0
+
+
+def no_meta_metrics() -> dict:
+    """The meta-update metrics of a task without a PAC-Bayes window (all NaN, is_meta False)."""
+    nan = jnp.float32(jnp.nan)
+    return dict(is_meta=jnp.bool_(False), window_cost=nan, kl=nan, bound_sqrt=nan,
+                bound_klinv=nan)

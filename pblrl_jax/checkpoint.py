@@ -1,0 +1,195 @@
+"""Checkpoints of the whole `LoopState` with orbax-checkpoint.
+
+A checkpoint is an orbax step directory `checkpoints/<tasks_done>/` with two items:
+  - `state`: the flattened `LoopState` leaves as {"leaf_00000": array, ...} (the PRNG key is
+    already raw uint32 key data, so nothing needs orbax's typed-key support);
+  - `meta`: JSON with the tasks done, the resolved config and its identity hash, the leaf
+    shapes/dtypes/paths, a SHA-256 of the leaves' bytes (checked on restore, so a corrupted
+    checkpoint is an error, never garbage) and the SHA-256 of every metrics file written so far.
+
+orbax writes each step to a temporary directory and renames it when complete, so a process
+killed mid-save leaves the previous checkpoint intact. Saves are asynchronous; `wait()` blocks
+until they are on disk. `Checkpointer.restore(target)` needs a target `LoopState` of the right
+structure, e.g. `trainer.init(jnp.arange(S))`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from typing import Any, Optional
+
+import jax
+import numpy as np
+
+from pblrl_jax.errors import CheckpointError
+
+FORMAT_VERSION = 1
+
+
+def _quiet_orbax() -> None:
+    for name in ("absl", "orbax", "orbax.checkpoint"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+def _ocp():
+    import orbax.checkpoint as ocp
+
+    _quiet_orbax()
+    return ocp
+
+
+def flatten_state(state: Any) -> tuple[dict, dict]:
+    """(leaves as {"leaf_00000": np.ndarray}, structure description for the meta item)."""
+    path_leaves, _ = jax.tree_util.tree_flatten_with_path(state)
+    leaves = {}
+    structure = {"paths": [], "shapes": [], "dtypes": []}
+    for i, (path, leaf) in enumerate(path_leaves):
+        arr = np.asarray(jax.device_get(leaf))
+        leaves[f"leaf_{i:05d}"] = arr
+        structure["paths"].append(jax.tree_util.keystr(path))
+        structure["shapes"].append(list(arr.shape))
+        structure["dtypes"].append(str(arr.dtype))
+    return leaves, structure
+
+
+def leaves_digest(leaves: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(leaves):
+        arr = np.ascontiguousarray(leaves[k])
+        h.update(k.encode())
+        h.update(str(arr.dtype).encode())
+        h.update(str(arr.shape).encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def file_digest(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+class Checkpointer:
+    """Saves and restores `LoopState`s under `directory`, keeping the last `keep` steps."""
+
+    def __init__(self, directory: str, keep: int = 3, create: bool = True):
+        ocp = _ocp()
+        self.directory = os.path.abspath(directory)
+        if not create and not os.path.isdir(self.directory):
+            raise CheckpointError(f"no checkpoint directory {self.directory}")
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=keep, create=create, enable_async_checkpointing=True,
+        )
+        self._ocp = ocp
+        self._mngr = ocp.CheckpointManager(self.directory, options=options,
+                                           item_names=("state", "meta"))
+
+    def steps(self) -> list[int]:
+        """Completed checkpoints (tasks done), oldest first."""
+        self._mngr.reload()
+        return sorted(self._mngr.all_steps())
+
+    def latest_step(self) -> Optional[int]:
+        s = self.steps()
+        return s[-1] if s else None
+
+    def save(self, tasks_done: int, state: Any, meta: dict) -> None:
+        """Starts an asynchronous save of `state` at step `tasks_done` (see `wait`)."""
+        leaves, structure = flatten_state(state)
+        meta = dict(meta, format_version=FORMAT_VERSION, tasks_done=int(tasks_done),
+                    structure=structure, leaves_sha256=leaves_digest(leaves))
+        ocp = self._ocp
+        self._mngr.save(int(tasks_done), args=ocp.args.Composite(
+            state=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)), force=True)
+
+    def wait(self) -> None:
+        """Blocks until every started save is complete on disk."""
+        self._mngr.wait_until_finished()
+
+    def read_meta(self, step: int) -> dict:
+        ocp = self._ocp
+        try:
+            out = self._mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
+            meta = out.meta
+        except Exception as e:  # orbax raises many kinds
+            raise CheckpointError(
+                f"checkpoint {self._where(step)} is unreadable (meta): {_short(e)}") from None
+        if not isinstance(meta, dict) or "tasks_done" not in meta:
+            raise CheckpointError(f"checkpoint {self._where(step)} has no valid meta item")
+        return meta
+
+    def restore(self, target: Any, step: Optional[int] = None) -> tuple[Any, dict]:
+        """Restores into the structure of `target`; returns (state, meta).
+
+        Raises CheckpointError if there is no checkpoint, if the checkpoint's structure differs
+        from `target`'s, or if its bytes do not match the digest recorded at save time.
+        """
+        steps = self.steps()
+        if not steps:
+            raise CheckpointError(f"no checkpoint found in {self.directory}")
+        if step is None:
+            step = steps[-1]
+        elif step not in steps:
+            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}; "
+                                  f"available: {steps}")
+        meta = self.read_meta(step)
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise CheckpointError(f"checkpoint {self._where(step)} has format version "
+                                  f"{meta.get('format_version')}, expected {FORMAT_VERSION}")
+        leaves_t, struct_t = flatten_state(target)
+        struct_c = meta.get("structure", {})
+        if struct_c != struct_t:
+            diffs = [f"{p}: {s}/{d}" for p, s, d in zip(
+                struct_c.get("paths", []), struct_c.get("shapes", []), struct_c.get("dtypes", []))
+                if [p, s, d] not in [list(x) for x in zip(struct_t["paths"], struct_t["shapes"],
+                                                          struct_t["dtypes"])]]
+            raise CheckpointError(
+                f"checkpoint {self._where(step)} does not match this run's state structure "
+                f"({len(struct_c.get('paths', []))} vs {len(struct_t['paths'])} leaves; "
+                f"first differences: {diffs[:3]}); was it written by another config or code "
+                f"version?")
+        ocp = self._ocp
+        abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in leaves_t.items()}
+        try:
+            out = self._mngr.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract)))
+            leaves = {k: np.asarray(v) for k, v in out.state.items()}
+        except Exception as e:
+            raise CheckpointError(
+                f"checkpoint {self._where(step)} is corrupted or incomplete: {_short(e)}"
+                + self._others(step, steps)) from None
+        if set(leaves) != set(leaves_t) or leaves_digest(leaves) != meta.get("leaves_sha256"):
+            raise CheckpointError(
+                f"checkpoint {self._where(step)} is corrupted: its arrays do not match the "
+                f"SHA-256 recorded when it was saved" + self._others(step, steps))
+        treedef = jax.tree_util.tree_structure(target)
+        state = jax.tree_util.tree_unflatten(
+            treedef, [jax.numpy.asarray(leaves[k]) for k in sorted(leaves)])
+        return state, meta
+
+    def close(self) -> None:
+        try:
+            self._mngr.wait_until_finished()
+        finally:
+            self._mngr.close()
+
+    def _where(self, step: int) -> str:
+        return os.path.join(self.directory, str(step))
+
+    @staticmethod
+    def _others(step: int, steps: list) -> str:
+        older = [s for s in steps if s < step]
+        if not older:
+            return ""
+        return (f"; older checkpoints exist at tasks {older}: `pblrl resume DIR --step "
+                f"{older[-1]}` continues from one (metrics past it are dropped)")
+
+
+def _short(e: BaseException, limit: int = 300) -> str:
+    msg = f"{type(e).__name__}: {e}"
+    msg = " ".join(msg.split())
+    return msg if len(msg) <= limit else msg[:limit] + "..."

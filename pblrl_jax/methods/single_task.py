@@ -1,0 +1,48 @@
+"""Single-task baseline: every task starts from theta ~ P_init and fine-tunes with VPG.
+
+P_init is drawn once (the same initialisation as PB-LRL's P) and never updated. The method spends
+the whole per-task budget (cost_episodes + finetune_episodes) on fine-tuning: it runs no meta
+rollouts. Its `cost` is the normalised cost of the first update's episodes (those of the
+sampled theta itself, i.e. zero-shot), and it has no meta updates.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from pblrl_jax.costs import episode_costs
+from pblrl_jax.distributions import DiagGaussian, sample
+from pblrl_jax.methods.common import MethodContext, init_distribution, no_meta_metrics
+from pblrl_jax.vpg import finetune
+
+
+@struct.dataclass
+class SingleTaskState:
+    dist: DiagGaussian  # P_init, never updated
+
+
+def init(ctx: MethodContext, key: jax.Array) -> SingleTaskState:
+    return SingleTaskState(dist=init_distribution(ctx, key))
+
+
+def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, hyper):
+    c, fam = ctx.config, ctx.family
+    k_theta, k_ft = jax.random.split(key)
+    theta, _ = sample(k_theta, state.dist)
+    _, returns, steps = finetune(
+        k_ft, theta, fam.env, env_params, ctx.policy, n_episodes=c.episodes_per_task,
+        episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
+        gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
+        stochastic_step=fam.stochastic_step,
+    )
+    first = returns[: c.episodes_per_update]
+    metrics = dict(
+        cost_returns=jnp.zeros((0,), jnp.float32),
+        finetune_returns=returns,
+        cost=jnp.mean(episode_costs(first, fam.return_bounds)),
+        steps=steps,
+        **no_meta_metrics(),
+    )
+    return state, metrics
