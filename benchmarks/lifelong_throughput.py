@@ -1,0 +1,116 @@
+"""Throughput of the lifelong loop, and of our CartPole stepping against gymnax's.
+
+Prints one JSON line per measurement:
+  {"bench": "loop", "seeds": S, "tasks": T, "compile_s": ..., "run_s": ..., "tasks_per_s": ...,
+   "env_steps_per_s_taken": ..., "env_steps_per_s_budget": ..., "peak_rss_mib": ...}
+  {"bench": "env_step", "env": "ours-cartpole-goal" | "gymnax-CartPole-v1", "batch": 1024, ...}
+
+Each loop configuration runs in its own subprocess so that its peak memory (max RSS) is its own.
+tasks/s counts tasks of one seed per second of wall time (S seeds run together), the paper
+protocol's unit; env steps/s counts all seeds.
+
+    python benchmarks/lifelong_throughput.py                 # 1, 10, 100 seeds, 200 tasks
+    python benchmarks/lifelong_throughput.py --seeds 10 --tasks 2000   # the paper protocol
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+
+def bench_loop(seeds: int, tasks: int, chunk: int, env: str) -> dict:
+    import jax
+    import numpy as np
+
+    from pblrl_jax import experiment
+    from pblrl_jax.config import Config
+
+    c = Config(env=env)
+    res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=min(chunk, tasks))
+    s = experiment.summarize(res)
+    ret = experiment.task_returns(res.metrics)
+    return {
+        "bench": "loop", "env": env, "seeds": seeds, "tasks": tasks, "chunk": chunk,
+        "compile_s": round(s["compile_s"], 2), "run_s": round(s["run_s"], 2),
+        "tasks_per_s": round(s["tasks_per_s"], 2),
+        "env_steps_per_s_taken": round(s["env_steps_per_s_taken"]),
+        "env_steps_per_s_budget": round(s["env_steps_per_s_budget"]),
+        "env_steps_taken": s["env_steps_taken"], "env_steps_budget": s["env_steps_budget"],
+        "mean_return": round(float(ret.mean()), 2),
+        "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "backend": jax.default_backend(),
+    }
+
+
+def bench_env(batch: int, steps: int) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+    from gymnax.environments.classic_control.cartpole import CartPole
+
+    import envs
+
+    out = []
+    fam = envs.make("cartpole-goal")
+    for name, env, params in (
+        ("ours-cartpole-goal", fam.env, fam.sample_params(jax.random.PRNGKey(0))),
+        ("gymnax-CartPole-v1", CartPole(), CartPole().default_params),
+    ):
+        # The same scan for both: trivial alternating policy, gymnax's auto-resetting `step`.
+        def run(key):
+            keys = jax.random.split(key, batch)
+            obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+            def body(carry, t):
+                state, acc = carry
+                a = jnp.full((batch,), t % 2, jnp.int32)
+                _, state, r, _, _, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                    keys, state, a, params)
+                return (state, acc + r.sum()), None
+
+            (state, acc), _ = jax.lax.scan(body, (state, 0.0), jnp.arange(steps))
+            return acc
+
+        f = jax.jit(run)
+        t0 = time.perf_counter()
+        f(jax.random.PRNGKey(0)).block_until_ready()
+        compile_s = time.perf_counter() - t0
+        reps = 5
+        t0 = time.perf_counter()
+        for i in range(reps):
+            f(jax.random.PRNGKey(i + 1)).block_until_ready()
+        dt = (time.perf_counter() - t0) / reps
+        out.append({"bench": "env_step", "env": name, "batch": batch, "steps": steps,
+                    "compile_s": round(compile_s, 2), "steps_per_s": round(batch * steps / dt)})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10, 100])
+    ap.add_argument("--tasks", type=int, default=200)
+    ap.add_argument("--chunk", type=int, default=200)
+    ap.add_argument("--env", default="cartpole-goal")
+    ap.add_argument("--env-batch", type=int, default=1024)
+    ap.add_argument("--env-steps", type=int, default=300)
+    ap.add_argument("--skip-env", action="store_true")
+    ap.add_argument("--_one", type=int, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a._one is not None:
+        print(json.dumps(bench_loop(a._one, a.tasks, a.chunk, a.env)), flush=True)
+        return
+    for s in a.seeds:
+        cmd = [sys.executable, __file__, "--_one", str(s), "--tasks", str(a.tasks),
+               "--chunk", str(a.chunk), "--env", a.env]
+        subprocess.run(cmd, check=True)
+    if not a.skip_env:
+        for line in bench_env(a.env_batch, a.env_steps):
+            print(json.dumps(line), flush=True)
+
+
+if __name__ == "__main__":
+    main()

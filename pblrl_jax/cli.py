@@ -1,0 +1,201 @@
+"""The `pblrl` command: run, resume, plot and inspect experiments (logic lives in runner.py).
+
+Errors in configs, run directories and checkpoints print one line and exit with status 2;
+a run stopped by SIGINT/SIGTERM checkpoints and exits with 128 + the signal number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Optional, Sequence
+
+RUN_EPILOG = """\
+examples:
+  pblrl run experiments/default.yaml                 # -> runs/default
+  pblrl run experiments/fig2a.yaml --seeds 2 --tasks 100 --out runs/fig2a-small
+  pblrl run experiments/default.yaml --set N=25 --set env_kwargs.s=0.5 --out runs/s05
+  pblrl run experiments/default.yaml --set method=[pblrl,single_task]   # DIR/<method>
+  pblrl run experiments/fig6a.yaml --quiet           # sweep: runs/fig6a/N=25, N=50, N=100
+
+The persistent compilation cache is ~/.cache/pblrl-jax/jax, or $PBLRL_JAX_CACHE, or
+--cache-dir (the value "off" disables it). Ctrl-C (or SIGTERM) stops after the current
+chunk, checkpoints and exits with 130 (143); `pblrl resume DIR` continues bit-identically.
+"""
+
+RESUME_EPILOG = """\
+examples:
+  pblrl resume runs/default             # continue from the latest checkpoint
+  pblrl resume runs/fig2a               # a group: every unfinished run, in order
+  pblrl resume runs/default --step 100  # from an older checkpoint (metrics past it dropped)
+
+DIR/config.yaml is checked against the checkpoint: any changed Config field or seeds is
+refused (exit 2). tasks, chunk, checkpoint_every and keep may be edited, e.g. raise tasks
+to extend a finished run.
+"""
+
+PLOT_EPILOG = """\
+examples:
+  pblrl plot runs/default --out default.png          # also writes default_bounds.png
+  pblrl plot runs/fig2a --out fig2a.png --band 0.1std
+  pblrl plot runs/a runs/b --out ab.png --ema 0.9 --title "s=0.1 vs s=0.5"
+"""
+
+INFO_EPILOG = """\
+examples:
+  pblrl info runs/default
+  pblrl info runs/fig6a          # every run of a group
+  pblrl info runs/default --json
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    fmt = argparse.RawDescriptionHelpFormatter
+    p = argparse.ArgumentParser(
+        prog="pblrl", formatter_class=fmt,
+        description="PAC-Bayes lifelong RL (PB-LRL) in JAX: run, resume, plot and inspect "
+                    "experiments.",
+        epilog="run `pblrl COMMAND --help` for a command's options and examples")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    r = sub.add_parser("run", help="run an experiment from a YAML config",
+                       description="Run an experiment YAML into a run directory (config.yaml, "
+                                   "metrics/, checkpoints/, summary.json, plots/).",
+                       epilog=RUN_EPILOG, formatter_class=fmt)
+    r.add_argument("config", metavar="CONFIG", help="experiment YAML, e.g. experiments/fig2a.yaml")
+    r.add_argument("--seeds", type=int, metavar="S", help="seeds (overrides the YAML's seeds)")
+    r.add_argument("--tasks", type=int, metavar="T", help="tasks per seed (overrides tasks)")
+    r.add_argument("--out", metavar="DIR", help="run directory (default runs/<config name>)")
+    r.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE",
+                   help="override a config key (YAML value; dotted keys reach into "
+                        "mappings: env_kwargs.s=0.5, episodes.cost=4); repeatable")
+    r.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call")
+    r.add_argument("--checkpoint-every", type=int, metavar="K",
+                   help="tasks between checkpoints, a multiple of the chunk (default: the chunk)")
+    r.add_argument("--keep", type=int, metavar="K", help="checkpoints kept (default 3)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace an existing run directory (otherwise refused)")
+    _common(r)
+
+    s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
+                       description="Continue a run (or every unfinished run of a group) from "
+                                   "its latest checkpoint.",
+                       epilog=RESUME_EPILOG, formatter_class=fmt)
+    s.add_argument("dir", metavar="DIR", help="run or group directory")
+    s.add_argument("--step", type=int, metavar="TASKS",
+                   help="resume from the checkpoint taken after TASKS tasks (default: latest)")
+    _common(s)
+
+    pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
+                        description="Plot EMA-smoothed task return against task index for each "
+                                    "run at or below DIR, with a band across seeds, and the "
+                                    "bounds at each meta update into FILE_bounds.png.",
+                        epilog=PLOT_EPILOG, formatter_class=fmt)
+    pl.add_argument("dirs", metavar="DIR", nargs="+", help="run or group directories")
+    pl.add_argument("--out", metavar="FILE.png", required=True, help="output PNG")
+    pl.add_argument("--ema", type=float, default=0.99, metavar="W",
+                    help="EMA weight, 0 <= W < 1 (default 0.99, as in the paper; 0 = raw)")
+    pl.add_argument("--band", choices=("std", "0.1std", "none"), default="std",
+                    help="band across seeds: +-std (default), the paper's +-0.1 std, or none")
+    pl.add_argument("--title", help="figure title (default: env and task arguments)")
+
+    i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
+                       description="Show config, progress, checkpoints and latest metrics of "
+                                   "each run at or below DIR.",
+                       epilog=INFO_EPILOG, formatter_class=fmt)
+    i.add_argument("dir", metavar="DIR", help="run or group directory")
+    i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    return p
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    p.add_argument("--cache-dir", metavar="DIR",
+                   help="persistent JAX compilation cache (default $PBLRL_JAX_CACHE or "
+                        "~/.cache/pblrl-jax/jax; 'off' disables it)")
+    p.add_argument("--no-plot", action="store_true", help="do not write plots/ at the end")
+
+
+def _run(a) -> int:
+    from pblrl_jax import runner
+
+    runner.setup_compilation_cache(a.cache_dir)
+    overrides = list(a.overrides)
+    for key, v in (("seeds", a.seeds), ("tasks", a.tasks), ("chunk", a.chunk),
+                   ("checkpoint_every", a.checkpoint_every), ("keep", a.keep)):
+        if v is not None:
+            overrides.append(f"{key}={v}")
+    if a.chunk is not None and a.checkpoint_every is None:
+        overrides.append(f"checkpoint_every={a.chunk}")
+    outs = runner.start(a.config, out=a.out, overrides=overrides, overwrite=a.overwrite,
+                        quiet=a.quiet, plot=not a.no_plot)
+    _report(outs, a.quiet)
+    return 0
+
+
+def _resume(a) -> int:
+    from pblrl_jax import runner
+
+    runner.setup_compilation_cache(a.cache_dir)
+    outs = runner.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot)
+    _report(outs, a.quiet)
+    return 0
+
+
+def _report(outs, quiet: bool) -> None:
+    if quiet:
+        return
+    for o in outs:
+        if o.status == "finished":
+            print(f"{o.run_dir}: finished {o.tasks_done} tasks ({o.run_s:.1f} s running, "
+                  f"{o.compile_s:.1f} s compiling in total); see {o.run_dir}/summary.json")
+
+
+def _plot(a) -> int:
+    from pblrl_jax import plotting
+
+    try:
+        paths = plotting.plot_dirs(a.dirs, a.out, ema_weight=a.ema, band=a.band,
+                                   title=a.title)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"pblrl: error: {e}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0
+
+
+def _info(a) -> int:
+    from pblrl_jax import runner
+    from pblrl_jax.errors import RunDirError
+
+    runs = runner.find_runs(a.dir)
+    if not runs:
+        raise RunDirError(f"{a.dir}: no pblrl run directories found")
+    if a.json:
+        print(json.dumps([runner.info_dict(r) for r in runs], indent=2,
+                         default=runner._json_default))
+    else:
+        print("\n\n".join(runner.format_info(r) for r in runs))
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    from pblrl_jax.errors import PblrlError
+
+    a = _parser().parse_args(argv)
+    try:
+        return {"run": _run, "resume": _resume, "plot": _plot, "info": _info}[a.command](a)
+    except PblrlError as e:
+        print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("pblrl: aborted (the last checkpoint is intact; `pblrl resume` continues)",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""Learning curves and bounds of run directories (matplotlib, Agg backend: no display needed).
+
+`plot_dirs(dirs, "fig.png")` writes
+  - fig.png: task return (`experiment.task_returns`: the mean over all of a task's episodes)
+    against task index, one curve per run, each seed EMA-smoothed (debiased, weight 0.99 as
+    in the paper), the mean over seeds with a band of +-std (or the paper's +-0.1 std);
+  - fig_bounds.png: bound_sqrt, bound_klinv, window_cost and KL(P||P0) at each meta update
+    (metrics where is_meta), mean over seeds +- std, against the task index of the update.
+Runs may be partial (a run in progress plots what its metrics files hold).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+import numpy as np
+
+BANDS = ("std", "0.1std", "none")
+BOUND_KEYS = (("bound_sqrt", "bound, square-root form (eq. 5)"),
+              ("bound_klinv", "bound, kl-inverse form"),
+              ("window_cost", "window mean cost"),
+              ("kl", "KL(P || P0)"))
+
+
+def ema(x: np.ndarray, weight: float) -> np.ndarray:
+    """Debiased exponential moving average along the last axis (weight 0 = no smoothing)."""
+    x = np.asarray(x, np.float64)
+    if weight <= 0:
+        return x.copy()
+    out = np.empty_like(x)
+    acc = np.zeros(x.shape[:-1])
+    norm = 0.0
+    for t in range(x.shape[-1]):
+        acc = weight * acc + (1 - weight) * x[..., t]
+        norm = weight * norm + (1 - weight)
+        out[..., t] = acc / norm
+    return out
+
+
+def _labels(dirs: list[str]) -> list[tuple[str, str]]:
+    """[(label, run_dir)] for the runs found under each of `dirs`."""
+    from pblrl_jax.runner import find_runs
+
+    out = []
+    for d in dirs:
+        runs = find_runs(d)
+        if not runs:
+            raise FileNotFoundError(f"{d}: no pblrl run directories found")
+        base = os.path.basename(os.path.normpath(d))
+        for r in runs:
+            rel = os.path.relpath(r, d)
+            if rel == ".":
+                label = base
+            else:
+                label = rel if len(dirs) == 1 else f"{base}/{rel}"
+            out.append((label, r))
+    return out
+
+
+def _title(configs: list[dict]) -> str:
+    envs = sorted({c.get("env", "?") for c in configs})
+    if len(envs) == 1:
+        kws = {str(c.get("env_kwargs")) for c in configs}
+        kw = configs[0].get("env_kwargs", {}) if len(kws) == 1 else {}
+        kw_s = ", ".join(f"{k}={v}" for k, v in kw.items())
+        return envs[0] + (f" ({kw_s})" if kw_s else "")
+    return " vs ".join(envs)
+
+
+def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "std",
+              title: Optional[str] = None, dpi: int = 120) -> list[str]:
+    """Plots the runs at or below each of `dirs`; returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pblrl_jax import yaml_config
+    from pblrl_jax.experiment import task_returns
+    from pblrl_jax.runner import CONFIG_FILE, load_metrics
+
+    if band not in BANDS:
+        raise ValueError(f"band={band!r}: allowed {BANDS}")
+    if not 0 <= ema_weight < 1:
+        raise ValueError(f"ema={ema_weight!r}: allowed 0 <= ema < 1")
+    runs = []
+    for label, r in _labels(dirs):
+        m, covered = load_metrics(r)
+        if covered == 0:
+            continue
+        cfg = yaml_config.read_yaml(os.path.join(r, CONFIG_FILE))
+        runs.append((label, m, cfg))
+    if not runs:
+        raise FileNotFoundError(f"{', '.join(dirs)}: no metrics yet (no finished chunk)")
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    scale = {"std": 1.0, "0.1std": 0.1, "none": 0.0}[band]
+    band_txt = {"std": "±1 std", "0.1std": "±0.1 std", "none": "no band"}[band]
+    head = title or _title([c for _, _, c in runs])
+    seeds = sorted({m["steps"].shape[0] for _, m, _ in runs})
+
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    for label, m, cfg in runs:
+        ret = ema(task_returns(m), ema_weight)  # [S, T]
+        mean, std = ret.mean(axis=0), ret.std(axis=0)
+        x = np.arange(1, ret.shape[1] + 1)
+        name = f"{label} (N={cfg.get('N')})" if "N=" not in label else label
+        (line,) = ax.plot(x, mean, label=name, lw=1.5)
+        if scale > 0 and ret.shape[0] > 1:
+            ax.fill_between(x, mean - scale * std, mean + scale * std, alpha=0.2,
+                            color=line.get_color(), lw=0)
+    ax.set_xlabel("task index")
+    ax.set_ylabel("task return (mean over its episodes)")
+    ax.set_title(f"{head}: task return, EMA {ema_weight:g}, {band_txt} over "
+                 f"{'/'.join(map(str, seeds))} seeds", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    written = [out]
+
+    meta_runs = [(lb, m) for lb, m, _ in runs if "is_meta" in m and np.any(m["is_meta"][0])]
+    if meta_runs:
+        root, ext = os.path.splitext(out)
+        out_b = f"{root}_bounds{ext or '.png'}"
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+        for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
+            for label, m in meta_runs:
+                if key not in m:
+                    continue
+                idx = np.nonzero(m["is_meta"][0])[0]
+                v = np.asarray(m[key][:, idx], np.float64)  # [S, M]
+                mean, std = np.nanmean(v, axis=0), np.nanstd(v, axis=0)
+                (line,) = ax.plot(idx + 1, mean, label=label, lw=1.2, marker="." if
+                                  len(idx) < 40 else None)
+                if scale > 0 and v.shape[0] > 1:
+                    ax.fill_between(idx + 1, mean - scale * std, mean + scale * std,
+                                    alpha=0.2, color=line.get_color(), lw=0)
+            ax.set_title(desc, fontsize=9)
+            ax.grid(alpha=0.3)
+        for ax in axes[1]:
+            ax.set_xlabel("task index of the meta update")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"{head}: PAC-Bayes bound at each meta update (mean over seeds, "
+                     f"{band_txt})", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(out_b, dpi=dpi)
+        plt.close(fig)
+        written.append(out_b)
+    return written
