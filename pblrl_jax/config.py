@@ -148,8 +148,8 @@ def validate(c: Config) -> None:
     for k, v in c.env_kwargs:
         if k not in allowed_kw:
             _fail(f"env_kwargs.{k}", v, f"keys {sorted(allowed_kw)} for env {c.env!r}")
-        if not _is_num(v):
-            _fail(f"env_kwargs.{k}", v, "a finite number")
+        if not (_is_num(v) or isinstance(v, (str, bool))):
+            _fail(f"env_kwargs.{k}", v, "a finite number, a string or a boolean")
     if c.method not in METHODS:
         _fail("method", c.method, f"one of {METHODS}")
     for key in ("horizon", "cost_episodes", "finetune_episodes", "episodes_per_update"):

@@ -1,6 +1,7 @@
 """Run a whole experiment (S seeds x T tasks) through the jitted loop, and save its metrics.
 
-    from pblrl_jax.config import Config
+    from pblrl_jax import devices
+from pblrl_jax.config import Config
     from pblrl_jax import experiment
     res = experiment.run(Config(), n_seeds=10, n_tasks=2000)
     experiment.save(res, "runs/demo")
@@ -20,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pblrl_jax import devices
 from pblrl_jax.config import Config
 from pblrl_jax.loop import LoopState, Trainer, make_train
 
@@ -93,6 +95,7 @@ def run(
         raise ValueError(
             f"state has {state.task_index.shape} seeds, but n_seeds={n_seeds}"
         )
+    state = devices.shard_leading(state)
 
     compiled = {}
     compile_s = 0.0

@@ -5,6 +5,8 @@
     (config.seed, i), so a seed gives the same result whatever S it is run with;
   - `run_chunk(state, hyper, n_tasks) -> (state, metrics)`, jitted, vmapped over seeds, with
     `hyper` traced and `n_tasks` static. Metrics have shape [S, n_tasks, ...].
+  - `run_chunk_grid(state, hyper, n_tasks)`: the same over a grid of G hyper-parameter points
+    (state [G, S], hyper leaves [G]; metrics [G, S, n_tasks, ...]), one compiled call.
 Task t's randomness is `fold_in(seed key, t)`, and the whole per-task computation sits inside
 the scan body, so T tasks in chunks of K give bit-identical metrics to one chunk of T.
 """
@@ -41,6 +43,7 @@ class Trainer:
     context: MethodContext
     init: Callable
     run_chunk: Callable
+    run_chunk_grid: Callable
     task: Callable  # the un-jitted, un-vmapped single-seed task step (for tests and tools)
 
 
@@ -66,7 +69,10 @@ def make_train(config: Config) -> Trainer:
     def run_one(state: LoopState, hyper: Hyper, n_tasks: int):
         return jax.lax.scan(lambda s, _: task(s, hyper), state, None, length=n_tasks)
 
-    run_chunk = jax.jit(jax.vmap(run_one, in_axes=(0, None, None)), static_argnums=2)
+    per_seed = jax.vmap(run_one, in_axes=(0, None, None))
+    run_chunk = jax.jit(per_seed, static_argnums=2)
+    # A grid of hyper-parameters times the seeds: states [G, S], hyper leaves [G].
+    run_chunk_grid = jax.jit(jax.vmap(per_seed, in_axes=(0, 0, None)), static_argnums=2)
     init = jax.jit(jax.vmap(init_one))
     return Trainer(config=config, family=family, context=ctx, init=init, run_chunk=run_chunk,
-                   task=task)
+                   run_chunk_grid=run_chunk_grid, task=task)
