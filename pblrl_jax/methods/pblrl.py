@@ -33,11 +33,26 @@ class Window:
 
 
 @struct.dataclass
+class LastWindow:
+    """What the last closed window's bound was computed from (for held-out certificates).
+
+    `dist` generated the window's costs and `prior` was fixed before its tasks; `n` is 0 until
+    the first meta update.
+    """
+
+    dist: DiagGaussian
+    prior: DiagGaussian
+    cost: jax.Array  # f32[] mean cost of the window
+    n: jax.Array  # f32[] tasks in the window
+
+
+@struct.dataclass
 class PBLRLState:
     dist: DiagGaussian  # default policy P
     prior: DiagGaussian  # prior P0
     opt_state: object
     window: Window
+    last_window: LastWindow
 
 
 def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
@@ -50,6 +65,7 @@ def init(ctx: MethodContext, key: jax.Array) -> PBLRLState:
     return PBLRLState(
         dist=dist, prior=dist, opt_state=opt.init(dist),
         window=Window(grad=_zeros_like_dist(dist), cost_sum=jnp.float32(0.0), count=jnp.float32(0.0)),
+        last_window=LastWindow(dist=dist, prior=dist, cost=jnp.float32(0.0), n=jnp.float32(0.0)),
     )
 
 
@@ -123,7 +139,9 @@ def _maybe_meta_update(ctx, state: PBLRLState, window: Window, task_index, hyper
 
     empty = Window(grad=_zeros_like_dist(state.dist), cost_sum=jnp.float32(0.0),
                    count=jnp.float32(0.0))
-    updated = PBLRLState(dist=dist, prior=prior, opt_state=opt_state, window=empty)
+    last = LastWindow(dist=state.dist, prior=state.prior, cost=mean_cost, n=n)
+    updated = PBLRLState(dist=dist, prior=prior, opt_state=opt_state, window=empty,
+                         last_window=last)
     kept = state.replace(window=window)
     new_state = jax.tree.map(lambda a, b: jnp.where(is_meta, a, b), updated, kept)
     return new_state, meta
