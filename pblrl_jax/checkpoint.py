@@ -85,6 +85,7 @@ class Checkpointer:
             max_to_keep=keep, create=create, enable_async_checkpointing=True,
         )
         self._ocp = ocp
+        self._closed = False
         self._mngr = ocp.CheckpointManager(self.directory, options=options,
                                            item_names=("state", "meta"))
 
@@ -116,6 +117,8 @@ class Checkpointer:
             out = self._mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             meta = out.meta
         except Exception as e:  # orbax raises many kinds
+            _mute_closed_loop_noise()
+            self.close(quiet=True)
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is unreadable (meta): {_short(e)}") from None
         if not isinstance(meta, dict) or "tasks_done" not in meta:
@@ -159,6 +162,8 @@ class Checkpointer:
                 state=ocp.args.StandardRestore(abstract)))
             leaves = {k: np.asarray(v) for k, v in out.state.items()}
         except Exception as e:
+            _mute_closed_loop_noise()
+            self.close(quiet=True)
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted or incomplete: {_short(e)}"
                 + self._others(step, steps)) from None
@@ -171,22 +176,47 @@ class Checkpointer:
             treedef, [jax.numpy.asarray(leaves[k]) for k in sorted(leaves)])
         return state, meta
 
-    def close(self) -> None:
+    def close(self, quiet: bool = False) -> None:
+        """Waits for pending saves and releases orbax's threads (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
         try:
             self._mngr.wait_until_finished()
-        finally:
             self._mngr.close()
+        except Exception:
+            if not quiet:
+                raise
 
     def _where(self, step: int) -> str:
         return os.path.join(self.directory, str(step))
 
-    @staticmethod
-    def _others(step: int, steps: list) -> str:
+    def _others(self, step: int, steps: list) -> str:
         older = [s for s in steps if s < step]
         if not older:
             return ""
-        return (f"; older checkpoints exist at tasks {older}: `pblrl resume DIR --step "
-                f"{older[-1]}` continues from one (metrics past it are dropped)")
+        return (f"; older checkpoints exist at tasks {older}: `pblrl resume "
+                f"{os.path.dirname(os.path.dirname(self.directory + os.sep))} --step {older[-1]}` continues from one (metrics past it are dropped)")
+
+
+def _mute_closed_loop_noise() -> None:
+    """After a failed orbax restore, tensorstore's pending callbacks hit orbax's closed asyncio
+    loop and print "RuntimeError: Event loop is closed" tracebacks as unraisable exceptions;
+    drop those (only those), so the user sees the one-line error instead."""
+    import sys
+
+    previous = sys.unraisablehook
+    if getattr(previous, "_pblrl_filter", False):
+        return
+
+    def hook(unraisable):
+        exc = unraisable.exc_value
+        if isinstance(exc, RuntimeError) and "Event loop is closed" in str(exc):
+            return
+        previous(unraisable)
+
+    hook._pblrl_filter = True
+    sys.unraisablehook = hook
 
 
 def _short(e: BaseException, limit: int = 300) -> str:

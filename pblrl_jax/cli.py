@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Optional, Sequence
 
@@ -191,6 +192,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except PblrlError as e:
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
         return e.exit_code
+    except BrokenPipeError:  # e.g. `pblrl info DIR | head`
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
     except KeyboardInterrupt:
         print("pblrl: aborted (the last checkpoint is intact; `pblrl resume` continues)",
               file=sys.stderr)

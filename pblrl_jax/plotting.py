@@ -58,6 +58,10 @@ def _labels(dirs: list[str]) -> list[tuple[str, str]]:
     return out
 
 
+def _name(label: str, cfg: dict) -> str:
+    return label if "N=" in label else f"{label} (N={cfg.get('N')})"
+
+
 def _title(configs: list[dict]) -> str:
     envs = sorted({c.get("env", "?") for c in configs})
     if len(envs) == 1:
@@ -104,8 +108,7 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
         ret = ema(task_returns(m), ema_weight)  # [S, T]
         mean, std = ret.mean(axis=0), ret.std(axis=0)
         x = np.arange(1, ret.shape[1] + 1)
-        name = f"{label} (N={cfg.get('N')})" if "N=" not in label else label
-        (line,) = ax.plot(x, mean, label=name, lw=1.5)
+        (line,) = ax.plot(x, mean, label=_name(label, cfg), lw=1.5)
         if scale > 0 and ret.shape[0] > 1:
             ax.fill_between(x, mean - scale * std, mean + scale * std, alpha=0.2,
                             color=line.get_color(), lw=0)
@@ -120,7 +123,7 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     plt.close(fig)
     written = [out]
 
-    meta_runs = [(lb, m) for lb, m, _ in runs if "is_meta" in m and np.any(m["is_meta"][0])]
+    meta_runs = [(_name(lb, c), m) for lb, m, c in runs if "is_meta" in m and np.any(m["is_meta"][0])]
     if meta_runs:
         root, ext = os.path.splitext(out)
         out_b = f"{root}_bounds{ext or '.png'}"

@@ -314,6 +314,26 @@ def _make_trainer(spec: RunSpec):
                           f"cannot be built: {e}") from None
 
 
+def _check_identity(paths: RunPaths, meta: dict, identity: dict, ident_hash: str) -> None:
+    diffs = yaml_config.diff_identity(meta.get("identity", {}), identity)
+    if diffs or meta.get("identity_hash") != ident_hash:
+        lines = "; ".join(f"{k}: {a!r} (checkpoint) -> {b!r} (config.yaml)" for k, a, b in diffs)
+        raise ConfigError(
+            f"{paths.config} differs from the config the checkpoint was made with: "
+            f"{lines or 'identity hash differs'}. Resuming would not reproduce the run: "
+            "revert the edit, or start a new run with `pblrl run`.")
+
+
+def _shard(state):
+    """Spreads the seed axis over the local devices where pblrl_jax.devices is available
+    (a no-op on one device)."""
+    try:
+        from pblrl_jax import devices
+    except ImportError:  # pragma: no cover
+        return state
+    return devices.shard_leading(state)
+
+
 def _chunk_stats(m: dict, dt: float) -> dict:
     from pblrl_jax.experiment import task_returns
 
@@ -366,137 +386,141 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     ident_hash = yaml_config.identity_hash(identity)
     now = time.time()
 
-    if fresh:
-        os.makedirs(run_dir, exist_ok=True)
-        yaml_config.dump_yaml(spec.to_dict(), paths.config, header=(
-            f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
-            "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
-            "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
-            "extend a finished run)."))
-        progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks,
-                    "seeds": spec.seeds, "identity_hash": ident_hash, "started_at": now,
-                    "sessions": 0, "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
-        ckpt = Checkpointer(paths.checkpoints, keep=spec.keep)
-        state, done, digests = target, 0, {}
-        totals = {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
-    else:
-        progress = read_progress(run_dir)
-        if not os.path.isdir(paths.checkpoints) and not list_chunks(run_dir) and (
-                progress.get("tasks_done", 0) == 0):
-            _say(quiet, f"{label}: no checkpoint yet (it stopped before its first task): "
-                        "starting at task 0")
-            return execute(run_dir, spec, fresh=True, quiet=quiet, stop=stop, label=label,
-                           plot=plot, cache_dir=cache_dir)
-        ckpt = Checkpointer(paths.checkpoints, keep=spec.keep, create=False)
-        state, meta = ckpt.restore(target, step)
-        diffs = yaml_config.diff_identity(meta.get("identity", {}), identity)
-        if diffs or meta.get("identity_hash") != ident_hash:
-            lines = "; ".join(f"{k}: {a!r} (checkpoint) -> {b!r} (config.yaml)"
-                              for k, a, b in diffs)
-            raise ConfigError(
-                f"{paths.config} differs from the config the checkpoint was made with: "
-                f"{lines or 'identity hash differs'}. Resuming would not reproduce the run: "
-                "revert the edit, or start a new run with `pblrl run`.")
-        done = int(meta["tasks_done"])
-        if spec.tasks < done:
-            raise ConfigError(f"{paths.config}: tasks={spec.tasks} is below the {done} tasks "
-                              "already done")
-        digests = _reconcile_metrics(run_dir, meta, quiet)
-        totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
-        progress["tasks"] = spec.tasks
-        _say(quiet, f"{label}: resuming from the checkpoint at task {done}/{spec.tasks}")
-
-    def ckpt_meta() -> dict:
-        return {"identity": identity, "identity_hash": ident_hash, "config": spec.to_dict(),
-                "metrics_files": dict(digests), "totals": dict(totals),
-                "saved_at": time.time()}
-
-    def write_progress(status: str, **extra) -> None:
-        progress.update(status=status, tasks_done=done, updated_at=time.time(), pid=os.getpid(),
-                        host=socket.gethostname(), **totals, **extra)
-        _atomic_json(progress, paths.progress)
-
-    progress["sessions"] = int(progress.get("sessions", 0)) + 1
-    write_progress("running")
-    if fresh:
-        ckpt.save(0, state, ckpt_meta())
-    last_ckpt = done
-
-    if done >= spec.tasks:
-        ckpt.close()
-        write_progress("finished")
-        _say(quiet, f"{label}: already finished ({done}/{spec.tasks} tasks)")
-        return RunOutcome(run_dir, "already_finished", done, totals["run_s"],
-                          totals["compile_s"])
-
-    hyper = spec.config.hyper()
-    plan, t = [], done
-    while t < spec.tasks:
-        k = min(spec.chunk, spec.tasks - t)
-        plan.append(k)
-        t += k
-    compiled = {}
-    for k in sorted(set(plan), reverse=True):
-        t0 = time.perf_counter()
-        compiled[k] = trainer.run_chunk.lower(state, hyper, k).compile()
-        dt = time.perf_counter() - t0
-        totals["compile_s"] += dt
-        cache = jax.config.jax_compilation_cache_dir
-        _say(quiet, f"{label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
-                    + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
-
-    bar = tqdm(total=spec.tasks, initial=done, desc=label, unit="task", disable=quiet,
-               dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
+    ckpt = None
     try:
-        for k in plan:
-            if stop.signum is not None:
-                break
+        if fresh:
+            os.makedirs(run_dir, exist_ok=True)
+            yaml_config.dump_yaml(spec.to_dict(), paths.config, header=(
+                f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
+                "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
+                "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
+                "extend a finished run)."))
+            progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks,
+                        "seeds": spec.seeds, "identity_hash": ident_hash, "started_at": now,
+                        "sessions": 0, "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
+            ckpt = Checkpointer(paths.checkpoints, keep=spec.keep)
+            state, done, digests = target, 0, {}
+            totals = {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
+        else:
+            progress = read_progress(run_dir)
+            if not os.path.isdir(paths.checkpoints) and not list_chunks(run_dir) and (
+                    progress.get("tasks_done", 0) == 0):
+                _say(quiet, f"{label}: no checkpoint yet (it stopped before its first task): "
+                            "starting at task 0")
+                return execute(run_dir, spec, fresh=True, quiet=quiet, stop=stop, label=label,
+                               plot=plot, cache_dir=cache_dir)
+            ckpt = Checkpointer(paths.checkpoints, keep=spec.keep, create=False)
+            steps = ckpt.steps()
+            if steps and (step is None or step in steps):  # config check before the restore
+                meta = ckpt.read_meta(step if step is not None else steps[-1])
+                _check_identity(paths, meta, identity, ident_hash)
+            state, meta = ckpt.restore(target, step)
+            _check_identity(paths, meta, identity, ident_hash)
+            done = int(meta["tasks_done"])
+            if spec.tasks < done:
+                raise ConfigError(f"{paths.config}: tasks={spec.tasks} is below the {done} tasks "
+                                  "already done")
+            digests = _reconcile_metrics(run_dir, meta, quiet)
+            totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
+            progress["tasks"] = spec.tasks
+            _say(quiet, f"{label}: resuming from the checkpoint at task {done}/{spec.tasks}")
+
+        def ckpt_meta() -> dict:
+            return {"identity": identity, "identity_hash": ident_hash, "config": spec.to_dict(),
+                    "metrics_files": dict(digests), "totals": dict(totals),
+                    "saved_at": time.time()}
+
+        def write_progress(status: str, **extra) -> None:
+            progress.update(status=status, tasks_done=done, updated_at=time.time(), pid=os.getpid(),
+                            host=socket.gethostname(), **totals, **extra)
+            _atomic_json(progress, paths.progress)
+
+        progress["sessions"] = int(progress.get("sessions", 0)) + 1
+        write_progress("running")
+        if fresh:
+            ckpt.save(0, state, ckpt_meta())
+        last_ckpt = done
+
+        if done >= spec.tasks:
+            ckpt.close()
+            write_progress("finished")
+            _say(quiet, f"{label}: already finished ({done}/{spec.tasks} tasks)")
+            return RunOutcome(run_dir, "already_finished", done, totals["run_s"],
+                              totals["compile_s"])
+
+        state = _shard(state)
+        hyper = spec.config.hyper()
+        plan, t = [], done
+        while t < spec.tasks:
+            k = min(spec.chunk, spec.tasks - t)
+            plan.append(k)
+            t += k
+        compiled = {}
+        for k in sorted(set(plan), reverse=True):
             t0 = time.perf_counter()
-            state, m = compiled[k](state, hyper)
-            m = jax.device_get(m)
+            compiled[k] = trainer.run_chunk.lower(state, hyper, k).compile()
             dt = time.perf_counter() - t0
-            name, digest = _write_chunk(run_dir, done, done + k, m)
-            digests[name] = digest
-            stats = _chunk_stats(m, dt)
-            totals["run_s"] += dt
-            totals["env_steps"] += stats["env_steps"]
-            meta_stats = _last_meta(m, done)
-            done += k
-            extra = {"last_chunk": dict(stats, start=done - k, end=done)}
-            if meta_stats:
-                extra["last_meta"] = meta_stats
-            if done - last_ckpt >= spec.checkpoint_every or done == spec.tasks:
-                ckpt.save(done, state, ckpt_meta())
-                last_ckpt = done
-            write_progress("running", **extra)
-            bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
-                                f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
-            bar.update(k)
-    finally:
-        bar.close()
+            totals["compile_s"] += dt
+            cache = jax.config.jax_compilation_cache_dir
+            _say(quiet, f"{label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
+                        + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
 
-    if stop.signum is not None and done < spec.tasks:
-        if last_ckpt != done:
-            ckpt.save(done, state, ckpt_meta())
-        ckpt.close()
-        name = signal.Signals(stop.signum).name
-        write_progress("interrupted", message=f"stopped by {name}")
-        _write_summary(run_dir, spec, state, totals)
-        raise Interrupted(
-            f"{label}: stopped by {name} after {done}/{spec.tasks} tasks; checkpoint saved at "
-            f"task {done}. Continue with: pblrl resume {run_dir}", stop.signum)
-
-    ckpt.close()  # waits for the async saves
-    write_progress("finished")
-    _write_summary(run_dir, spec, state, totals)
-    if plot:
+        bar = tqdm(total=spec.tasks, initial=done, desc=label, unit="task", disable=quiet,
+                   dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
         try:
-            from pblrl_jax import plotting
+            for k in plan:
+                if stop.signum is not None:
+                    break
+                t0 = time.perf_counter()
+                state, m = compiled[k](state, hyper)
+                m = jax.device_get(m)
+                dt = time.perf_counter() - t0
+                name, digest = _write_chunk(run_dir, done, done + k, m)
+                digests[name] = digest
+                stats = _chunk_stats(m, dt)
+                totals["run_s"] += dt
+                totals["env_steps"] += stats["env_steps"]
+                meta_stats = _last_meta(m, done)
+                done += k
+                extra = {"last_chunk": dict(stats, start=done - k, end=done)}
+                if meta_stats:
+                    extra["last_meta"] = meta_stats
+                if done - last_ckpt >= spec.checkpoint_every or done == spec.tasks:
+                    ckpt.save(done, state, ckpt_meta())
+                    last_ckpt = done
+                write_progress("running", **extra)
+                bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
+                                    f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
+                bar.update(k)
+        finally:
+            bar.close()
 
-            plotting.plot_dirs([run_dir], os.path.join(paths.plots, "returns.png"))
-        except Exception as e:  # plots are a convenience: never fail a finished run on them
-            _say(quiet, f"{label}: plotting failed: {e}")
-    return RunOutcome(run_dir, "finished", done, totals["run_s"], totals["compile_s"])
+        if stop.signum is not None and done < spec.tasks:
+            if last_ckpt != done:
+                ckpt.save(done, state, ckpt_meta())
+            ckpt.close()
+            name = signal.Signals(stop.signum).name
+            write_progress("interrupted", message=f"stopped by {name}")
+            _write_summary(run_dir, spec, state, totals)
+            raise Interrupted(
+                f"{label}: stopped by {name} after {done}/{spec.tasks} tasks; checkpoint saved at "
+                f"task {done}. Continue with: pblrl resume {run_dir}", stop.signum)
+
+        ckpt.close()  # waits for the async saves
+        write_progress("finished")
+        _write_summary(run_dir, spec, state, totals)
+        if plot:
+            try:
+                from pblrl_jax import plotting
+
+                plotting.plot_dirs([run_dir], os.path.join(paths.plots, "returns.png"))
+            except Exception as e:  # plots are a convenience: never fail a finished run on them
+                _say(quiet, f"{label}: plotting failed: {e}")
+        return RunOutcome(run_dir, "finished", done, totals["run_s"], totals["compile_s"])
+    except BaseException:
+        if ckpt is not None:  # release orbax threads, so no noise after the error message
+            ckpt.close(quiet=True)
+        raise
 
 
 def _write_summary(run_dir: str, spec: RunSpec, state, totals: dict) -> Optional[dict]:

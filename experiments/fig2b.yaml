@@ -1,0 +1,18 @@
+# Figure 2(b) of the paper: CartPole-Goal, x_goal ~ N(0, 0.5^2), meta update every N = 50 tasks,
+# PB-LRL against the single-task and MAML baselines (each runs into DIR/<method>).
+#   pblrl run experiments/fig2b.yaml                      # -> runs/fig2b/{pblrl,single_task,maml}
+#   pblrl run experiments/fig2b.yaml --set method=pblrl   # PB-LRL alone, into runs/fig2b
+# 10 seeds x 2000 tasks, 10 cost + 10 fine-tuning episodes of at most 300 steps per task
+# (the authors' code's reading of the paper's "10 episodes per task"). Hyper-parameters not
+# named here are Config's defaults; add `preset: paper` for the paper's SGD, lr 1e-4.
+description: Fig. 2(b) CartPole-Goal s=0.5, N=50
+env: cartpole-goal
+env_kwargs: {s: 0.5}
+method: [pblrl, single_task, maml]
+N: 50
+seeds: 10
+tasks: 2000
+horizon: 300
+episodes: {cost: 10, finetune: 10}
+chunk: 50
+checkpoint_every: 100

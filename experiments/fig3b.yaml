@@ -1,0 +1,18 @@
+# Figure 3(b) of the paper: CartPole-Mass (standard +1 per step reward, the cart mass varies
+# per task), meta update every N = 50 tasks, PB-LRL against single-task and MAML.
+# Task distribution: the paper writes m_c ~ N(mu_c, sigma_c) with mu_c = 1.0 for (b) and gives
+# no sigma_c; the authors' code draws m_c = 1.0 + s * N(0, 1) with s = 0.5 for (a), 1.0 for (b).
+# We use the authors' reading: mean = 1.0, std = 1.0 here (std = 0.5 in fig3a.yaml), the mass
+# clipped below at min_mass = 0.1 kg. The paper's reading would be env_kwargs {mean: 1.0, std: ?}.
+#   pblrl run experiments/fig3b.yaml                      # -> runs/fig3b/{pblrl,single_task,maml}
+description: Fig. 3(b) CartPole-Mass m_c = 1.0 + 1.0 N(0,1) (authors' code), N=50
+env: cartpole-mass
+env_kwargs: {mean: 1.0, std: 1.0, min_mass: 0.1}
+method: [pblrl, single_task, maml]
+N: 50
+seeds: 10
+tasks: 2000
+horizon: 300
+episodes: {cost: 10, finetune: 10}
+chunk: 50
+checkpoint_every: 100

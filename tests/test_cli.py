@@ -1,0 +1,263 @@
+"""The `pblrl` command end to end on a tiny config: run, kill -9 / SIGINT and resume
+bit-identically, refusals (changed config, corrupted or missing checkpoint, existing dir),
+plot, info, help.
+
+All runs share one persistent JAX compilation cache (in pytest's cache dir), so only the first
+compile of a session costs seconds.
+"""
+
+import glob
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from pblrl_jax import cli, runner
+
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+
+# Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
+SLOW_CLI = """
+import sys, time
+import pblrl_jax.runner as r
+_write = r._write_chunk
+def slow(*a):
+    out = _write(*a)
+    time.sleep(float(sys.argv[1]))
+    return out
+r._write_chunk = slow
+from pblrl_jax.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def env(request, tmp_path_factory):
+    """A compilation cache shared by this module's runs (and later sessions)."""
+    try:
+        cache = str(request.config.cache.mkdir("pblrl_jax_compilation_cache"))
+    except Exception:  # cacheprovider disabled
+        cache = str(tmp_path_factory.mktemp("jax_cache"))
+    old = os.environ.get(runner.CACHE_ENV)
+    os.environ[runner.CACHE_ENV] = cache
+    yield dict(os.environ)
+    if old is None:
+        os.environ.pop(runner.CACHE_ENV, None)
+    else:
+        os.environ[runner.CACHE_ENV] = old
+
+
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory):
+    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    return str(p)
+
+
+@pytest.fixture(scope="module")
+def baseline(env, tiny_yaml, tmp_path_factory):
+    """An uninterrupted run of the tiny config (in process)."""
+    out = str(tmp_path_factory.mktemp("runs") / "baseline")
+    assert cli.main(["run", tiny_yaml, "--out", out, "--quiet"]) == 0
+    metrics, covered = runner.load_metrics(out)
+    assert covered == TINY["tasks"]
+    return out, metrics
+
+
+def _same(a: dict, b: dict) -> bool:
+    assert sorted(a) == sorted(b)
+    for k in a:
+        nan = np.issubdtype(a[k].dtype, np.floating)
+        if a[k].shape != b[k].shape or not np.array_equal(a[k], b[k], equal_nan=nan):
+            return False
+    return True
+
+
+def _slow_cli(tmp_path, env, delay, *args):
+    script = tmp_path / "slow_cli.py"
+    script.write_text(SLOW_CLI)
+    return subprocess.Popen([sys.executable, str(script), str(delay), *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_checkpoint(run_dir, step, proc, timeout=120):
+    # orbax renames a step directory into place when it is complete.
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if step in runner.checkpoint_steps(run_dir):
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"run ended early: {proc.communicate()}")
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("no checkpoint appeared")
+
+
+def test_sigkill_then_resume_is_bit_identical(env, tiny_yaml, baseline, tmp_path):
+    out = str(tmp_path / "killed")
+    proc = _slow_cli(tmp_path, env, 0.4, "run", tiny_yaml, "--out", out)
+    _wait_for_checkpoint(out, 4, proc)
+    time.sleep(0.5)  # let it write metrics past the checkpoint
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    prog = runner.read_progress(out)
+    assert prog["status"] == "running" and prog["tasks_done"] < TINY["tasks"]
+    assert "stopped (its process is gone" in runner.format_info(out)
+
+    assert cli.main(["resume", out, "--quiet"]) == 0
+    metrics, covered = runner.load_metrics(out)
+    assert covered == TINY["tasks"]
+    assert _same(metrics, baseline[1])
+    assert runner.read_progress(out)["status"] == "finished"
+    assert os.path.getsize(os.path.join(out, "summary.json")) > 0
+    # Resuming a finished run is a no-op.
+    assert cli.main(["resume", out, "--quiet"]) == 0
+
+
+def test_sigint_checkpoints_exits_nonzero_and_resumes(env, tiny_yaml, baseline, tmp_path):
+    out = str(tmp_path / "interrupted")
+    proc = _slow_cli(tmp_path, env, 0.4, "run", tiny_yaml, "--out", out)
+    _wait_for_checkpoint(out, 0, proc)
+    while not runner.list_chunks(out):  # the first chunk is done
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert "stopped by SIGINT" in err and f"pblrl resume {out}" in err
+    prog = runner.read_progress(out)
+    assert prog["status"] == "interrupted"
+    assert prog["tasks_done"] < TINY["tasks"]
+    assert runner.checkpoint_steps(out)[-1] == prog["tasks_done"]  # checkpointed on the way out
+    assert cli.main(["resume", out, "--quiet"]) == 0
+    assert _same(runner.load_metrics(out)[0], baseline[1])
+
+
+def _copy(baseline, tmp_path, name):
+    dst = str(tmp_path / name)
+    shutil.copytree(baseline[0], dst)
+    return dst
+
+
+def _edit_config(run_dir, **changes):
+    path = os.path.join(run_dir, "config.yaml")
+    d = yaml.safe_load(open(path))
+    d.update(changes)
+    open(path, "w").write(yaml.safe_dump(d))
+
+
+@pytest.mark.parametrize("changes, key", [({"N": 3}, "N: 2 (checkpoint) -> 3 (config.yaml)"),
+                                          ({"alpha": 0.5}, "alpha:"),
+                                          ({"seeds": 3}, "seeds: 2 (checkpoint) -> 3")])
+def test_changed_config_is_refused(baseline, tmp_path, capsys, changes, key):
+    run_dir = _copy(baseline, tmp_path, "changed")
+    _edit_config(run_dir, tasks=10, **changes)
+    rc = cli.main(["resume", run_dir, "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "differs from the config the checkpoint was made with" in err and key in err
+    assert "Traceback" not in err
+    assert runner.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
+
+
+def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
+    run_dir = _copy(baseline, tmp_path, "extended")
+    _edit_config(run_dir, tasks=10)
+    assert cli.main(["resume", run_dir, "--quiet"]) == 0
+    metrics, covered = runner.load_metrics(run_dir)
+    assert covered == 10
+    assert _same({k: v[:, :8] for k, v in metrics.items()}, baseline[1])
+
+
+def test_corrupted_checkpoint_is_reported(baseline, tmp_path, capsys):
+    run_dir = _copy(baseline, tmp_path, "corrupt")
+    _edit_config(run_dir, tasks=10)
+    latest = runner.checkpoint_steps(run_dir)[-1]
+    for f in glob.glob(os.path.join(run_dir, "checkpoints", str(latest), "state", "**", "d", "*"),
+                       recursive=True):
+        open(f, "wb").write(os.urandom(os.path.getsize(f)))
+    rc = cli.main(["resume", run_dir, "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert f"checkpoints/{latest} is corrupted" in err
+    assert "--step" in err and "Traceback" not in err
+
+
+def test_missing_checkpoint_is_reported(baseline, tmp_path, capsys):
+    run_dir = _copy(baseline, tmp_path, "nockpt")
+    _edit_config(run_dir, tasks=10)
+    shutil.rmtree(os.path.join(run_dir, "checkpoints"))
+    assert cli.main(["resume", run_dir, "--quiet"]) == 2
+    assert "no checkpoint directory" in capsys.readouterr().err
+
+
+def test_existing_dir_refused_without_overwrite(env, tiny_yaml, baseline, tmp_path, capsys):
+    run_dir = _copy(baseline, tmp_path, "existing")
+    rc = cli.main(["run", tiny_yaml, "--out", run_dir, "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "already exists" in err and "--overwrite" in err
+    assert runner.load_metrics(run_dir)[1] == TINY["tasks"]  # untouched
+    other = tmp_path / "not_a_run"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep me")
+    rc = cli.main(["run", tiny_yaml, "--out", str(other), "--overwrite", "--quiet"])
+    assert rc == 2 and "not a pblrl run directory" in capsys.readouterr().err
+    assert (other / "precious.txt").exists()
+    assert cli.main(["run", tiny_yaml, "--out", run_dir, "--overwrite", "--quiet",
+                     "--tasks", "4"]) == 0
+    assert runner.load_metrics(run_dir)[1] == 4
+
+
+def test_plot_writes_pngs(baseline, tmp_path, capsys):
+    out = str(tmp_path / "fig" / "tiny.png")
+    assert cli.main(["plot", baseline[0], "--out", out, "--band", "0.1std", "--ema", "0.9"]) == 0
+    for path in (out, str(tmp_path / "fig" / "tiny_bounds.png")):
+        with open(path, "rb") as f:
+            assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+        assert os.path.getsize(path) > 5000
+    # the run itself wrote its plots when it finished
+    assert os.path.getsize(os.path.join(baseline[0], "plots", "returns.png")) > 5000
+    assert cli.main(["plot", str(tmp_path / "nothing"), "--out", out]) == 2
+
+
+def test_info(baseline, capsys):
+    assert cli.main(["info", baseline[0]]) == 0
+    text = capsys.readouterr().out
+    assert "status:      finished, 8/8 tasks (100%)" in text
+    assert "last meta:   task 8:" in text and "bound_klinv" in text
+    assert "N: 2" in text
+    assert cli.main(["info", baseline[0], "--json"]) == 0
+    assert '"tasks_done": 8' in capsys.readouterr().out
+
+
+def test_sweep_group_runs_each_point(env, tiny_yaml, tmp_path, capsys):
+    out = str(tmp_path / "sweep")
+    assert cli.main(["run", tiny_yaml, "--out", out, "--quiet", "--tasks", "4",
+                     "--set", "sweep.N=[2,4]"]) == 0
+    assert [os.path.relpath(r, out) for r in runner.find_runs(out)] == ["N=2", "N=4"]
+    assert os.path.isfile(os.path.join(out, "experiment.yaml"))
+    assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
+    assert cli.main(["resume", out, "--quiet"]) == 0  # all finished: nothing to do
+    assert cli.main(["info", out]) == 0
+    assert capsys.readouterr().out.count("status:      finished") == 2
+
+
+@pytest.mark.parametrize("command", ["run", "resume", "plot", "info"])
+def test_help(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main([command, "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and f"pblrl {command}" in out

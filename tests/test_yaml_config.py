@@ -1,0 +1,214 @@
+"""YAML experiment configs: loading, overrides, validation messages, the shipped experiments/."""
+
+import os
+
+import pytest
+import yaml
+
+from pblrl_jax import yaml_config
+from pblrl_jax.errors import ConfigError
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(REPO, "experiments")
+
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 2, "tasks": 8, "chunk": 2, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+
+
+def _with(**kw):
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in TINY.items()}
+    for k, v in kw.items():
+        if v is _DROP:
+            d.pop(k, None)
+        else:
+            d[k] = v
+    return d
+
+
+_DROP = object()
+
+
+def test_tiny_parses():
+    exp = yaml_config.parse(_with(), "tiny.yaml")
+    assert not exp.grouped and len(exp.runs) == 1
+    r = exp.runs[0]
+    assert (r.seeds, r.tasks, r.chunk, r.checkpoint_every, r.keep) == (2, 8, 2, 2, 3)
+    c = r.config
+    assert (c.N, c.horizon, c.cost_episodes, c.finetune_episodes) == (2, 20, 2, 2)
+    # env_kwargs are resolved with the env's defaults
+    assert c.env_kwargs_dict == {"s": 0.1, "mean": 0.0}
+
+
+def test_resolved_round_trip(tmp_path):
+    r = yaml_config.parse(_with(alpha=3e-4, description="x"), "t").runs[0]
+    path = str(tmp_path / "config.yaml")
+    yaml_config.dump_yaml(r.to_dict(), path, header="a header")
+    back = yaml_config.load_run_spec(path)
+    assert back.identity() == r.identity() and back.identity_hash() == r.identity_hash()
+    assert back.to_dict() == r.to_dict()
+
+
+def test_scientific_floats_are_floats(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text("alpha: 1e-4\nbeta: 3E-3\nN: 5\n")
+    c = yaml_config.load(str(p)).runs[0].config
+    assert c.alpha == 1e-4 and c.beta == 3e-3 and isinstance(c.alpha, float)
+
+
+def test_overrides(tmp_path):
+    p = tmp_path / "e.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    exp = yaml_config.load(str(p), ["N=25", "env_kwargs.s=0.5", "episodes.cost=4",
+                                    "seeds=3", "description=hello world"])
+    r = exp.runs[0]
+    assert r.config.N == 25 and r.config.env_kwargs_dict["s"] == 0.5
+    assert r.config.cost_episodes == 4 and r.seeds == 3 and r.description == "hello world"
+    with pytest.raises(ConfigError, match="expected key=value"):
+        yaml_config.load(str(p), ["N"])
+    with pytest.raises(ConfigError, match="unknown key 'NN'"):
+        yaml_config.load(str(p), ["NN=3"])
+
+
+def test_method_list_and_sweep_make_a_grid():
+    exp = yaml_config.parse(_with(method=["pblrl", "single_task"], sweep={"N": [2, 4]}), "t")
+    assert exp.grouped
+    assert [r.name for r in exp.runs] == ["pblrl/N=2", "pblrl/N=4", "single_task/N=2",
+                                          "single_task/N=4"]
+    assert [r.config.N for r in exp.runs] == [2, 4, 2, 4]
+    exp = yaml_config.parse(_with(sweep={"env_kwargs.s": [0.1, 0.5]}), "t")
+    assert [r.name for r in exp.runs] == ["env_kwargs.s=0.1", "env_kwargs.s=0.5"]
+    assert exp.runs[1].config.env_kwargs_dict["s"] == 0.5
+    exp = yaml_config.parse(_with(method=["pblrl"]), "t")
+    assert exp.grouped and exp.runs[0].name == "pblrl"
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"N": 0}, "config N=0 is invalid: allowed an integer >= 1"),
+    ({"N": 2.5}, "config N=2.5 is invalid: allowed an integer >= 1"),
+    ({"N": True}, "config N=True is invalid"),
+    ({"delta": 0}, "config delta=0 is invalid: allowed a number with 0 < delta < 1"),
+    ({"delta": 1.0}, "config delta=1.0 is invalid: allowed a number with 0 < delta < 1"),
+    ({"lam": -0.1}, "config lam=-0.1 is invalid: allowed a number with 0 <= lam <= 1"),
+    ({"lam": 1.5}, "config lam=1.5 is invalid: allowed a number with 0 <= lam <= 1"),
+    ({"alpha": -1}, "config alpha=-1 is invalid: allowed a finite number > 0"),
+    ({"alpha": "fast"}, "config alpha='fast' is invalid: allowed a finite number > 0"),
+    ({"gamma": 0}, "config gamma=0 is invalid"),
+    ({"horizon": 0}, "config horizon=0 is invalid: allowed an integer >= 1"),
+    ({"seeds": 0}, "config seeds=0 is invalid: allowed an integer >= 1"),
+    ({"seeds": "ten"}, "config seeds='ten' is invalid: allowed an integer >= 1"),
+    ({"tasks": -5}, "config tasks=-5 is invalid: allowed an integer >= 1"),
+    ({"chunk": 0}, "config chunk=0 is invalid: allowed an integer >= 1"),
+    ({"keep": 0}, "config keep=0 is invalid: allowed an integer >= 1"),
+    ({"checkpoint_every": 3}, "config checkpoint_every=3 is invalid: allowed a multiple of chunk=2"),
+    ({"env": "mountaincar"}, "config env='mountaincar' is invalid: allowed one of ['cartpole-goal'"),
+    ({"env_kwargs": {"sigma": 0.1}}, "unknown key 'env_kwargs.sigma'; allowed: ['mean', 's']"),
+    ({"env_kwargs": [0.1]}, "config env_kwargs=[0.1] is invalid: allowed a mapping"),
+    ({"env_kwargs": {"s": [1]}}, "config env_kwargs.s=[1] is invalid: allowed"),
+    ({"method": "ppo"}, "config method='ppo' is invalid: allowed one of ('pblrl', 'single_task', 'maml')"),
+    ({"method": []}, "config method=[] is invalid"),
+    ({"method": ["pblrl", "pblrl"]}, "a list without repeats"),
+    ({"alpah": 0.1}, "unknown key 'alpah' (did you mean 'alpha'?)"),
+    ({"episodes": 10}, "config episodes=10 is invalid: allowed a mapping"),
+    ({"episodes": {"cost": 2, "tune": 2}}, "unknown key 'episodes.tune'"),
+    ({"episodes": {"cost": 0, "finetune": 2}}, "config cost_episodes=0 is invalid: allowed an integer >= 1 for method 'pblrl'"),
+    ({"cost_episodes": 3}, "episodes.cost and cost_episodes both given"),
+    ({"episodes": {"finetune": 3, "per_update": 2}}, "config finetune_episodes=3 is invalid: allowed a multiple of episodes_per_update=2"),
+    ({"sweep": {"N": 25}}, "config sweep.N=25 is invalid: allowed a non-empty list"),
+    ({"sweep": {"tasks": [1, 2]}}, "config sweep.tasks=[1, 2] is invalid: allowed a sweep over one of"),
+    ({"sweep": {"N": [0, 25]}}, "[N=0]: config N=0 is invalid: allowed an integer >= 1"),
+    ({"preset": "fast"}, "config preset='fast' is invalid: allowed one of ('default', 'paper')"),
+    ({"hidden": [32, 0]}, "config hidden=[32, 0] is invalid: allowed a non-empty list of positive integers"),
+    ({"meta_optimizer": "rmsprop"}, "config meta_optimizer='rmsprop' is invalid: allowed one of"),
+])
+def test_invalid_value_message(changes, message):
+    with pytest.raises(ConfigError) as e:
+        yaml_config.parse(_with(**changes), "bad.yaml")
+    text = str(e.value)
+    assert text.startswith("bad.yaml"), text
+    assert message in text, text
+
+
+def test_invalid_file_messages(tmp_path):
+    with pytest.raises(ConfigError, match="no such config file"):
+        yaml_config.load(str(tmp_path / "nope.yaml"))
+    p = tmp_path / "list.yaml"
+    p.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="the top level must be a mapping"):
+        yaml_config.load(str(p))
+    p.write_text("N: [1,\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        yaml_config.load(str(p))
+
+
+def test_paper_preset():
+    c = yaml_config.parse(_with(preset="paper", episodes={"cost": 2, "finetune": 2}), "t")
+    c = c.runs[0].config
+    assert (c.alpha, c.beta, c.meta_optimizer, c.grad_reduction, c.init) == (
+        1e-4, 1e-4, "sgd", "sum", "paper")
+    c = yaml_config.parse(_with(preset="paper", alpha=0.5), "t").runs[0].config
+    assert c.alpha == 0.5  # explicit keys win over the preset
+
+
+def _exp(name):
+    return yaml_config.load(os.path.join(EXPERIMENTS, name))
+
+
+def test_shipped_experiments():
+    d = _exp("default.yaml")
+    r = d.runs[0]
+    assert not d.grouped and r.config.env == "cartpole-goal" and r.config.N == 10
+    assert (r.seeds, r.tasks, r.config.cost_episodes, r.config.finetune_episodes,
+            r.config.horizon) == (4, 200, 10, 10, 300)
+    assert r.config.env_kwargs_dict["s"] == 0.1
+    for name, env, kw, n in [("fig2a.yaml", "cartpole-goal", {"s": 0.1}, 25),
+                             ("fig2b.yaml", "cartpole-goal", {"s": 0.5}, 50),
+                             ("fig3a.yaml", "cartpole-mass", {"mean": 1.0, "std": 0.5}, 50),
+                             ("fig3b.yaml", "cartpole-mass", {"mean": 1.0, "std": 1.0}, 50)]:
+        e = _exp(name)
+        assert [r.name for r in e.runs] == ["pblrl", "single_task", "maml"], name
+        for r in e.runs:
+            assert r.config.env == env and r.config.N == n and r.tasks == 2000, name
+            assert r.seeds == 10, name
+            for k, v in kw.items():
+                assert r.config.env_kwargs_dict[k] == v, name
+    e = _exp("fig6a.yaml")
+    assert [r.name for r in e.runs] == ["N=25", "N=50", "N=100"]
+    assert [r.config.N for r in e.runs] == [25, 50, 100]
+
+
+@pytest.mark.parametrize("name, env, n, tasks", [("fig4.yaml", "lunarlander-goal", 50, 2000),
+                                                 ("fig5.yaml", "swimmer-vel", 25, 1000)])
+def test_future_env_experiments(name, env, n, tasks):
+    # Files for envs that may not exist yet: flagged, and failing validation clearly until the
+    # env is registered; loadable once it is.
+    from envs import registry
+
+    text = open(os.path.join(EXPERIMENTS, name)).read()
+    assert "NOT RUNNABLE YET" in text
+    spec = yaml.safe_load(text)
+    assert (spec["env"], spec["N"], spec["tasks"]) == (env, n, tasks)
+    if env in registry.names():
+        e = _exp(name)
+        assert all(r.config.env == env and r.config.N == n for r in e.runs)
+    else:
+        with pytest.raises(ConfigError, match=f"config env='{env}' is invalid: allowed one of"):
+            _exp(name)
+
+
+def test_cli_reports_invalid_config(tmp_path, capsys):
+    from pblrl_jax import cli
+
+    p = tmp_path / "bad.yaml"
+    p.write_text(yaml.safe_dump(_with(delta=1.5)))
+    rc = cli.main(["run", str(p), "--out", str(tmp_path / "out"), "--cache-dir", "off"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "config delta=1.5 is invalid: allowed a number with 0 < delta < 1" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+    rc = cli.main(["run", str(p), "--set", "delta=0.1", "lam=7", "--cache-dir", "off",
+                   "--out", str(tmp_path / "out")])
+    assert rc == 2 and "config lam=7 is invalid" in capsys.readouterr().err
