@@ -102,6 +102,34 @@ def _parser() -> argparse.ArgumentParser:
                     help="band across seeds: +-std (default), the paper's +-0.1 std, or none")
     pl.add_argument("--title", help="figure title (default: env and task arguments)")
 
+    c = sub.add_parser("certify", help="held-out certificate of a PB-LRL run's last bound",
+                       description="Restore a run's checkpoint and, per seed, compare the last "
+                                   "window's PAC-Bayes bound with the zero-shot cost on fresh "
+                                   "held-out tasks.",
+                       epilog=CERTIFY_EPILOG, formatter_class=fmt)
+    c.add_argument("dir", metavar="DIR", help="a PB-LRL run directory")
+    c.add_argument("--tasks", type=int, default=1000, metavar="M",
+                   help="held-out tasks per seed (default 1000)")
+    c.add_argument("--delta", type=float, metavar="D", help="confidence (default: the run's)")
+    c.add_argument("--step", type=int, metavar="TASKS", help="checkpoint to use (default latest)")
+    c.add_argument("--json", action="store_true", help="print the JSON instead of a table")
+    c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
+
+    w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
+                       description="Run every point of a grid of traced hyper-parameters times "
+                                   "the seeds in one vmapped call.",
+                       epilog=SWEEP_EPILOG, formatter_class=fmt)
+    w.add_argument("config", metavar="CONFIG", help="experiment YAML with one method")
+    w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a grid axis; repeatable (the grid is their product)")
+    w.add_argument("--seeds", type=int, metavar="S")
+    w.add_argument("--tasks", type=int, metavar="T")
+    w.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-sweep)")
+    w.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
+    w.add_argument("--overwrite", action="store_true", help="replace an existing DIR")
+    _common(w)
+
     i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
                        description="Show config, progress, checkpoints and latest metrics of "
                                    "each run at or below DIR.",
@@ -109,6 +137,25 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
     return p
+
+
+CERTIFY_EPILOG = """\
+examples:
+  pblrl certify runs/default                      # 1000 held-out tasks per seed
+  pblrl certify runs/fig2a/pblrl --tasks 2000 --delta 0.05
+  pblrl certify runs/default --step 100 --json    # an older checkpoint
+
+Writes DIR/certificate.json; `pblrl plot DIR` then marks the held-out cost on the bounds figure.
+"""
+
+SWEEP_EPILOG = """\
+examples:
+  pblrl sweep experiments/fig2a.yaml --grid N=25,50,100 --out runs/fig6a-sweep
+  pblrl sweep experiments/default.yaml --grid beta=0.01,0.03 --grid lam=0.2,0.5 --seeds 4
+
+Sweepable (traced) keys: alpha, beta, lam, delta, N, gamma, maml_lr. Every grid point x seed runs
+in one jitted, vmapped call; each point is written to DIR/<key=value,...>/ as a finished run.
+"""
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -183,12 +230,39 @@ def _info(a) -> int:
     return 0
 
 
+def _certify(a) -> int:
+    from pblrl_jax import guarantees, runner
+
+    runner.setup_compilation_cache(a.cache_dir)
+    cert = guarantees.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step)
+    if a.json:
+        print(json.dumps(cert, indent=2))
+    else:
+        print(guarantees.format_certificate(cert))
+        print(f"written to {os.path.join(a.dir, guarantees.CERTIFICATE_FILE)}")
+    return 0
+
+
+def _sweep(a) -> int:
+    from pblrl_jax import guarantees, runner
+
+    runner.setup_compilation_cache(a.cache_dir)
+    overrides = list(a.overrides)
+    for key, v in (("seeds", a.seeds), ("tasks", a.tasks)):
+        if v is not None:
+            overrides.append(f"{key}={v}")
+    guarantees.sweep_to_dir(a.config, a.grid, out=a.out, overrides=overrides,
+                            overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+    return 0
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from pblrl_jax.errors import PblrlError
 
     a = _parser().parse_args(argv)
     try:
-        return {"run": _run, "resume": _resume, "plot": _plot, "info": _info}[a.command](a)
+        return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
+                "certify": _certify, "sweep": _sweep}[a.command](a)
     except PblrlError as e:
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
         return e.exit_code

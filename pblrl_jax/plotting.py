@@ -72,6 +72,18 @@ def _title(configs: list[dict]) -> str:
     return " vs ".join(envs)
 
 
+def _certificate(run_dir: str) -> Optional[dict]:
+    """DIR/certificate.json written by `pblrl certify`, if any."""
+    import json
+
+    path = os.path.join(run_dir, "certificate.json")
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
+
+
 def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "std",
               title: Optional[str] = None, dpi: int = 120) -> list[str]:
     """Plots the runs at or below each of `dirs`; returns the paths written."""
@@ -88,13 +100,14 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
         raise ValueError(f"band={band!r}: allowed {BANDS}")
     if not 0 <= ema_weight < 1:
         raise ValueError(f"ema={ema_weight!r}: allowed 0 <= ema < 1")
-    runs = []
+    runs, run_dirs = [], []
     for label, r in _labels(dirs):
         m, covered = load_metrics(r)
         if covered == 0:
             continue
         cfg = yaml_config.read_yaml(os.path.join(r, CONFIG_FILE))
         runs.append((label, m, cfg))
+        run_dirs.append(r)
     if not runs:
         raise FileNotFoundError(f"{', '.join(dirs)}: no metrics yet (no finished chunk)")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -123,13 +136,14 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     plt.close(fig)
     written = [out]
 
-    meta_runs = [(_name(lb, c), m) for lb, m, c in runs if "is_meta" in m and np.any(m["is_meta"][0])]
+    meta_runs = [(_name(lb, c), m, _certificate(r)) for (lb, m, c), r in zip(runs, run_dirs)
+                 if "is_meta" in m and np.any(m["is_meta"][0])]
     if meta_runs:
         root, ext = os.path.splitext(out)
         out_b = f"{root}_bounds{ext or '.png'}"
         fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
         for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
-            for label, m in meta_runs:
+            for label, m, cert in meta_runs:
                 if key not in m:
                     continue
                 idx = np.nonzero(m["is_meta"][0])[0]
@@ -140,6 +154,15 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
                 if scale > 0 and v.shape[0] > 1:
                     ax.fill_between(idx + 1, mean - scale * std, mean + scale * std,
                                     alpha=0.2, color=line.get_color(), lw=0)
+                if cert is not None and key in ("bound_sqrt", "bound_klinv", "window_cost"):
+                    # `pblrl certify`: held-out zero-shot cost of the last window's P.
+                    h = np.array([x["heldout_cost"] for x in cert["seeds"]])
+                    last = idx[-1] + 1
+                    ax.errorbar([last], [h.mean()], yerr=[h.std()] if len(h) > 1 else None,
+                                fmt="x", ms=8, capsize=3, color=line.get_color(),
+                                label=f"{label}: held-out cost ({cert['heldout_tasks']} tasks)")
+                    if key != "window_cost":
+                        ax.legend(fontsize=6)
             ax.set_title(desc, fontsize=9)
             ax.grid(alpha=0.3)
         for ax in axes[1]:

@@ -1,0 +1,78 @@
+"""`pblrl certify` and `pblrl sweep` on tiny runs."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from pblrl_jax import cli, runner
+from pblrl_jax.certify import FIELDS
+
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 2, "tasks": 6, "chunk": 3, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("g")
+    p = d / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    run_dir = str(d / "run")
+    assert cli.main(["run", str(p), "--out", run_dir, "--quiet", "--no-plot",
+                     "--cache-dir", "off"]) == 0
+    return str(p), run_dir, d
+
+
+def test_certify_writes_every_field(tiny, capsys):
+    _, run_dir, _ = tiny
+    assert cli.main(["certify", run_dir, "--tasks", "20", "--json", "--cache-dir", "off"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    with open(os.path.join(run_dir, "certificate.json")) as f:
+        cert = json.load(f)
+    assert cert == printed
+    assert cert["tasks_done"] == 6 and cert["heldout_tasks"] == 20 and len(cert["seeds"]) == 2
+    for s in cert["seeds"]:
+        assert set(s) == set(FIELDS)
+        assert s["bound_klinv"] <= s["bound_sqrt"]
+    assert set(cert["terms"]) == {"bound_sqrt", "bound_klinv", "bound_klinv_mc",
+                                  "heldout_test_bound"}
+    # And the bounds figure picks it up.
+    out = os.path.join(os.path.dirname(run_dir), "p.png")
+    assert cli.main(["plot", run_dir, "--out", out]) == 0
+    assert os.path.getsize(out.replace(".png", "_bounds.png")) > 1000
+
+
+def test_certify_errors(tiny, capsys):
+    _, run_dir, d = tiny
+    assert cli.main(["certify", str(d / "nope"), "--cache-dir", "off"]) == 2
+    assert "not a pblrl run directory" in capsys.readouterr().err
+    assert cli.main(["certify", run_dir, "--delta", "2", "--cache-dir", "off"]) == 2
+    assert "--delta=2.0" in capsys.readouterr().err
+
+
+def test_sweep_writes_runs_equal_to_separate_runs(tiny, capsys):
+    cfg, run_dir, d = tiny
+    out = str(d / "sweep")
+    assert cli.main(["sweep", cfg, "--grid", "N=2,3", "--out", out, "--quiet", "--no-plot",
+                     "--cache-dir", "off"]) == 0
+    runs = runner.find_runs(out)
+    assert [os.path.basename(r) for r in runs] == ["N=2", "N=3"]
+    # The N=2 point is the same experiment as the plain run.
+    m_sweep, n = runner.load_metrics(runs[0])
+    m_run, _ = runner.load_metrics(run_dir)
+    assert n == 6
+    for k in m_run:
+        np.testing.assert_allclose(m_sweep[k], m_run[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    assert yaml.safe_load(open(os.path.join(runs[1], "config.yaml")))["N"] == 3
+    # Refuses to overwrite; rejects an untraced key.
+    assert cli.main(["sweep", cfg, "--grid", "N=2", "--out", out, "--quiet"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert cli.main(["sweep", cfg, "--grid", "horizon=5,6", "--out", str(d / "s2")]) == 2
+    assert "cannot be swept" in capsys.readouterr().err
