@@ -3,6 +3,8 @@
 # Each grid point runs into its own directory, one after another:
 #   pblrl run experiments/fig6a.yaml             # -> runs/fig6a/N=25, N=50, N=100
 #   pblrl plot runs/fig6a --out fig6a.png        # the three curves in one figure
+# Or the whole grid x seeds in one jitted, vmapped call (N is a traced hyper-parameter):
+#   pblrl sweep experiments/fig6a.yaml           # -> runs/fig6a-sweep/N=25, N=50, N=100
 description: Fig. 6(a) CartPole-Goal s=0.1, PB-LRL for N in {25, 50, 100}
 env: cartpole-goal
 env_kwargs: {s: 0.1}

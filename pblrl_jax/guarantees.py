@@ -106,9 +106,20 @@ def sweep_to_dir(config_path: str, grid_specs: list, out: Optional[str] = None, 
         grid = parse_grid(grid_specs)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    raw = yaml_config.apply_overrides(yaml_config.read_yaml(config_path), overrides)
+    # A config's own `sweep:` block (e.g. experiments/fig6a.yaml) becomes the grid, so the
+    # figure's N sweep is one call; --grid axes are added to it.
+    for key, values in (raw.pop("sweep", None) or {}).items():
+        if key in grid:
+            raise ConfigError(f"--grid {key!r} is also in {config_path}'s sweep block")
+        try:
+            grid.update(parse_grid([f"{key}={','.join(map(str, values))}"]))
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"{config_path}: sweep block: {e}") from None
     if not grid:
-        raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,...")
-    exp = yaml_config.load(config_path, overrides)
+        raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,... (or a sweep: "
+                          "block in the config)")
+    exp = yaml_config.parse(raw, source=config_path)
     if len(exp.runs) != 1:
         raise ConfigError(f"{config_path}: pblrl sweep takes a config with one method and no "
                           f"sweep: block (it has {len(exp.runs)} runs)")
