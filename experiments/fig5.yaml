@@ -1,19 +1,16 @@
-# Figure 5 of the paper: Swimmer-Vel (MuJoCo Swimmer on MJX, target velocity
-# v_goal ~ U(0.1, 0.2)), N = 25, 1000 tasks, PB-LRL against single-task and MAML.
-#
-# NOT RUNNABLE YET (unless envs/ has it by now): the env `swimmer-vel` is being added
-# (DESIGN.md 4). Without it, loading this file fails validation with
-#   config env='swimmer-vel' is invalid: allowed one of [...]
-# env_kwargs follow the env's interface as drafted (v_goal ~ U(v_min, v_max)); horizon 1000 is
-# gymnasium Swimmer-v5's episode length. Check both against envs/ when it lands.
-description: Fig. 5 Swimmer-Vel, N=25, 1000 tasks (needs env swimmer-vel)
+# Figure 5 of the paper: Swimmer-Vel (MuJoCo Swimmer on MJX, gymnasium Swimmer-v5 physics: RK4,
+# timestep 0.01, 4 frames per step; target velocity v_goal ~ U(0.1, 0.2)), N = 25, 1000 tasks,
+# PB-LRL against single-task and MAML. Horizon 300: the paper's "at most 300 steps per episode".
+# Measured on 2 CPU cores: ~31 s per task at 10 seeds with RK4 (the full protocol ~8.6 h per
+# method); `--set env_kwargs.integrator=euler` is ~4x faster (docs/SWIMMER.md).
+description: Fig. 5 Swimmer-Vel, N=25, 1000 tasks
 env: swimmer-vel
-env_kwargs: {v_min: 0.1, v_max: 0.2}
+env_kwargs: {v_min: 0.1, v_max: 0.2, integrator: rk4}
 method: [pblrl, single_task, maml]
 N: 25
 seeds: 10
 tasks: 1000
-horizon: 1000
+horizon: 300
 episodes: {cost: 10, finetune: 10}
-chunk: 25
-checkpoint_every: 50
+chunk: 5
+checkpoint_every: 5

@@ -1,0 +1,196 @@
+"""Swimmer-Vel: gymnasium's Swimmer-v5 physics on MuJoCo MJX, with a target-velocity reward.
+
+The model is brax's `envs/assets/swimmer.xml` (read from the installed brax package, not
+copied), loaded with `mujoco.MjModel` and brought to gymnasium's Swimmer-v5 settings before
+`mjx.put_model`:
+
+- integrator RK4 (brax's file leaves MuJoCo's default, Euler; `integrator="euler"` keeps Euler,
+  which is faster and not what gymnasium simulates), timestep 0.01, 4 substeps per env step
+  (dt = 0.04) run in a `lax.scan`;
+- solver iterations 100 (brax's file says 8; MuJoCo's default and gymnasium's is 100). They only
+  matter when a joint limit (+-100 deg) is active;
+- the floor's conaffinity and the links' condim as in gymnasium's file. No geom has a contype,
+  so neither file has any contact: this changes no dynamics, it only makes the two models equal
+  field for field (names aside), which the tests check.
+
+Observation (8): qpos[2:] (body angle and the two joint angles) and qvel (5), as Swimmer-v5 with
+`exclude_current_positions_from_observation=True`. The task (v_goal) is not observed.
+
+Reset: qpos = init_qpos + U(-0.1, 0.1)^5 and qvel = init_qvel + U(-0.1, 0.1)^5, Swimmer-v5's
+`reset_noise_scale=0.1` (init_qpos = init_qvel = 0 for this model).
+
+Action: f32[2], clipped to [-1, 1]^2 by the env (the motors' ctrlrange). The policy's Gaussian
+sample is not bounded: the rollout stores the unclipped sample and its log-probability is of the
+unclipped sample; the env clips it before applying it and before the control cost. (gymnasium
+charges the control cost on the unclipped action and lets MuJoCo clamp the control; for actions
+inside [-1, 1] the two agree.)
+
+Reward: -1.5 |v_x - v_goal| - 1e-4 ||clip(a)||^2, with v_x = (x_after - x_before) / dt computed
+from qpos[0] as gymnasium computes `info["x_velocity"]`. The episode never terminates; it is
+truncated by the horizon only.
+
+The env state keeps only (qpos, qvel, time); each step rebuilds an `mjx.Data` from them. This
+drops MuJoCo's solver warm start (`qacc_warmstart`), which changes nothing while no joint limit
+is active and only within the solver's tolerance otherwise.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from gymnax.environments import environment, spaces
+from mujoco import mjx
+
+FRAME_SKIP = 4
+TIMESTEP = 0.01
+DT = FRAME_SKIP * TIMESTEP
+RESET_NOISE_SCALE = 0.1
+VEL_WEIGHT = 1.5
+CTRL_COST_WEIGHT = 1e-4
+INTEGRATORS = {"rk4": mujoco.mjtIntegrator.mjINT_RK4, "euler": mujoco.mjtIntegrator.mjINT_EULER}
+
+
+def brax_swimmer_xml() -> str:
+    """Path of brax's swimmer.xml in the installed brax package (brax is not imported)."""
+    spec = importlib.util.find_spec("brax")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError(
+            "Swimmer-Vel needs the brax package for its swimmer.xml (pip install brax)"
+        )
+    path = os.path.join(list(spec.submodule_search_locations)[0], "envs", "assets", "swimmer.xml")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"brax's swimmer model is missing: {path}")
+    return path
+
+
+def swimmer_model(integrator: str = "rk4") -> mujoco.MjModel:
+    """brax's swimmer `MjModel` with gymnasium Swimmer-v5's options (see the module doc)."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator={integrator!r}; allowed: {sorted(INTEGRATORS)}")
+    m = mujoco.MjModel.from_xml_path(brax_swimmer_xml())
+    m.opt.integrator = INTEGRATORS[integrator]
+    m.opt.timestep = TIMESTEP
+    m.opt.iterations = 100
+    m.geom_conaffinity[:] = 0
+    m.body_conaffinity[:] = 0
+    m.geom_condim[1:] = 1
+    return m
+
+
+@struct.dataclass
+class EnvParams(environment.EnvParams):
+    """Swimmer-Vel task: the target forward velocity (m/s)."""
+
+    v_goal: float = 0.15
+    max_steps_in_episode: int = 1000
+
+
+@struct.dataclass
+class EnvState(environment.EnvState):
+    """qpos f32[5] (x, y, body angle, joint 1, joint 2), qvel f32[5], and the step count."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    time: int
+
+
+class SwimmerVel(environment.Environment[EnvState, EnvParams]):
+    """Swimmer-v5 on MJX with reward -1.5 |v_x - v_goal| - 1e-4 ||a||^2 (see the module doc).
+
+    Args:
+      integrator: "rk4" (gymnasium's, default) or "euler" (faster). Static: it picks the model.
+    """
+
+    def __init__(self, integrator: str = "rk4"):
+        super().__init__()
+        self.integrator = integrator
+        self.mj_model = swimmer_model(integrator)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self._data0 = mjx.make_data(self.mjx_model)
+        self._init_qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        self._init_qvel = jnp.zeros((self.mj_model.nv,), jnp.float32)
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def physics_step(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array):
+        """FRAME_SKIP MuJoCo steps (a `lax.scan`) from (qpos, qvel) with control `ctrl`."""
+        d = self._data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
+
+        def sub(d, _):
+            return mjx.step(self.mjx_model, d), None
+
+        d, _ = jax.lax.scan(sub, d, None, length=FRAME_SKIP)
+        return d.qpos, d.qvel
+
+    def step_env(self, key: jax.Array, state: EnvState, action: Any, params: EnvParams):
+        del key  # deterministic dynamics
+        a = jnp.clip(jnp.asarray(action, jnp.float32), -1.0, 1.0)
+        qpos, qvel = self.physics_step(state.qpos, state.qvel, a)
+        x_velocity = (qpos[0] - state.qpos[0]) / DT
+        reward = goal_reward(x_velocity, a, params.v_goal)
+        new_state = EnvState(qpos=qpos, qvel=qvel, time=state.time + 1)
+        terminated = jnp.zeros((), jnp.bool_)
+        info = {"x_velocity": x_velocity}
+        return self.get_obs(new_state), new_state, reward, terminated, info
+
+    def reset_env(self, key: jax.Array, params: EnvParams):
+        kp, kv = jax.random.split(key)
+        lo, hi = -RESET_NOISE_SCALE, RESET_NOISE_SCALE
+        qpos = self._init_qpos + jax.random.uniform(kp, self._init_qpos.shape, jnp.float32, lo, hi)
+        qvel = self._init_qvel + jax.random.uniform(kv, self._init_qvel.shape, jnp.float32, lo, hi)
+        state = EnvState(qpos=qpos, qvel=qvel, time=0)
+        return self.get_obs(state), state
+
+    def get_obs(self, state: EnvState, params=None, key=None) -> jax.Array:
+        return jnp.concatenate([state.qpos[2:], state.qvel]).astype(jnp.float32)
+
+    def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        return jnp.zeros((), jnp.bool_)
+
+    @property
+    def name(self) -> str:
+        return "Swimmer-Vel"
+
+    @property
+    def num_actions(self) -> int:
+        return 2
+
+    def action_space(self, params: EnvParams | None = None) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (2,), jnp.float32)
+
+    def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
+        return spaces.Box(-jnp.inf, jnp.inf, (8,), jnp.float32)
+
+
+def goal_reward(x_velocity: jax.Array, action: jax.Array, v_goal: jax.Array) -> jax.Array:
+    """-1.5 |v_x - v_goal| - 1e-4 ||a||^2 for an (already clipped) action."""
+    ctrl = CTRL_COST_WEIGHT * jnp.sum(jnp.square(action), axis=-1)
+    return (-VEL_WEIGHT * jnp.abs(x_velocity - v_goal) - ctrl).astype(jnp.float32)
+
+
+def model_arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """The numeric fields of an MjModel (for comparing two models; names excluded)."""
+    out = {}
+    for name in dir(m):
+        if name.startswith("_") or name.startswith("name") or "bvh" in name:
+            continue
+        try:
+            v = getattr(m, name)
+        except Exception:  # noqa: BLE001 - some properties raise on models without that part
+            continue
+        if isinstance(v, np.ndarray):
+            out[name] = v
+    for name in dir(m.opt):
+        v = getattr(m.opt, name)
+        if not name.startswith("_") and isinstance(v, (int, float, np.ndarray)):
+            out["opt." + name] = np.asarray(v)
+    return out
