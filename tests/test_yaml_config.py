@@ -181,21 +181,16 @@ def test_shipped_experiments():
 
 @pytest.mark.parametrize("name, env, n, tasks", [("fig4.yaml", "lunarlander-goal", 50, 2000),
                                                  ("fig5.yaml", "swimmer-vel", 25, 1000)])
-def test_future_env_experiments(name, env, n, tasks):
-    # Files for envs that may not exist yet: flagged, and failing validation clearly until the
-    # env is registered; loadable once it is.
+def test_lunar_and_swimmer_experiments(name, env, n, tasks):
     from envs import registry
 
-    text = open(os.path.join(EXPERIMENTS, name)).read()
-    assert "NOT RUNNABLE YET" in text
-    spec = yaml.safe_load(text)
-    assert (spec["env"], spec["N"], spec["tasks"]) == (env, n, tasks)
-    if env in registry.names():
-        e = _exp(name)
-        assert all(r.config.env == env and r.config.N == n for r in e.runs)
-    else:
-        with pytest.raises(ConfigError, match=f"config env='{env}' is invalid: allowed one of"):
-            _exp(name)
+    assert env in registry.names()
+    e = _exp(name)
+    assert [r.name for r in e.runs] == ["pblrl", "single_task", "maml"]
+    for r in e.runs:
+        assert (r.config.env, r.config.N, r.tasks, r.config.horizon) == (env, n, tasks, 300)
+        # The task arguments are accepted by the env itself (built lazily: no MJX compile here).
+        assert set(r.config.env_kwargs_dict) <= set(registry.task_kwargs(env))
 
 
 def test_cli_reports_invalid_config(tmp_path, capsys):
