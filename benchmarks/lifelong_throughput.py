@@ -68,8 +68,10 @@ def bench_env(batch: int, steps: int) -> list[dict]:
             def body(carry, t):
                 state, acc = carry
                 a = jnp.full((batch,), t % 2, jnp.int32)
+                # Fresh keys every step, so auto-reset's draw cannot be hoisted out of the loop.
+                k = jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys, t)
                 _, state, r, _, _, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                    keys, state, a, params)
+                    k, state, a, params)
                 return (state, acc + r.sum()), None
 
             (state, acc), _ = jax.lax.scan(body, (state, 0.0), jnp.arange(steps))

@@ -97,16 +97,28 @@ def run(
         )
     state = devices.shard_leading(state)
 
-    compiled = {}
-    compile_s = 0.0
     t_start = time.perf_counter()
-    chunks = []
-    done = 0
+    state, metrics, compile_s = run_chunks(trainer.run_chunk, state, hyper, n_tasks, chunk_size,
+                                           on_chunk, task_axis=1)
+    wall = time.perf_counter() - t_start
+    return Results(config=config, metrics=metrics, n_seeds=n_seeds, n_tasks=n_tasks,
+                   wall_s=wall, compile_s=compile_s, state=state)
+
+
+def run_chunks(run_chunk, state, hyper, n_tasks: int, chunk_size: int,
+               on_chunk: Optional[Callable] = None, task_axis: int = 1):
+    """Drives a jitted `run_chunk(state, hyper, k)` over `n_tasks` tasks in chunks.
+
+    Each chunk length is compiled ahead of time (`lower(...).compile()`), so compile time is
+    measured apart from run time. Returns (state, metrics concatenated along `task_axis`,
+    compile seconds).
+    """
+    compiled, compile_s, chunks, done = {}, 0.0, [], 0
     while done < n_tasks:
         k = min(chunk_size, n_tasks - done)
         if k not in compiled:
             t0 = time.perf_counter()
-            compiled[k] = trainer.run_chunk.lower(state, hyper, k).compile()
+            compiled[k] = run_chunk.lower(state, hyper, k).compile()
             compile_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         state, m = compiled[k](state, hyper)
@@ -116,10 +128,8 @@ def run(
         done += k
         if on_chunk is not None:
             on_chunk(done, m, dt)
-    wall = time.perf_counter() - t_start
-    metrics = {key: np.concatenate([c[key] for c in chunks], axis=1) for key in chunks[0]}
-    return Results(config=config, metrics=metrics, n_seeds=n_seeds, n_tasks=n_tasks,
-                   wall_s=wall, compile_s=compile_s, state=state)
+    metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis) for key in chunks[0]}
+    return state, metrics, compile_s
 
 
 def summarize(res: Results) -> dict:

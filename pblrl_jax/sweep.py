@@ -21,6 +21,7 @@ import numpy as np
 
 from pblrl_jax import devices
 from pblrl_jax.config import Config
+from pblrl_jax.experiment import run_chunks
 from pblrl_jax.loop import Trainer, make_train
 
 TRACED = ("alpha", "beta", "lam", "delta", "N", "gamma", "maml_lr")
@@ -95,22 +96,9 @@ def run_sweep(
     n_dev = len(jax.devices())
     state = devices.shard_leading(state, axis=0 if g % n_dev == 0 else 1)
     chunk_size = n_tasks if chunk_size is None else chunk_size
-    compiled, compile_s, chunks, done = {}, 0.0, [], 0
     t_start = time.perf_counter()
-    while done < n_tasks:
-        k = min(chunk_size, n_tasks - done)
-        if k not in compiled:
-            t0 = time.perf_counter()
-            compiled[k] = trainer.run_chunk_grid.lower(state, hyper, k).compile()
-            compile_s += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        state, m = compiled[k](state, hyper)
-        m = jax.device_get(m)
-        chunks.append(m)
-        done += k
-        if on_chunk is not None:
-            on_chunk(done, m, time.perf_counter() - t0)
-    metrics = {key: np.concatenate([c[key] for c in chunks], axis=2) for key in chunks[0]}
+    state, metrics, compile_s = run_chunks(trainer.run_chunk_grid, state, hyper, n_tasks,
+                                           chunk_size, on_chunk, task_axis=2)
     return SweepResults(config=config, points=points, metrics=metrics, n_seeds=n_seeds,
                         n_tasks=n_tasks, wall_s=time.perf_counter() - t_start,
                         compile_s=compile_s, state=state)
