@@ -1,0 +1,23 @@
+"""All three methods through the same loop on LunarLander-Goal and Swimmer-Vel (~2 min)."""
+
+import numpy as np
+import pytest
+
+from pblrl_jax import experiment
+from pblrl_jax.config import Config
+
+ENVS = [("lunarlander-goal", {}), ("swimmer-vel", {"integrator": "euler"})]
+
+
+@pytest.mark.parametrize("env,kw", ENVS)
+@pytest.mark.parametrize("method", ["pblrl", "single_task", "maml"])
+def test_method_runs_on_env(env, kw, method):
+    c = Config(env=env, env_kwargs=kw, method=method, horizon=30, cost_episodes=2,
+               finetune_episodes=2, episodes_per_update=1, N=2)
+    res = experiment.run(c, n_seeds=2, n_tasks=2)
+    r = experiment.task_returns(res.metrics)
+    assert r.shape == (2, 2) and np.isfinite(r).all()
+    assert np.isfinite(res.metrics["cost"]).all()
+    assert ((res.metrics["cost"] >= 0) & (res.metrics["cost"] <= 1)).all()
+    if method != "single_task":
+        assert res.metrics["is_meta"][:, 1].all()
