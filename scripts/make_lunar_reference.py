@@ -5,7 +5,8 @@ Paired seeds: gymnasium's reset draws, from `np_random` seeded by `seed`, 12 ter
 uniform(0, H/2), then the initial force (F_x, F_y) uniform(-1000, 1000); every step (the reset's
 own step included) then draws two dispersion values uniform(-1, 1). We replay that generator
 (`gymnasium.utils.seeding.np_random(seed)`) to record the exact draws, and check its state
-against the env's after every step.
+against the env's after every step. `np_random(seed)` is numpy's `default_rng(seed)`, so the draws
+of a seed can be regenerated without Box2D (tests/envs/test_lunarlander.py does, for hs_*).
 
 Contents (arrays, prefixes):
   ff_*   free fall, no engines: seeds, heights[S, 12], force[S, 2], obs[S, 31, 8] (reset obs + 30

@@ -112,17 +112,57 @@ def heuristic_outcomes(ref):
 
 
 def test_heuristic_lands(heuristic_outcomes, ref):
-    # Measured (docs/LUNARLANDER.md): the port 88% slept, mean return 224.7; Box2D 98%, 264.6.
+    # Dispersions from jax keys (not Box2D's draws), 600 steps: the port 88% slept, mean return
+    # 224.7 with key 0 (86-92%, 225-249 over keys 0-3). Box2D itself, given other dispersion draws
+    # on the same seeds, scores 82-94% and 214-246 (docs/LUNARLANDER.md).
     ret, length, slept = heuristic_outcomes
     assert slept.mean() >= 0.80
     assert abs(ret.mean() - ref["hs_ret"].mean()) <= 50
 
 
-@pytest.mark.xfail(reason="target not met yet: port 88% slept, mean return 40 below Box2D's")
-def test_heuristic_lands_target(heuristic_outcomes, ref):
-    ret, length, slept = heuristic_outcomes
-    assert slept.mean() >= 0.90
-    assert abs(ret.mean() - ref["hs_ret"].mean()) <= 25
+def _box2d_draws(seed, horizon):
+    """gymnasium's draws for `seed` (np_random(seed) is numpy's default_rng(seed)): 12 terrain
+    heights, the initial force, the reset step's two dispersions, then two per step."""
+    rng = np.random.default_rng(int(seed))
+    heights = rng.uniform(0, ll.H / 2, size=12)
+    force = rng.uniform(-1000, 1000, size=2)
+    rng.uniform(-1, 1, size=2)
+    return heights, force, rng.uniform(-1, 1, size=(horizon, 2))
+
+
+def _heuristic_episode_paired(heights, force, disp):
+    obs, st = ENV.reset_explicit(heights, force, PARAMS)
+
+    def f(c, d):
+        obs, st, done, ret, n, slept = c
+        obs2, st2, r, term, info = ENV.step_explicit(st, ll.heuristic(obs), d, PARAMS)
+        alive = ~done
+        st = jax.tree.map(lambda a, b: jnp.where(alive, a, b), st2, st)
+        return (
+            jnp.where(alive, obs2, obs), st, done | term, ret + jnp.where(alive, r, 0.0),
+            n + alive, slept | (alive & info["asleep"]),
+        ), None
+
+    c0 = (obs, st, jnp.array(False), jnp.float32(0), jnp.int32(0), jnp.array(False))
+    c, _ = jax.lax.scan(f, c0, disp)
+    return c[3], c[4], c[5]
+
+
+def test_heuristic_lands_target(ref):
+    # Fully paired with the Box2D runs in the npz: same terrain, initial force and every engine
+    # dispersion draw, same 1000-step horizon. Measured: the port 94% slept, mean return 250.0;
+    # Box2D 98%, 264.6 (median per-seed |difference| 2.8).
+    horizon = int(ref["hs_length"].max())
+    draws = [_box2d_draws(s, horizon) for s in ref["hs_seeds"]]
+    heights, force, disp = (np.stack(x) for x in zip(*draws))
+    np.testing.assert_array_equal(heights, ref["hs_heights"])  # the pairing is real
+    np.testing.assert_array_equal(force, ref["hs_force"])
+    ret, length, slept = map(np.asarray, jax.jit(jax.vmap(_heuristic_episode_paired))(
+        jnp.asarray(heights, jnp.float32), jnp.asarray(force, jnp.float32),
+        jnp.asarray(disp, jnp.float32),
+    ))
+    assert slept.mean() >= 0.90, slept.mean()
+    assert abs(ret.mean() - ref["hs_ret"].mean()) <= 25, ret.mean()
 
 
 def test_goal_sparse_reward_formula():
