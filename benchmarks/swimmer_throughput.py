@@ -9,11 +9,20 @@ Prints one JSON line per measurement (steps are env steps of dt = 0.04 s, 4 phys
 - raw_mjx: `mjx.step` in a `lax.scan` of 4 * H substeps on a full `mjx.Data`, vmapped over B.
 - env_step: `env.step_env` in a `lax.scan` of H steps, vmapped over B (B tasks).
 - rollout: `pblrl_jax.rollout.rollout` with B episodes of the Gaussian policy of
-  `make_policy(8, "continuous", 2)`, horizon H (policy forward, noise, masks, buffers included).
-steps/s counts all B environments; the time is the best of `--repeats` runs after compiling.
+  `make_policy(8, "continuous", 2)`, horizon H (policy forward, noise, buffers included), as the
+  loop calls it (`never_terminates=True` for Swimmer-Vel: one plain scan).
+- rollout_masked (with --masked): the same with `never_terminates=False`, the masked
+  while_loop over blocks that terminating envs use.
+- --loop: instead, the lifelong loop (PB-LRL defaults, horizon --horizon, 10 + 10 episodes per
+  task, --seeds seeds vmapped, --tasks tasks in chunks of --chunk): s per task, projected 1000-task
+  time (1000 x s/task + compile).
+steps/s counts all B environments; the time is the best of `--repeats` runs after compiling
+all of them, the functions timed in turns (round robin) so that load changes hit all alike.
 
     python benchmarks/swimmer_throughput.py                       # rk4 and euler, B = 1, 10, 64
     python benchmarks/swimmer_throughput.py --integrators rk4 --batches 1 --horizon 50
+    python benchmarks/swimmer_throughput.py --horizon 50 --batches 10 64 --masked
+    python benchmarks/swimmer_throughput.py --loop --horizon 300 --seeds 10 --tasks 6 --chunk 2
 """
 
 from __future__ import annotations
@@ -23,21 +32,29 @@ import json
 import time
 
 
-def _time(fn, *args, repeats: int):
+def _compile(fn, *args) -> float:
     import jax
 
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
-    compile_s = time.perf_counter() - t0
-    best = float("inf")
+    return time.perf_counter() - t0
+
+
+def _time_round_robin(fns: dict, repeats: int) -> dict:
+    """Best of `repeats` runs of each (fn, args), taken in turns so load drifts hit all alike."""
+    import jax
+
+    best = {name: float("inf") for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t0)
-    return compile_s, best
+        for name, (fn, args) in fns.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
 
 
-def bench(integrator: str, batch: int, horizon: int, repeats: int) -> list[dict]:
+def bench(integrator: str, batch: int, horizon: int, repeats: int,
+          masked: bool = False) -> list[dict]:
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -53,8 +70,8 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int) -> list[dict]
     params = jax.vmap(fam.sample_params)(jax.random.split(key, batch))
     _, state0 = jax.vmap(env.reset_env)(jax.random.split(key, batch), params)
     actions = jax.random.uniform(key, (horizon, batch, 2), jnp.float32, -1.0, 1.0)
-    out = []
     base = {"integrator": integrator, "batch": batch, "horizon": horizon}
+    fns = {}
 
     # Raw MJX: full mjx.Data carried through 4 * H substeps.
     m = env.mjx_model
@@ -72,10 +89,7 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int) -> list[dict]
         d, _ = jax.lax.scan(sub, d, ctrl)
         return d.qpos
 
-    c, t = _time(raw, state0, actions, repeats=repeats)
-    res = {"raw_mjx": t}
-    out.append({"bench": "raw_mjx", **base, "compile_s": round(c, 2),
-                "steps_per_s": round(batch * horizon / t, 1)})
+    fns["raw_mjx"] = (raw, (state0, actions))
 
     @jax.jit
     def env_scan(state0, actions, params):
@@ -87,28 +101,59 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int) -> list[dict]
 
         return jax.lax.scan(f, state0, actions)[1].sum()
 
-    c, t = _time(env_scan, state0, actions, params, repeats=repeats)
-    res["env_step"] = t
-    out.append({"bench": "env_step", **base, "compile_s": round(c, 2),
-                "steps_per_s": round(batch * horizon / t, 1)})
+    fns["env_step"] = (env_scan, (state0, actions, params))
 
     pol = make_policy(8, "continuous", 2)
     theta = pol.init_theta(key)
     p1 = fam.sample_params(key)
+    variants = {"rollout": fam.never_terminates}
+    if masked:
+        variants["rollout_masked"] = False
+    for name, never in variants.items():
+        @jax.jit
+        def roll(k, theta, never=never):
+            traj = rollout(k, theta, env, p1, pol, batch, horizon,
+                           stochastic_step=fam.stochastic_step, never_terminates=never)
+            return traj.returns
 
-    @jax.jit
-    def roll(k, theta):
-        traj = rollout(k, theta, env, p1, pol, batch, horizon, stochastic_step=fam.stochastic_step)
-        return traj.returns
+        fns[name] = (roll, (key, theta))
 
-    c, t = _time(roll, key, theta, repeats=repeats)
-    res["rollout"] = t
-    out.append({"bench": "rollout", **base, "compile_s": round(c, 2),
-                "steps_per_s": round(batch * horizon / t, 1)})
-    out.append({"bench": "overhead", **base,
-                "rollout_over_raw": round(res["rollout"] / res["raw_mjx"], 3),
+    compile_s = {name: _compile(fn, *args) for name, (fn, args) in fns.items()}
+    res = _time_round_robin(fns, repeats)
+    out = []
+    for name in fns:
+        line = {"bench": name, **base, "compile_s": round(compile_s[name], 2),
+                "steps_per_s": round(batch * horizon / res[name], 1)}
+        if name in variants:
+            line["never_terminates"] = variants[name]
+        out.append(line)
+    over = {f"{n}_over_raw": round(res[n] / res["raw_mjx"], 3) for n in variants}
+    over.update({f"{n}_over_env": round(res[n] / res["env_step"], 3) for n in variants})
+    out.append({"bench": "overhead", **base, **over,
                 "env_over_raw": round(res["env_step"] / res["raw_mjx"], 3)})
     return out
+
+
+def bench_loop(integrator: str, seeds: int, tasks: int, chunk: int, horizon: int) -> dict:
+    """The lifelong loop (PB-LRL defaults, 10 + 10 episodes per task) on Swimmer-Vel."""
+    import jax
+
+    from pblrl_jax import experiment
+    from pblrl_jax.config import Config
+
+    c = Config(env="swimmer-vel", env_kwargs={"integrator": integrator}, horizon=horizon)
+    chunk_s = []
+    res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=chunk,
+                         on_chunk=lambda done, m, dt: chunk_s.append(round(dt, 2)))
+    s = experiment.summarize(res)
+    per_task = sum(chunk_s) / tasks
+    return {"bench": "loop", "integrator": integrator, "seeds": seeds, "tasks": tasks,
+            "chunk": chunk, "horizon": horizon, "compile_s": round(s["compile_s"], 2),
+            "chunk_s": chunk_s, "s_per_task": round(per_task, 2),
+            "env_steps_per_s": round(s["env_steps_per_s_taken"]),
+            "projected_1000_tasks_h": round((1000 * per_task + s["compile_s"]) / 3600, 2),
+            "mean_return": round(float(experiment.task_returns(res.metrics).mean()), 3),
+            "backend": jax.default_backend()}
 
 
 def bench_gymnasium(steps: int) -> dict:
@@ -133,13 +178,24 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--gym-steps", type=int, default=3000)
+    ap.add_argument("--masked", action="store_true",
+                    help="also time the masked while_loop rollout (never_terminates=False)")
+    ap.add_argument("--loop", action="store_true",
+                    help="time the lifelong loop instead (--seeds, --tasks, --chunk, --horizon)")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--tasks", type=int, default=6)
+    ap.add_argument("--chunk", type=int, default=2)
     a = ap.parse_args()
     import jax
 
+    if a.loop:
+        for integ in a.integrators:
+            print(json.dumps(bench_loop(integ, a.seeds, a.tasks, a.chunk, a.horizon)), flush=True)
+        return
     print(json.dumps(bench_gymnasium(a.gym_steps)), flush=True)
     for integ in a.integrators:
         for b in a.batches:
-            for line in bench(integ, b, a.horizon, a.repeats):
+            for line in bench(integ, b, a.horizon, a.repeats, a.masked):
                 line["backend"] = jax.default_backend()
                 print(json.dumps(line), flush=True)
 

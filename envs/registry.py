@@ -29,6 +29,8 @@ class TaskFamily:
       max_steps: the horizon the bounds were declared for.
       kwargs: the task kwargs as given (for the record).
       stochastic_step: whether `env.step_env` uses its PRNG key (CartPole's does not).
+      never_terminates: whether `env.step_env`'s `terminated` is always False (Swimmer-Vel's
+        is); rollouts then run the whole horizon as one plain scan (no masks, no state freezing).
     """
 
     name: str
@@ -42,6 +44,7 @@ class TaskFamily:
     max_steps: int
     kwargs: dict
     stochastic_step: bool = True
+    never_terminates: bool = False
 
 
 def _check_kwargs(name: str, given: dict, allowed: dict) -> dict:
@@ -142,7 +145,7 @@ def _swimmer_vel(
         return_bounds=(-float(max_steps) * per_step, 0.0), obs_dim=8,
         action_kind="continuous", action_dim=2, max_steps=max_steps,
         kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator},
-        stochastic_step=False,
+        stochastic_step=False, never_terminates=True,
     )
 
 

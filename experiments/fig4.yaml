@@ -3,8 +3,8 @@
 #   pblrl plot runs/fig4 --out fig4.png --band 0.1std
 # The authors' sparse reward (0 per step, -100 out of bounds, 100 exp(-|x - x_goal|) at
 # touch-down-and-rest or crash); horizon 300, the paper's "at most 300 steps per episode".
-# The port is our own JAX physics (docs/LUNARLANDER.md): it lands gymnasium's heuristic on 88%
-# of seeds against Box2D's 98%.
+# The port is our own JAX physics (docs/LUNARLANDER.md): it lands gymnasium's heuristic on 94%
+# of 50 paired seeds against Box2D's 98% (mean return 250.0 vs 264.6).
 description: Fig. 4 LunarLander-Goal, N=50
 env: lunarlander-goal
 env_kwargs: {goal_low: -1.0, goal_high: 1.0, reward: sparse}

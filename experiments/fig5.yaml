@@ -1,7 +1,7 @@
 # Figure 5 of the paper: Swimmer-Vel (MuJoCo Swimmer on MJX, gymnasium Swimmer-v5 physics: RK4,
 # timestep 0.01, 4 frames per step; target velocity v_goal ~ U(0.1, 0.2)), N = 25, 1000 tasks,
 # PB-LRL against single-task and MAML. Horizon 300: the paper's "at most 300 steps per episode".
-# Measured on 2 CPU cores: ~31 s per task at 10 seeds with RK4 (the full protocol ~8.6 h per
+# Measured on 2 CPU cores: ~23 s per task at 10 seeds with RK4 (the full protocol ~6.4 h per
 # method); `--set env_kwargs.integrator=euler` is ~4x faster (docs/SWIMMER.md).
 description: Fig. 5 Swimmer-Vel, N=25, 1000 tasks
 env: swimmer-vel

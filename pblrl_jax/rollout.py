@@ -52,6 +52,7 @@ def rollout(
     horizon: int,
     block: int = 20,
     stochastic_step: bool = True,
+    never_terminates: bool = False,
 ) -> Trajectory:
     """Runs `n_episodes` episodes of the policy `theta` in one task for at most `horizon` steps.
 
@@ -71,6 +72,11 @@ def rollout(
       horizon: H (static).
       block: steps per loop iteration (static).
       stochastic_step: whether `env.step_env` uses its key; if not, no step keys are drawn.
+      never_terminates: the env's `terminated` is always False (static; e.g. Swimmer-Vel). Then
+        every episode runs the full horizon, and the steps run as one `lax.scan` of `horizon`
+        steps: no while_loop, no masking, no freezing of the env state, no padding to whole
+        blocks. The noise and step keys are the same per-block draws as the loop's, so the
+        trajectory is the one the loop would produce (`terminated` is then not read).
     Returns:
       A `Trajectory` with [H, E] buffers.
     """
@@ -92,6 +98,15 @@ def rollout(
         mask=jnp.zeros((padded, n_episodes), jnp.bool_),
     )
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+
+    def block_draws(b):
+        """Block b's action noise and step keys."""
+        noise = policy.noise(jax.random.fold_in(k_noise, b), (block, n_episodes))
+        if stochastic_step:
+            step_keys = jax.random.split(jax.random.fold_in(k_step, b), (block, n_episodes))
+        else:
+            step_keys = jnp.broadcast_to(k_step, (block, n_episodes) + k_step.shape)
+        return noise, step_keys
 
     def one_step(carry, xs):
         obs, state, alive = carry
@@ -119,17 +134,33 @@ def rollout(
         b, obs, state, alive, bufs = carry
         t0 = b * block
         # Noise and step keys are drawn per block, so blocks that never run cost nothing.
-        noise = policy.noise(jax.random.fold_in(k_noise, b), (block, n_episodes))
-        if stochastic_step:
-            step_keys = jax.random.split(jax.random.fold_in(k_step, b), (block, n_episodes))
-        else:
-            step_keys = jnp.broadcast_to(k_step, (block, n_episodes) + k_step.shape)
+        noise, step_keys = block_draws(b)
         xs = (t0 + jnp.arange(block), noise, step_keys)
         (obs, state, alive), out = jax.lax.scan(one_step, (obs, state, alive), xs)
         bufs = jax.tree.map(
             lambda buf, o: jax.lax.dynamic_update_slice_in_dim(buf, o, t0, axis=0), bufs, out
         )
         return b + 1, obs, state, alive, bufs
+
+    if never_terminates:
+        # All blocks' draws at once (the same values as the loop's per-block draws), trimmed to
+        # the horizon; one scan over the horizon, nothing masked or frozen.
+        noise, step_keys = jax.vmap(block_draws)(jnp.arange(n_blocks))
+        noise, step_keys = jax.tree.map(
+            lambda x: x.reshape((padded,) + x.shape[2:])[:horizon], (noise, step_keys)
+        )
+
+        def plain_step(carry, xs):
+            obs, state = carry
+            z, k = xs
+            action = policy.act(policy.head(theta, obs), z)
+            next_obs, state, reward, _, _ = step(k, state, action, env_params)
+            out = (obs, action, reward.astype(jnp.float32))
+            return (next_obs.astype(jnp.float32), state), out
+
+        _, (obs, actions, rewards) = jax.lax.scan(plain_step, (obs0, state0), (noise, step_keys))
+        return Trajectory(obs=obs, actions=actions, rewards=rewards,
+                          mask=jnp.ones((horizon, n_episodes), jnp.bool_))
 
     alive0 = jnp.ones((n_episodes,), jnp.bool_)
     _, _, _, _, bufs = jax.lax.while_loop(cond, body, (jnp.int32(0), obs0, state0, alive0, bufs))

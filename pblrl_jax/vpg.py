@@ -137,6 +137,7 @@ def finetune(
     optimizer: str,
     baseline: str,
     stochastic_step: bool = True,
+    never_terminates: bool = False,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Fine-tunes a copy of theta by VPG on one task.
 
@@ -158,7 +159,7 @@ def finetune(
     def update(carry, k):
         th, opt_state = carry
         traj = rollout(k, th, env, env_params, policy, episodes_per_update, horizon,
-                       stochastic_step=stochastic_step)
+                       stochastic_step=stochastic_step, never_terminates=never_terminates)
         w = advantages(traj, gamma, baseline)
         g = surrogate_grad(th, traj, w, policy)
         # Ascent on the return: feed -g to a minimising transform.

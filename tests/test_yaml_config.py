@@ -174,9 +174,14 @@ def test_shipped_experiments():
             assert r.seeds == 10, name
             for k, v in kw.items():
                 assert r.config.env_kwargs_dict[k] == v, name
-    e = _exp("fig6a.yaml")
-    assert [r.name for r in e.runs] == ["N=25", "N=50", "N=100"]
-    assert [r.config.N for r in e.runs] == [25, 50, 100]
+    for name, env, tasks in [("fig6a.yaml", "cartpole-goal", 2000),
+                             ("fig6b.yaml", "lunarlander-goal", 2000),
+                             ("fig6c.yaml", "swimmer-vel", 1000)]:
+        e = _exp(name)
+        assert [r.name for r in e.runs] == ["N=25", "N=50", "N=100"], name
+        assert [r.config.N for r in e.runs] == [25, 50, 100], name
+        for r in e.runs:
+            assert (r.config.env, r.config.method, r.tasks, r.seeds) == (env, "pblrl", tasks, 10)
 
 
 @pytest.mark.parametrize("name, env, n, tasks", [("fig4.yaml", "lunarlander-goal", 50, 2000),

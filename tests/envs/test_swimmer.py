@@ -123,6 +123,8 @@ def test_registry_entry():
     fam = envs.make("swimmer-vel", max_steps=300)
     assert (fam.obs_dim, fam.action_kind, fam.action_dim) == (8, "continuous", 2)
     assert fam.stochastic_step is False
+    assert fam.never_terminates is True  # rollouts run one plain scan
+    assert envs.make("cartpole-goal").never_terminates is False
     assert fam.kwargs == {"v_min": 0.1, "v_max": 0.2, "integrator": "rk4"}
     lo, hi = fam.return_bounds
     assert hi == 0.0 and lo == pytest.approx(-300 * 1.5 * (0.2 + 0.6))
@@ -138,19 +140,27 @@ def test_registry_entry():
     assert "swimmer-vel" in envs.names()
 
 
-@pytest.mark.slow
 def test_rollout_with_gaussian_policy():
+    """The plain-scan rollout (never_terminates) equals the masked while_loop one bit for bit."""
     from pblrl_jax.policy import make_policy
     from pblrl_jax.rollout import rollout
 
-    fam = envs.make("swimmer-vel", max_steps=40)
+    horizon = 50  # not a multiple of the block (20): the loop pads, the plain scan does not
+    fam = envs.make("swimmer-vel", max_steps=horizon, integrator="euler")
     pol = make_policy(8, "continuous", 2)
     theta = pol.init_theta(jax.random.PRNGKey(0))
     params = fam.sample_params(jax.random.PRNGKey(1))
-    traj = jax.jit(
-        lambda k: rollout(k, theta, fam.env, params, pol, 3, 40, stochastic_step=False)
-    )(jax.random.PRNGKey(2))
-    assert traj.rewards.shape == (40, 3) and bool(jnp.all(traj.mask))
+    trajs = [
+        jax.jit(lambda k, nt=nt: rollout(k, theta, fam.env, params, pol, 3, horizon,
+                                         stochastic_step=False, never_terminates=nt))(
+            jax.random.PRNGKey(2))
+        for nt in (fam.never_terminates, False)
+    ]
+    traj = trajs[0]
+    assert traj.rewards.shape == (horizon, 3) and bool(jnp.all(traj.mask))
     assert bool(jnp.all(jnp.isfinite(traj.rewards))) and bool(jnp.all(traj.rewards <= 0))
     lo, _ = fam.return_bounds
     assert bool(jnp.all(traj.returns > lo))
+    for a, b in zip(jax.tree.leaves(trajs[0]), jax.tree.leaves(trajs[1])):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
