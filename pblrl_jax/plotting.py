@@ -84,6 +84,12 @@ def _certificate(run_dir: str) -> Optional[dict]:
         return None
 
 
+def has_bound(m: dict) -> bool:
+    """Whether a run's metrics hold a bound to draw (MAML's meta updates record NaN there)."""
+    return bool("is_meta" in m and np.any(m["is_meta"][0]) and any(
+        key in m and not np.all(np.isnan(m[key])) for key, _ in BOUND_KEYS))
+
+
 def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "std",
               title: Optional[str] = None, dpi: int = 120) -> list[str]:
     """Plots the runs at or below each of `dirs`; returns the paths written."""
@@ -137,14 +143,14 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     written = [out]
 
     meta_runs = [(_name(lb, c), m, _certificate(r)) for (lb, m, c), r in zip(runs, run_dirs)
-                 if "is_meta" in m and np.any(m["is_meta"][0])]
+                 if has_bound(m)]
     if meta_runs:
         root, ext = os.path.splitext(out)
         out_b = f"{root}_bounds{ext or '.png'}"
         fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
         for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
             for label, m, cert in meta_runs:
-                if key not in m:
+                if key not in m or np.all(np.isnan(m[key])):
                     continue
                 idx = np.nonzero(m["is_meta"][0])[0]
                 v = np.asarray(m[key][:, idx], np.float64)  # [S, M]

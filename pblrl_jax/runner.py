@@ -353,7 +353,8 @@ def _last_meta(m: dict, offset: int) -> Optional[dict]:
     j = int(np.nonzero(m["is_meta"][0])[0][-1])
     out = {"task": offset + j + 1}
     for k in ("window_cost", "kl", "bound_sqrt", "bound_klinv"):
-        if k in m:
+        # Methods without a bound (MAML) record NaN there: leave the key out, not a NaN.
+        if k in m and not np.all(np.isnan(m[k][:, j])):
             out[k] = float(np.nanmean(m[k][:, j]))
     return out
 
@@ -696,9 +697,12 @@ def format_info(run_dir: str) -> str:
                        "steps/s)")
     lm = p.get("last_meta")
     if lm:
-        lines.append("last meta:   task {task}: window_cost {window_cost:.3f}, kl {kl:.4g}, "
-                     "bound_sqrt {bound_sqrt:.3f}, bound_klinv {bound_klinv:.3f} (mean over "
-                     "seeds)".format(**lm))
+        fmt = {"window_cost": ".3f", "kl": ".4g", "bound_sqrt": ".3f", "bound_klinv": ".3f"}
+        parts = [f"{k} {lm[k]:{f}}" for k, f in fmt.items() if k in lm]
+        # MAML's meta updates carry no bound.
+        lines.append(f"last meta:   task {lm['task']}: "
+                     + (", ".join(parts) + " (mean over seeds)" if parts else "no bound (method "
+                        "without a PAC-Bayes bound)"))
     if p.get("message"):
         lines.append(f"message:     {p['message']}")
     lines.append("config:")

@@ -7,6 +7,7 @@ compile of a session costs seconds.
 """
 
 import glob
+import json
 import os
 import shutil
 import signal
@@ -240,6 +241,34 @@ def test_info(baseline, capsys):
     assert "N: 2" in text
     assert cli.main(["info", baseline[0], "--json"]) == 0
     assert '"tasks_done": 8' in capsys.readouterr().out
+
+
+def test_last_meta_of_a_method_without_bound(baseline, tmp_path, capsys):
+    """MAML records NaN bounds: progress leaves them out and info says so (no NaN, no warning)."""
+    import warnings
+
+
+    from pblrl_jax import runner
+
+    nan = np.full((2, 3), np.nan, np.float32)
+    m = {"is_meta": np.array([[False, True, True]] * 2), "window_cost": nan, "kl": nan,
+         "bound_sqrt": nan, "bound_klinv": nan}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert runner._last_meta(m, 10) == {"task": 13}
+    from pblrl_jax import plotting
+
+    assert not plotting.has_bound(m)  # no empty bounds figure for MAML
+    m["kl"] = np.ones((2, 3), np.float32)
+    assert plotting.has_bound(m)
+    run_dir = str(tmp_path / "maml_like")
+    shutil.copytree(baseline[0], run_dir)
+    prog_path = os.path.join(run_dir, "progress.json")
+    prog = json.load(open(prog_path))
+    prog["last_meta"] = {"task": 8}
+    json.dump(prog, open(prog_path, "w"))
+    assert cli.main(["info", run_dir]) == 0
+    assert "last meta:   task 8: no bound" in capsys.readouterr().out
 
 
 def test_sweep_group_runs_each_point(env, tiny_yaml, tmp_path, capsys):
