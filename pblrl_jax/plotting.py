@@ -12,6 +12,7 @@ Runs may be partial (a run in progress plots what its metrics files hold).
 from __future__ import annotations
 
 import os
+import textwrap
 from typing import Optional
 
 import numpy as np
@@ -133,8 +134,9 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
                             color=line.get_color(), lw=0)
     ax.set_xlabel("task index")
     ax.set_ylabel("task return (mean over its episodes)")
-    ax.set_title(f"{head}: task return, EMA {ema_weight:g}, {band_txt} over "
-                 f"{'/'.join(map(str, seeds))} seeds", fontsize=10)
+    # Long task descriptions (LunarLander-Goal's kwargs) would run off the figure: wrap them.
+    ax.set_title(textwrap.fill(f"{head}: task return, EMA {ema_weight:g}, {band_txt} over "
+                               f"{'/'.join(map(str, seeds))} seeds", 95), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -174,8 +176,8 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
         for ax in axes[1]:
             ax.set_xlabel("task index of the meta update")
         axes[0, 0].legend(fontsize=7)
-        fig.suptitle(f"{head}: PAC-Bayes bound at each meta update (mean over seeds, "
-                     f"{band_txt})", fontsize=10)
+        fig.suptitle(textwrap.fill(f"{head}: PAC-Bayes bound at each meta update (mean over "
+                                   f"seeds, {band_txt})", 110), fontsize=10)
         fig.tight_layout()
         fig.savefig(out_b, dpi=dpi)
         plt.close(fig)
