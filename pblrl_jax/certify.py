@@ -77,7 +77,8 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             params = fam.sample_params(k_task)
             theta, _ = sample(k_theta, dist)
             traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon,
-                           stochastic_step=fam.stochastic_step)
+                           stochastic_step=fam.stochastic_step,
+                           never_terminates=fam.never_terminates)
             return jnp.mean(episode_costs(traj.returns, fam.return_bounds))
 
         keys = jax.random.split(key, n_batches * batch).reshape(n_batches, batch, -1)

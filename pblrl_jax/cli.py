@@ -111,7 +111,12 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--tasks", type=int, default=1000, metavar="M",
                    help="held-out tasks per seed (default 1000)")
     c.add_argument("--delta", type=float, metavar="D", help="confidence (default: the run's)")
-    c.add_argument("--step", type=int, metavar="TASKS", help="checkpoint to use (default latest)")
+    which = c.add_mutually_exclusive_group()
+    which.add_argument("--step", type=int, metavar="TASKS",
+                       help="checkpoint to use (default latest)")
+    which.add_argument("--all", action="store_true",
+                       help="certify every kept checkpoint past the first meta update (the "
+                            "bounds figure then shows the held-out cost at each)")
     c.add_argument("--json", action="store_true", help="print the JSON instead of a table")
     c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
 
@@ -144,8 +149,11 @@ examples:
   pblrl certify runs/default                      # 1000 held-out tasks per seed
   pblrl certify runs/fig2a/pblrl --tasks 2000 --delta 0.05
   pblrl certify runs/default --step 100 --json    # an older checkpoint
+  pblrl certify runs/default --all --tasks 200    # every kept checkpoint, same held-out tasks
 
-Writes DIR/certificate.json; `pblrl plot DIR` then marks the held-out cost on the bounds figure.
+Writes DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json (one per
+certified checkpoint); `pblrl plot DIR` then marks the held-out cost at each certified meta update
+on the bounds figure.
 """
 
 SWEEP_EPILOG = """\
@@ -234,12 +242,16 @@ def _certify(a) -> int:
     from pblrl_jax import guarantees, runner
 
     runner.setup_compilation_cache(a.cache_dir)
-    cert = guarantees.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step)
-    if a.json:
-        print(json.dumps(cert, indent=2))
+    if a.all:
+        certs = guarantees.certify_all(a.dir, n_tasks=a.tasks, delta=a.delta)
     else:
-        print(guarantees.format_certificate(cert))
-        print(f"written to {os.path.join(a.dir, guarantees.CERTIFICATE_FILE)}")
+        certs = [guarantees.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step)]
+    if a.json:
+        print(json.dumps(certs if a.all else certs[0], indent=2))
+    else:
+        print("\n\n".join(guarantees.format_certificate(c) for c in certs))
+        print(f"written to {os.path.join(a.dir, guarantees.CERTIFICATE_FILE)} and "
+              f"{os.path.join(a.dir, guarantees.CERTIFICATES_DIR)}/")
     return 0
 
 

@@ -1,7 +1,11 @@
 """Run-directory front ends of `pblrl certify` and `pblrl sweep`.
 
 - `certify_dir(run_dir, n_tasks, delta, step)`: restores a run's checkpoint (finished or not),
-  computes `certify.certify` for every seed and writes DIR/certificate.json.
+  computes `certify.certify` for every seed and writes DIR/certificate.json (the latest call)
+  and DIR/certificates/<tasks done>.json (one per certified checkpoint, kept).
+- `certify_all(run_dir, ...)`: the same for every kept checkpoint past the first meta update, so
+  that `pblrl plot` draws the held-out cost at several meta updates.
+- `read_certificates(run_dir)`: those certificates, oldest first.
 - `sweep_to_dir(config_path, grid, out, ...)`: runs the grid times the seeds in one jitted call
   (`sweep.run_sweep`) and writes each grid point as a finished run directory
   DIR/<key=value,...>/ (config.yaml, metrics/, summary.json, progress.json), so `pblrl plot`,
@@ -12,6 +16,7 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 import time
@@ -24,6 +29,7 @@ from pblrl_jax import runner, yaml_config
 from pblrl_jax.errors import CheckpointError, ConfigError, RunDirError
 
 CERTIFICATE_FILE = "certificate.json"
+CERTIFICATES_DIR = "certificates"
 
 
 def load_state(run_dir: str, step: Optional[int] = None):
@@ -61,8 +67,11 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=delta)
     except ValueError as e:
         raise ConfigError(f"{run_dir}: {e}") from None
+    n_meta = spec.config.N
     out = {
-        "run_dir": os.path.abspath(run_dir), "tasks_done": done, "heldout_tasks": n_tasks,
+        "run_dir": os.path.abspath(run_dir), "tasks_done": done,
+        # The meta update that closed the certified window (tasks are counted from 1).
+        "last_meta_task": (done // n_meta) * n_meta, "heldout_tasks": n_tasks,
         "delta": spec.config.delta if delta is None else delta, "seconds": time.perf_counter() - t0,
         "all_heldout_below_bound_klinv": all(s["heldout_below_bound_klinv"] for s in seeds),
         "terms": {
@@ -77,7 +86,41 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         "seeds": seeds,
     }
     runner._atomic_json(out, os.path.join(run_dir, CERTIFICATE_FILE))
+    os.makedirs(os.path.join(run_dir, CERTIFICATES_DIR), exist_ok=True)
+    runner._atomic_json(out, os.path.join(run_dir, CERTIFICATES_DIR, f"{done:08d}.json"))
     return out
+
+
+def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
+                quiet: bool = False) -> list[dict]:
+    """`certify_dir` for every kept checkpoint that follows a meta update, oldest first.
+
+    The held-out tasks are the same at every checkpoint (their keys depend on the seed only), so
+    the certificates compare one P after another on one test set.
+    """
+    if not runner.is_run_dir(run_dir):
+        raise RunDirError(f"{run_dir} is not a pblrl run directory (no config.yaml/progress.json)")
+    spec = yaml_config.load_run_spec(runner.RunPaths(run_dir).config)
+    steps = [s for s in runner.checkpoint_steps(run_dir) if s >= spec.config.N]
+    if not steps:
+        raise CheckpointError(f"{run_dir}: no checkpoint at or after the first meta update (task "
+                              f"{spec.config.N}); checkpoints: {runner.checkpoint_steps(run_dir)}")
+    return [certify_dir(run_dir, n_tasks, delta, step=s, quiet=quiet) for s in steps]
+
+
+def read_certificates(run_dir: str) -> list[dict]:
+    """The certificates of `run_dir`, oldest first: DIR/certificates/*.json, else DIR/certificate.json."""
+    paths = sorted(glob.glob(os.path.join(run_dir, CERTIFICATES_DIR, "*.json")))
+    if not paths:
+        paths = [os.path.join(run_dir, CERTIFICATE_FILE)]
+    out = []
+    for path in paths:
+        try:
+            with open(path) as f:
+                out.append(json.load(f))
+        except (OSError, ValueError):
+            continue
+    return sorted(out, key=lambda c: c.get("tasks_done", 0))
 
 
 def format_certificate(cert: dict) -> str:

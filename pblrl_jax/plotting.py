@@ -73,16 +73,11 @@ def _title(configs: list[dict]) -> str:
     return " vs ".join(envs)
 
 
-def _certificate(run_dir: str) -> Optional[dict]:
-    """DIR/certificate.json written by `pblrl certify`, if any."""
-    import json
+def _certificates(run_dir: str) -> list[dict]:
+    """The certificates `pblrl certify` wrote for `run_dir`, oldest first (maybe none)."""
+    from pblrl_jax.guarantees import read_certificates
 
-    path = os.path.join(run_dir, "certificate.json")
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None
+    return read_certificates(run_dir)
 
 
 def has_bound(m: dict) -> bool:
@@ -144,14 +139,14 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     plt.close(fig)
     written = [out]
 
-    meta_runs = [(_name(lb, c), m, _certificate(r)) for (lb, m, c), r in zip(runs, run_dirs)
+    meta_runs = [(_name(lb, c), m, _certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
                  if has_bound(m)]
     if meta_runs:
         root, ext = os.path.splitext(out)
         out_b = f"{root}_bounds{ext or '.png'}"
         fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
         for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
-            for label, m, cert in meta_runs:
+            for label, m, certs in meta_runs:
                 if key not in m or np.all(np.isnan(m[key])):
                     continue
                 idx = np.nonzero(m["is_meta"][0])[0]
@@ -162,13 +157,16 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
                 if scale > 0 and v.shape[0] > 1:
                     ax.fill_between(idx + 1, mean - scale * std, mean + scale * std,
                                     alpha=0.2, color=line.get_color(), lw=0)
-                if cert is not None and key in ("bound_sqrt", "bound_klinv", "window_cost"):
-                    # `pblrl certify`: held-out zero-shot cost of the last window's P.
-                    h = np.array([x["heldout_cost"] for x in cert["seeds"]])
-                    last = idx[-1] + 1
-                    ax.errorbar([last], [h.mean()], yerr=[h.std()] if len(h) > 1 else None,
+                if certs and key in ("bound_sqrt", "bound_klinv", "window_cost"):
+                    # `pblrl certify`: held-out zero-shot cost of each certified window's P, at
+                    # the meta update that closed the window (older certificates: the last).
+                    xs = [c.get("last_meta_task", idx[-1] + 1) for c in certs]
+                    h = [np.array([x["heldout_cost"] for x in c["seeds"]]) for c in certs]
+                    ax.errorbar(xs, [v.mean() for v in h],
+                                yerr=[v.std() for v in h] if len(h[0]) > 1 else None,
                                 fmt="x", ms=8, capsize=3, color=line.get_color(),
-                                label=f"{label}: held-out cost ({cert['heldout_tasks']} tasks)")
+                                label=f"{label}: held-out cost ({certs[-1]['heldout_tasks']} "
+                                      "tasks)")
                     if key != "window_cost":
                         ax.legend(fontsize=6)
             ax.set_title(desc, fontsize=9)

@@ -49,6 +49,33 @@ def test_certify_writes_every_field(tiny, capsys):
     assert os.path.getsize(out.replace(".png", "_bounds.png")) > 1000
 
 
+def test_certify_all_checkpoints(tiny, capsys):
+    """--all: one certificate per kept checkpoint past the first meta update, all plotted."""
+    from pblrl_jax import guarantees
+
+    _, run_dir, _ = tiny
+    steps = [s for s in runner.checkpoint_steps(run_dir) if s >= TINY["N"]]
+    assert len(steps) >= 2, steps
+    assert cli.main(["certify", run_dir, "--all", "--tasks", "10", "--json",
+                     "--cache-dir", "off"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    certs = guarantees.read_certificates(run_dir)
+    assert [c["tasks_done"] for c in printed] == steps
+    assert [c["tasks_done"] for c in certs][-len(steps):] == steps
+    for c in printed:
+        assert c["last_meta_task"] == (c["tasks_done"] // TINY["N"]) * TINY["N"]
+    # The same held-out tasks at every checkpoint, different P: the costs differ.
+    assert printed[0]["seeds"][0]["heldout_cost"] != printed[-1]["seeds"][0]["heldout_cost"]
+    with open(os.path.join(run_dir, "certificate.json")) as f:
+        assert json.load(f) == printed[-1]
+    out = os.path.join(os.path.dirname(run_dir), "all.png")
+    assert cli.main(["plot", run_dir, "--out", out]) == 0
+    assert os.path.getsize(out.replace(".png", "_bounds.png")) > 1000
+    with pytest.raises(SystemExit) as e:  # argparse: --all and --step exclude each other
+        cli.main(["certify", run_dir, "--all", "--step", "6"])
+    assert e.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+
+
 def test_certify_errors(tiny, capsys):
     _, run_dir, d = tiny
     assert cli.main(["certify", str(d / "nope"), "--cache-dir", "off"]) == 2
