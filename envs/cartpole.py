@@ -46,6 +46,10 @@ class CartPoleGoal(gx_cartpole.CartPole):
     on the new state.
     """
 
+    # Static traits read by `pblrl_jax.rollout.rollout`: step_env ignores its key.
+    stochastic_step = False
+    never_terminates = False
+
     @property
     def default_params(self) -> EnvParams:
         return EnvParams()
@@ -63,6 +67,9 @@ class CartPoleGoal(gx_cartpole.CartPole):
 
 class CartPoleMass(gx_cartpole.CartPole):
     """gymnax CartPole (reward +1 per step) whose cart mass is a task parameter."""
+
+    stochastic_step = False  # see CartPoleGoal
+    never_terminates = False
 
     @property
     def default_params(self) -> EnvParams:

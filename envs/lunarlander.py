@@ -366,6 +366,11 @@ def heuristic(obs):
 class LunarLander(environment.Environment):
     """gymnasium LunarLander-v3 (discrete, no wind) in JAX; reward per `EnvParams.reward_mode`."""
 
+    # Static traits read by `pblrl_jax.rollout.rollout`: the key draws engine dispersion, and
+    # episodes end on landing, crash or leaving the screen.
+    stochastic_step = True
+    never_terminates = False
+
     def __init__(self, reward_mode: int = 0, n_substeps: int = 4, n_iterations: int = 8):
         super().__init__()
         self._reward_mode = reward_mode

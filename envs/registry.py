@@ -28,9 +28,8 @@ class TaskFamily:
       action_dim: number of actions (discrete) or action size (continuous).
       max_steps: the horizon the bounds were declared for.
       kwargs: the task kwargs as given (for the record).
-      stochastic_step: whether `env.step_env` uses its PRNG key (CartPole's does not).
-      never_terminates: whether `env.step_env`'s `terminated` is always False (Swimmer-Vel's
-        is); rollouts then run the whole horizon as one plain scan (no masks, no state freezing).
+      stochastic_step, never_terminates: the env's static traits (properties, read from `env`;
+        see `pblrl_jax.rollout.rollout`).
     """
 
     name: str
@@ -43,8 +42,21 @@ class TaskFamily:
     action_dim: int
     max_steps: int
     kwargs: dict
-    stochastic_step: bool = True
-    never_terminates: bool = False
+
+    @property
+    def stochastic_step(self) -> bool:
+        """Whether `env.step_env` uses its PRNG key (CartPole's and Swimmer's do not)."""
+        return env_traits(self.env)[0]
+
+    @property
+    def never_terminates(self) -> bool:
+        """Whether `env.step_env`'s `terminated` is always False (Swimmer-Vel's is)."""
+        return env_traits(self.env)[1]
+
+
+def env_traits(env) -> tuple[bool, bool]:
+    """(stochastic_step, never_terminates) of a gymnax env; the safe (True, False) if undeclared."""
+    return bool(getattr(env, "stochastic_step", True)), bool(getattr(env, "never_terminates", False))
 
 
 def _check_kwargs(name: str, given: dict, allowed: dict) -> dict:
@@ -77,7 +89,7 @@ def _cartpole_goal(max_steps: int = 300, s: float = 0.1, mean: float = 0.0) -> T
         name="cartpole-goal", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
-        action_dim=2, max_steps=max_steps, kwargs={"s": s, "mean": mean}, stochastic_step=False,
+        action_dim=2, max_steps=max_steps, kwargs={"s": s, "mean": mean},
     )
 
 
@@ -99,7 +111,7 @@ def _cartpole_mass(
         task_param=lambda p: jnp.asarray(p.masscart, jnp.float32),
         return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
         action_dim=2, max_steps=max_steps,
-        kwargs={"mean": mean, "std": std, "min_mass": min_mass}, stochastic_step=False,
+        kwargs={"mean": mean, "std": std, "min_mass": min_mass},
     )
 
 
@@ -145,7 +157,6 @@ def _swimmer_vel(
         return_bounds=(-float(max_steps) * per_step, 0.0), obs_dim=8,
         action_kind="continuous", action_dim=2, max_steps=max_steps,
         kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator},
-        stochastic_step=False, never_terminates=True,
     )
 
 
@@ -173,7 +184,7 @@ def _lunarlander(max_steps: int = 300) -> TaskFamily:
         name="lunarlander", env=env, sample_params=lambda key: base,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=LUNAR_BOUNDS, obs_dim=8, action_kind="discrete", action_dim=4,
-        max_steps=max_steps, kwargs={}, stochastic_step=True,
+        max_steps=max_steps, kwargs={},
     )
 
 
@@ -211,7 +222,6 @@ def _lunarlander_goal(
         return_bounds=bounds, obs_dim=8, action_kind="discrete", action_dim=4,
         max_steps=max_steps,
         kwargs={"goal_low": goal_low, "goal_high": goal_high, "reward": reward},
-        stochastic_step=True,
     )
 
 

@@ -108,6 +108,11 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
       integrator: "rk4" (gymnasium's, default) or "euler" (faster). Static: it picks the model.
     """
 
+    # Static traits read by `pblrl_jax.rollout.rollout`: step_env ignores its key, and
+    # `terminated` is always False, so rollouts run the horizon as one plain scan.
+    stochastic_step = False
+    never_terminates = True
+
     def __init__(self, integrator: str = "rk4"):
         super().__init__()
         self.integrator = integrator

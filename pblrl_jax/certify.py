@@ -76,9 +76,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             k_task, k_theta, k_roll = jax.random.split(k, 3)
             params = fam.sample_params(k_task)
             theta, _ = sample(k_theta, dist)
-            traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon,
-                           stochastic_step=fam.stochastic_step,
-                           never_terminates=fam.never_terminates)
+            traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon)
             return jnp.mean(episode_costs(traj.returns, fam.return_bounds))
 
         keys = jax.random.split(key, n_batches * batch).reshape(n_batches, batch, -1)

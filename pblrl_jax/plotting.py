@@ -73,13 +73,6 @@ def _title(configs: list[dict]) -> str:
     return " vs ".join(envs)
 
 
-def _certificates(run_dir: str) -> list[dict]:
-    """The certificates `pblrl certify` wrote for `run_dir`, oldest first (maybe none)."""
-    from pblrl_jax.guarantees import read_certificates
-
-    return read_certificates(run_dir)
-
-
 def has_bound(m: dict) -> bool:
     """Whether a run's metrics hold a bound to draw (MAML's meta updates record NaN there)."""
     return bool("is_meta" in m and np.any(m["is_meta"][0]) and any(
@@ -139,7 +132,9 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     plt.close(fig)
     written = [out]
 
-    meta_runs = [(_name(lb, c), m, _certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
+    from pblrl_jax.guarantees import read_certificates  # `pblrl certify`'s output, oldest first
+
+    meta_runs = [(_name(lb, c), m, read_certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
                  if has_bound(m)]
     if meta_runs:
         root, ext = os.path.splitext(out)

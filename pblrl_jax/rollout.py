@@ -8,10 +8,13 @@ have mask 0 and reward 0; the env state is frozen there so no garbage (NaN) can 
 
 from __future__ import annotations
 
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from envs.registry import env_traits
 from pblrl_jax.policy import Policy
 
 
@@ -51,8 +54,8 @@ def rollout(
     n_episodes: int,
     horizon: int,
     block: int = 20,
-    stochastic_step: bool = True,
-    never_terminates: bool = False,
+    stochastic_step: Optional[bool] = None,
+    never_terminates: Optional[bool] = None,
 ) -> Trajectory:
     """Runs `n_episodes` episodes of the policy `theta` in one task for at most `horizon` steps.
 
@@ -72,7 +75,10 @@ def rollout(
       horizon: H (static).
       block: steps per loop iteration (static).
       stochastic_step: whether `env.step_env` uses its key; if not, no step keys are drawn.
-      never_terminates: the env's `terminated` is always False (static; e.g. Swimmer-Vel). Then
+        Default (None): the env's own `stochastic_step` attribute (`envs.registry.env_traits`:
+        True where the env does not declare it).
+      never_terminates: the env's `terminated` is always False (static; e.g. Swimmer-Vel).
+        Default (None): the env's own `never_terminates` attribute (False if undeclared). Then
         every episode runs the full horizon, and the steps run as one `lax.scan` of `horizon`
         steps: no while_loop, no masking, no freezing of the env state, no padding to whole
         blocks. The noise and step keys are the same per-block draws as the loop's, so the
@@ -97,6 +103,9 @@ def rollout(
         rewards=jnp.zeros((padded, n_episodes), jnp.float32),
         mask=jnp.zeros((padded, n_episodes), jnp.bool_),
     )
+    traits = env_traits(env)
+    stochastic_step = traits[0] if stochastic_step is None else stochastic_step
+    never_terminates = traits[1] if never_terminates is None else never_terminates
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
 
     def block_draws(b):

@@ -136,8 +136,6 @@ def finetune(
     gamma: jax.Array,
     optimizer: str,
     baseline: str,
-    stochastic_step: bool = True,
-    never_terminates: bool = False,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Fine-tunes a copy of theta by VPG on one task.
 
@@ -158,8 +156,7 @@ def finetune(
 
     def update(carry, k):
         th, opt_state = carry
-        traj = rollout(k, th, env, env_params, policy, episodes_per_update, horizon,
-                       stochastic_step=stochastic_step, never_terminates=never_terminates)
+        traj = rollout(k, th, env, env_params, policy, episodes_per_update, horizon)
         w = advantages(traj, gamma, baseline)
         g = surrogate_grad(th, traj, w, policy)
         # Ascent on the return: feed -g to a minimising transform.

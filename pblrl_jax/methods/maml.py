@@ -67,12 +67,10 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
     k_a, k_e, k_ft = jax.random.split(key, 3)
     phi = state.phi
 
-    traj_a = rollout(k_a, phi, fam.env, env_params, policy, n_a, c.horizon,
-                     stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates)
+    traj_a = rollout(k_a, phi, fam.env, env_params, policy, n_a, c.horizon)
     w_a = advantages(traj_a, hyper.gamma, c.baseline)
     phi_adapted = adapt(phi, traj_a, w_a, hyper.maml_lr, policy, c.maml_order)
-    traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon,
-                     stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates)
+    traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon)
     w_e = advantages(traj_e, hyper.gamma, c.baseline)
     g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, hyper.maml_lr, policy,
                                        c.maml_order)
@@ -81,7 +79,6 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
         k_ft, phi_adapted, fam.env, env_params, policy, n_episodes=c.finetune_episodes,
         episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
         gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
-        stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates,
     )
 
     grad_sum = state.grad_sum + g

@@ -76,8 +76,7 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
 
     eps = jax.random.normal(k_eps, state.dist.mu.shape)
     theta = reparameterize(state.dist, eps)
-    traj = rollout(k_cost, theta, fam.env, env_params, policy, c.cost_episodes, c.horizon,
-                   stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates)
+    traj = rollout(k_cost, theta, fam.env, env_params, policy, c.cost_episodes, c.horizon)
     cost = jnp.mean(episode_costs(traj.returns, fam.return_bounds))
     w = cost_weights(traj, fam.return_bounds)
     g_theta = surrogate_grad(theta, traj, w, policy)
@@ -88,7 +87,6 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
         k_ft, theta, fam.env, env_params, policy, n_episodes=c.finetune_episodes,
         episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
         gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
-        stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates,
     )
 
     window = Window(

@@ -35,7 +35,6 @@ def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_
         k_ft, theta, fam.env, env_params, ctx.policy, n_episodes=c.episodes_per_task,
         episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
         gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
-        stochastic_step=fam.stochastic_step, never_terminates=fam.never_terminates,
     )
     first = returns[: c.episodes_per_update]
     metrics = dict(
