@@ -19,6 +19,8 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments.classic_control import cartpole as gx_cartpole
 
+from envs.family import TaskFamily, check_number
+
 
 @struct.dataclass
 class EnvParams(gx_cartpole.EnvParams):
@@ -78,3 +80,45 @@ class CartPoleMass(gx_cartpole.CartPole):
     @property
     def name(self) -> str:
         return "CartPole-Mass"
+
+
+def cartpole_goal(max_steps: int = 300, s: float = 0.1, mean: float = 0.0) -> TaskFamily:
+    """CartPole-Goal: x_goal ~ N(mean, s^2). Return bounds (0, max_steps): the reward per step
+    lies in (0, 1]."""
+    s = check_number("cartpole-goal", "s", s, minimum=0.0)
+    mean = check_number("cartpole-goal", "mean", mean)
+    env = CartPoleGoal()
+    base = env.default_params.replace(max_steps_in_episode=max_steps)
+
+    def sample_params(key: jax.Array) -> EnvParams:
+        return base.replace(x_goal=mean + s * jax.random.normal(key, ()))
+
+    return TaskFamily(
+        name="cartpole-goal", env=env, sample_params=sample_params,
+        task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
+        return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
+        action_dim=2, max_steps=max_steps, kwargs={"s": s, "mean": mean},
+    )
+
+
+def cartpole_mass(max_steps: int = 300, mean: float = 1.0, std: float = 0.5,
+                  min_mass: float = 0.1) -> TaskFamily:
+    """CartPole-Mass: m_c = max(N(mean, std^2), min_mass). Return bounds (0, max_steps): +1 per
+    step."""
+    mean = check_number("cartpole-mass", "mean", mean, minimum=0.0, strict=True)
+    std = check_number("cartpole-mass", "std", std, minimum=0.0)
+    min_mass = check_number("cartpole-mass", "min_mass", min_mass, minimum=0.0, strict=True)
+    env = CartPoleMass()
+    base = env.default_params.replace(max_steps_in_episode=max_steps)
+
+    def sample_params(key: jax.Array) -> EnvParams:
+        m = jnp.maximum(mean + std * jax.random.normal(key, ()), min_mass)
+        return with_masscart(base, m)
+
+    return TaskFamily(
+        name="cartpole-mass", env=env, sample_params=sample_params,
+        task_param=lambda p: jnp.asarray(p.masscart, jnp.float32),
+        return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
+        action_dim=2, max_steps=max_steps,
+        kwargs={"mean": mean, "std": std, "min_mass": min_mass},
+    )

@@ -37,6 +37,9 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from envs.family import (TaskFamily, check_choice, check_number, check_order,
+                         clipped_return_bounds)
+
 # --- gymnasium constants -------------------------------------------------------------------------
 FPS = 50
 DT = 1.0 / FPS
@@ -513,3 +516,73 @@ class LunarLander(environment.Environment):
         high = jnp.array([2.5, 2.5, 10.0, 10.0, 2 * jnp.pi, 10.0, 1.0, 1.0], jnp.float32)
         low = jnp.concatenate([-high[:6], jnp.zeros(2, jnp.float32)])
         return spaces.Box(low, high, (8,), jnp.float32)
+
+
+# gymnasium's (dense) reward has no derivable return bound: shaping differences are unbounded in
+# principle and large at impacts. Measured over 64 episodes each of random, constant-engine and
+# alternating open-loop actions (300 steps): non-terminal steps range from -74 to +217 (contact
+# shaping), 99.8% within [-41, 194]; returns from -3242 to +159; the terminal step is -100 (crash)
+# or +100 (rest). So the cost clips each non-final step's reward into DENSE_STEP_RANGE and the
+# final one into DENSE_FINAL_RANGE; the clipped return's bounds then follow from the ranges
+# (-1595, 1595 at 300 steps). The range is wide, so costs of realistic returns sit near 0.5: exact,
+# not tight. `pblrl certify` reports the fraction of steps clipped.
+DENSE_STEP_RANGE = (-5.0, 5.0)
+DENSE_FINAL_RANGE = (-100.0, 100.0)
+# The goal reward of the authors' code: 0 per step, -100 when |x| >= 1, 100 exp(-|x - x_goal|)
+# at the end: every return lies in [-100, 100].
+SPARSE_BOUNDS = (-100.0, 100.0)
+REWARDS = {"sparse": 1, "dense": 2}
+_ENVS: dict = {}
+
+
+def _env(reward_mode: int) -> LunarLander:
+    """One env per reward mode, so every family shares the jit caches."""
+    if reward_mode not in _ENVS:
+        _ENVS[reward_mode] = LunarLander(reward_mode=reward_mode)
+    return _ENVS[reward_mode]
+
+
+def lunarlander(max_steps: int = 300) -> TaskFamily:
+    """gymnasium's LunarLander-v3 as a one-task family (no task parameter)."""
+    env = _env(0)
+    base = env.default_params.replace(max_steps_in_episode=max_steps)
+    return TaskFamily(
+        name="lunarlander", env=env, sample_params=lambda key: base,
+        task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
+        return_bounds=clipped_return_bounds(max_steps, DENSE_STEP_RANGE, DENSE_FINAL_RANGE),
+        obs_dim=8, action_kind="discrete", action_dim=4, max_steps=max_steps, kwargs={},
+        reward_range=DENSE_STEP_RANGE, final_reward_range=DENSE_FINAL_RANGE,
+    )
+
+
+def lunarlander_goal(max_steps: int = 300, goal_low: float = -1.0, goal_high: float = 1.0,
+                     reward: str = "sparse") -> TaskFamily:
+    """LunarLander-Goal: x_goal ~ U(goal_low, goal_high) in observation units.
+
+    reward="sparse" (the authors'): 0 per step, -100 when |x| >= 1, 100 exp(-|x - x_goal|) when
+    the episode ends by crash or rest; exact bounds (-100, 100). reward="dense": gymnasium's
+    reward with the shaping measured to (x_goal, 0), clipped per step inside the cost
+    (`DENSE_STEP_RANGE`, `DENSE_FINAL_RANGE`).
+    """
+    fam = "lunarlander-goal"
+    goal_low = check_number(fam, "goal_low", goal_low)
+    goal_high = check_number(fam, "goal_high", goal_high)
+    check_order(fam, "goal_low", goal_low, "goal_high", goal_high)
+    check_choice(fam, "reward", reward, REWARDS)
+    env = _env(REWARDS[reward])
+    base = env.default_params.replace(max_steps_in_episode=max_steps)
+
+    def sample_params(key: jax.Array) -> EnvParams:
+        return base.replace(x_goal=jax.random.uniform(key, (), jnp.float32, goal_low, goal_high))
+
+    dense = reward == "dense"
+    return TaskFamily(
+        name=fam, env=env, sample_params=sample_params,
+        task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
+        return_bounds=(clipped_return_bounds(max_steps, DENSE_STEP_RANGE, DENSE_FINAL_RANGE)
+                       if dense else SPARSE_BOUNDS), obs_dim=8,
+        action_kind="discrete", action_dim=4, max_steps=max_steps,
+        kwargs={"goal_low": goal_low, "goal_high": goal_high, "reward": reward},
+        reward_range=DENSE_STEP_RANGE if dense else None,
+        final_reward_range=DENSE_FINAL_RANGE if dense else None,
+    )

@@ -48,6 +48,9 @@ from flax import struct
 from gymnax.environments import environment, spaces
 from mujoco import mjx
 
+from envs.family import (TaskFamily, check_choice, check_number, check_order,
+                         clipped_return_bounds)
+
 FRAME_SKIP = 4
 TIMESTEP = 0.01
 DT = FRAME_SKIP * TIMESTEP
@@ -199,3 +202,42 @@ def model_arrays(m: mujoco.MjModel) -> dict[str, np.ndarray]:
         if not name.startswith("_") and isinstance(v, (int, float, np.ndarray)):
             out["opt." + name] = np.asarray(v)
     return out
+
+
+# Swimmer-Vel's cost: per step r = -1.5 |v_x - v_goal| - 1e-4 ||a||^2 has no derivable lower
+# bound (v_x is the physics'), so the cost clips each step's reward into the declared range
+# [-1.5 (v_max + V_MARGIN), 0] (-1.2 per step at v_max = 0.2), which makes the return bounds
+# (-1.2 H, 0) exact for the clipped return. Measured (RK4, v_goal = 0.15, docs/SWIMMER.md): mean
+# |v_x - v_goal| per step is 0.25-0.34 for flax-initialised policies, 0.48 for uniform random
+# actions, 0.62-0.93 for full-amplitude sinusoidal strokes; within a stroke |v_x| reaches
+# ~2.8 m/s, and those steps are the ones clipped (`pblrl certify` reports the fraction).
+V_MARGIN = 0.6
+_ENVS: dict = {}
+
+
+def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
+                integrator: str = "rk4") -> TaskFamily:
+    """Swimmer-Vel: v_goal ~ U(v_min, v_max); `integrator` "rk4" (gymnasium's) or "euler"."""
+    fam = "swimmer-vel"
+    v_min = check_number(fam, "v_min", v_min, minimum=0.0)
+    v_max = check_number(fam, "v_max", v_max, minimum=0.0)
+    check_order(fam, "v_min", v_min, "v_max", v_max)
+    check_choice(fam, "integrator", integrator, INTEGRATORS)
+    # One env (one MJX model) per integrator, so every family shares the jit caches.
+    if integrator not in _ENVS:
+        _ENVS[integrator] = SwimmerVel(integrator)
+    env = _ENVS[integrator]
+    base = env.default_params.replace(max_steps_in_episode=max_steps)
+
+    def sample_params(key: jax.Array) -> EnvParams:
+        return base.replace(v_goal=jax.random.uniform(key, (), jnp.float32, v_min, v_max))
+
+    reward_range = (-VEL_WEIGHT * (max(abs(v_min), abs(v_max)) + V_MARGIN), 0.0)
+    return TaskFamily(
+        name=fam, env=env, sample_params=sample_params,
+        task_param=lambda p: jnp.asarray(p.v_goal, jnp.float32),
+        return_bounds=clipped_return_bounds(max_steps, reward_range), obs_dim=8,
+        action_kind="continuous", action_dim=2, max_steps=max_steps,
+        kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator},
+        reward_range=reward_range,
+    )

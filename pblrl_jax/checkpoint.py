@@ -65,14 +65,6 @@ def leaves_digest(leaves: dict) -> str:
     return h.hexdigest()
 
 
-def file_digest(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 class Checkpointer:
     """Saves and restores `LoopState`s under `directory`, keeping the last `keep` steps."""
 
@@ -106,6 +98,13 @@ class Checkpointer:
         ocp = self._ocp
         self._mngr.save(int(tasks_done), args=ocp.args.Composite(
             state=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)), force=True)
+
+    def delete(self, steps: list[int]) -> None:
+        """Deletes the checkpoints at `steps` (e.g. those past a `resume --step K`)."""
+        self._mngr.wait_until_finished()
+        for step in steps:
+            self._mngr.delete(int(step))
+        self._mngr.reload()
 
     def wait(self) -> None:
         """Blocks until every started save is complete on disk."""

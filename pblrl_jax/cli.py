@@ -1,4 +1,4 @@
-"""The `pblrl` command: run, resume, plot and inspect experiments (logic lives in runner.py).
+"""The `pblrl` command: argument parsing only; the subcommands live in `pblrl_jax.commands`.
 
 Errors in configs, run directories and checkpoints print one line and exit with status 2;
 a run stopped by SIGINT/SIGTERM checkpoints and exits with 128 + the signal number.
@@ -52,6 +52,8 @@ examples:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from pblrl_jax.config import TRACED
+
     fmt = argparse.RawDescriptionHelpFormatter
     p = argparse.ArgumentParser(
         prog="pblrl", formatter_class=fmt,
@@ -102,10 +104,14 @@ def _parser() -> argparse.ArgumentParser:
                     help="band across seeds: +-std (default), the paper's +-0.1 std, or none")
     pl.add_argument("--title", help="figure title (default: env and task arguments)")
 
-    c = sub.add_parser("certify", help="held-out certificate of a PB-LRL run's last bound",
-                       description="Restore a run's checkpoint and, per seed, compare the last "
-                                   "window's PAC-Bayes bound with the zero-shot cost on fresh "
-                                   "held-out tasks.",
+    c = sub.add_parser("certify", help="certify the distribution a PB-LRL run learned",
+                       description="Restore a run's checkpoint and, per seed, certify the "
+                                   "distribution learned at the last meta update (PAC-Bayes + "
+                                   "sample convergence on the re-created window, in cost and "
+                                   "in return units), check it on fresh held-out tasks, and "
+                                   "report the test-set and training-time bounds of the "
+                                   "distribution that generated the window "
+                                   "(docs/GUARANTEES.md).",
                        epilog=CERTIFY_EPILOG, formatter_class=fmt)
     c.add_argument("dir", metavar="DIR", help="a PB-LRL run directory")
     c.add_argument("--tasks", type=int, default=1000, metavar="M",
@@ -117,13 +123,21 @@ def _parser() -> argparse.ArgumentParser:
     which.add_argument("--all", action="store_true",
                        help="certify every kept checkpoint past the first meta update (the "
                             "bounds figure then shows the held-out cost at each)")
-    c.add_argument("--json", action="store_true", help="print the JSON instead of a table")
+    c.add_argument("--samples", type=int, default=10, metavar="L",
+                   help="fresh thetas of the learned distribution per window task (default 10)")
+    c.add_argument("--union", action="store_true",
+                   help="with --all: every window at delta / K (K = windows certified), so the "
+                        "K statements hold together with probability 1 - 2 delta")
+    c.add_argument("--json", action="store_true",
+                   help="print JSON instead of tables: a list with one object per seed (and per "
+                        "checkpoint with --all)")
     c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
 
     w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
                        description="Run every point of a grid of traced hyper-parameters times "
                                    "the seeds in one vmapped call.",
-                       epilog=SWEEP_EPILOG, formatter_class=fmt)
+                       epilog=SWEEP_EPILOG.format(traced=", ".join(TRACED)),
+                       formatter_class=fmt)
     w.add_argument("config", metavar="CONFIG", help="experiment YAML with one method")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a grid axis; repeatable (the grid is their product)")
@@ -150,6 +164,7 @@ examples:
   pblrl certify runs/fig2a/pblrl --tasks 2000 --delta 0.05
   pblrl certify runs/default --step 100 --json    # an older checkpoint
   pblrl certify runs/default --all --tasks 200    # every kept checkpoint, same held-out tasks
+  pblrl certify runs/default --all --union        # ... each at delta / K: all hold together
 
 Writes DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json (one per
 certified checkpoint); `pblrl plot DIR` then marks the held-out cost at each certified meta update
@@ -158,11 +173,12 @@ on the bounds figure.
 
 SWEEP_EPILOG = """\
 examples:
-  pblrl sweep experiments/fig2a.yaml --grid N=25,50,100 --out runs/fig6a-sweep
+  pblrl sweep experiments/fig6a.yaml                # its sweep: block (N = 25, 50, 100)
   pblrl sweep experiments/default.yaml --grid beta=0.01,0.03 --grid lam=0.2,0.5 --seeds 4
 
-Sweepable (traced) keys: alpha, beta, lam, delta, N, gamma, maml_lr. Every grid point x seed runs
-in one jitted, vmapped call; each point is written to DIR/<key=value,...>/ as a finished run.
+Sweepable (traced) keys: {traced}. A config's sweep: block is the same grid that
+`pblrl run` runs point by point; here every grid point x seed runs in one jitted, vmapped call,
+and each point is written to DIR/<key=value,...>/ as a finished run.
 """
 
 
@@ -174,28 +190,32 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plot", action="store_true", help="do not write plots/ at the end")
 
 
-def _run(a) -> int:
-    from pblrl_jax import runner
+def _settings(a) -> dict:
+    """The typed run flags, passed to the config as they are (no string round trip)."""
+    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep")
+    out = {k: getattr(a, k, None) for k in keys}
+    if out.get("chunk") is not None and out.get("checkpoint_every") is None:
+        out["checkpoint_every"] = out["chunk"]
+    return {k: v for k, v in out.items() if v is not None}
 
-    runner.setup_compilation_cache(a.cache_dir)
-    overrides = list(a.overrides)
-    for key, v in (("seeds", a.seeds), ("tasks", a.tasks), ("chunk", a.chunk),
-                   ("checkpoint_every", a.checkpoint_every), ("keep", a.keep)):
-        if v is not None:
-            overrides.append(f"{key}={v}")
-    if a.chunk is not None and a.checkpoint_every is None:
-        overrides.append(f"checkpoint_every={a.chunk}")
-    outs = runner.start(a.config, out=a.out, overrides=overrides, overwrite=a.overwrite,
-                        quiet=a.quiet, plot=not a.no_plot)
+
+def _run(a) -> int:
+    from pblrl_jax import compilation_cache
+    from pblrl_jax.commands import run
+
+    compilation_cache.setup(a.cache_dir)
+    outs = run.start(a.config, out=a.out, overrides=a.overrides, settings=_settings(a),
+                     overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
     _report(outs, a.quiet)
     return 0
 
 
 def _resume(a) -> int:
-    from pblrl_jax import runner
+    from pblrl_jax import compilation_cache
+    from pblrl_jax.commands import run
 
-    runner.setup_compilation_cache(a.cache_dir)
-    outs = runner.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot)
+    compilation_cache.setup(a.cache_dir)
+    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot)
     _report(outs, a.quiet)
     return 0
 
@@ -224,47 +244,49 @@ def _plot(a) -> int:
 
 
 def _info(a) -> int:
-    from pblrl_jax import runner
-    from pblrl_jax.errors import RunDirError
+    from pblrl_jax.commands import info
 
-    runs = runner.find_runs(a.dir)
-    if not runs:
-        raise RunDirError(f"{a.dir}: no pblrl run directories found")
-    if a.json:
-        print(json.dumps([runner.info_dict(r) for r in runs], indent=2,
-                         default=runner._json_default))
-    else:
-        print("\n\n".join(runner.format_info(r) for r in runs))
+    print(info.info(a.dir, as_json=a.json))
     return 0
 
 
 def _certify(a) -> int:
-    from pblrl_jax import guarantees, runner
+    from pblrl_jax import compilation_cache, rundir
+    from pblrl_jax.commands import certify
 
-    runner.setup_compilation_cache(a.cache_dir)
+    compilation_cache.setup(a.cache_dir)
+    if a.union and not a.all:
+        from pblrl_jax.errors import ConfigError
+
+        raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
     if a.all:
-        certs = guarantees.certify_all(a.dir, n_tasks=a.tasks, delta=a.delta)
+        certs = certify.certify_all(a.dir, n_tasks=a.tasks, delta=a.delta, samples=a.samples,
+                                    union=a.union)
     else:
-        certs = [guarantees.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step)]
+        certs = [certify.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step,
+                                     samples=a.samples)]
     if a.json:
-        print(json.dumps(certs if a.all else certs[0], indent=2))
+        print(rundir.to_json([s for c in certs for s in c["seeds"]]))
     else:
-        print("\n\n".join(guarantees.format_certificate(c) for c in certs))
-        print(f"written to {os.path.join(a.dir, guarantees.CERTIFICATE_FILE)} and "
-              f"{os.path.join(a.dir, guarantees.CERTIFICATES_DIR)}/")
+        print("\n\n".join(certify.format_certificate(c) for c in certs))
+        print(f"written to {os.path.join(a.dir, rundir.CERTIFICATE_FILE)} and "
+              f"{os.path.join(a.dir, rundir.CERTIFICATES_DIR)}/")
     return 0
 
 
 def _sweep(a) -> int:
-    from pblrl_jax import guarantees, runner
+    from pblrl_jax import compilation_cache
+    from pblrl_jax.commands import sweep
+    from pblrl_jax.errors import ConfigError
+    from pblrl_jax.sweep import parse_grid
 
-    runner.setup_compilation_cache(a.cache_dir)
-    overrides = list(a.overrides)
-    for key, v in (("seeds", a.seeds), ("tasks", a.tasks)):
-        if v is not None:
-            overrides.append(f"{key}={v}")
-    guarantees.sweep_to_dir(a.config, a.grid, out=a.out, overrides=overrides,
-                            overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+    compilation_cache.setup(a.cache_dir)
+    try:
+        grid = parse_grid(a.grid)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    sweep.sweep_to_dir(a.config, grid, out=a.out, overrides=a.overrides, settings=_settings(a),
+                       overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
     return 0
 
 

@@ -1,14 +1,17 @@
 """The lifelong loop: `lax.scan` over tasks, `vmap` over seeds, one `jit` per configuration.
 
 `make_train(config)` returns a `Trainer`:
-  - `init(seed_ids: i32[S]) -> LoopState` (leading axis S), seed i's stream depends only on
-    (config.seed, i), so a seed gives the same result whatever S it is run with;
-  - `run_chunk(state, hyper, n_tasks) -> (state, metrics)`, jitted, vmapped over seeds, with
-    `hyper` traced and `n_tasks` static. Metrics have shape [S, n_tasks, ...].
-  - `run_chunk_grid(state, hyper, n_tasks)`: the same over a grid of G hyper-parameter points
-    (state [G, S], hyper leaves [G]; metrics [G, S, n_tasks, ...]), one compiled call.
-Task t's randomness is `fold_in(seed key, t)`, and the whole per-task computation sits inside
-the scan body, so T tasks in chunks of K give bit-identical metrics to one chunk of T.
+  - `init(seed_ids: i32[S], cfg) -> LoopState` (leading axis S); seed i's stream depends only on
+    (config.seed, i) (`seed_key`), so a seed gives the same result whatever S it is run with;
+  - `run_chunk(state, cfg, n_tasks) -> (state, metrics)`, jitted, vmapped over seeds, with `cfg`
+    the `Config` pytree (`config.traced(config)`: its traced leaves as f32 arrays) and `n_tasks`
+    static. Metrics have shape [S, n_tasks, ...];
+  - `run_chunk_grid(state, cfg, n_tasks)`: the same over a grid of G configs (state [G, S],
+    `cfg` leaves [G], `config.stack`; metrics [G, S, n_tasks, ...]), one compiled call.
+A config's static fields are the structure of the pytree, so `cfg` must have the trainer's
+static fields (`check_config`). Task t's randomness is `fold_in(seed key, t)`, and the whole
+per-task computation sits inside the scan body, so T tasks in chunks of K give bit-identical
+metrics to one chunk of T.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from flax import struct
 
 import envs
 from pblrl_jax import methods
-from pblrl_jax.config import Config, Hyper
+from pblrl_jax.config import Config, traced
 from pblrl_jax.methods.common import MethodContext
 from pblrl_jax.policy import make_policy
 
@@ -36,6 +39,18 @@ class LoopState:
     method: object
 
 
+def seed_key(config_seed: int, seed_id) -> jax.Array:
+    """The root key of seed `seed_id` of a run whose `config.seed` is `config_seed`."""
+    return jax.random.fold_in(jax.random.PRNGKey(config_seed), seed_id)
+
+
+def task_keys(loop_key: jax.Array, task_index) -> tuple[jax.Array, jax.Array]:
+    """(k_task, k_step) of task `task_index`: k_task draws the task's env params, k_step the
+    method's randomness. Tools that re-create a window's tasks (certify) use the same keys."""
+    k_task, k_step = jax.random.split(jax.random.fold_in(loop_key, task_index))
+    return k_task, k_step
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Trainer:
     config: Config
@@ -46,33 +61,42 @@ class Trainer:
     run_chunk_grid: Callable
     task: Callable  # the un-jitted, un-vmapped single-seed task step (for tests and tools)
 
+    def check_config(self, cfg: Config) -> None:
+        """Raises ValueError unless `cfg` has this trainer's static fields."""
+        if cfg.static_part() != self.config.static_part():
+            a, b = cfg.static_part(), self.config.static_part()
+            diff = sorted(k for k in a if a[k] != b[k])
+            raise ValueError(f"config differs from the trainer's in static field(s) {diff}: "
+                             "build a trainer for it with make_train")
+
 
 def make_train(config: Config) -> Trainer:
     family = envs.make(config.env, max_steps=config.horizon, **config.env_kwargs_dict)
     policy = make_policy(family.obs_dim, family.action_kind, family.action_dim, config.hidden)
-    ctx = MethodContext(config=config, family=family, policy=policy)
-    method = methods.make(ctx)
+    ctx = MethodContext(family=family, policy=policy)
+    method = methods.make(config.method, ctx)
 
-    def init_one(seed_id: jax.Array) -> LoopState:
-        key = jax.random.fold_in(jax.random.PRNGKey(config.seed), seed_id)
-        k_loop, k_method = jax.random.split(key)
-        return LoopState(key=k_loop, task_index=jnp.int32(0), method=method.init(k_method))
+    def init_one(seed_id: jax.Array, cfg: Config) -> LoopState:
+        k_loop, k_method = jax.random.split(seed_key(cfg.seed, seed_id))
+        return LoopState(key=k_loop, task_index=jnp.int32(0), method=method.init(cfg, k_method))
 
-    def task(state: LoopState, hyper: Hyper):
-        k = jax.random.fold_in(state.key, state.task_index)
-        k_task, k_step = jax.random.split(k)
+    def task(state: LoopState, cfg: Config):
+        k_task, k_step = task_keys(state.key, state.task_index)
         env_params = family.sample_params(k_task)
-        mstate, metrics = method.task_step(state.method, k_step, env_params, state.task_index, hyper)
+        mstate, metrics = method.task_step(state.method, k_step, env_params, state.task_index, cfg)
         metrics = dict(metrics, task_param=family.task_param(env_params))
         return state.replace(task_index=state.task_index + 1, method=mstate), metrics
 
-    def run_one(state: LoopState, hyper: Hyper, n_tasks: int):
-        return jax.lax.scan(lambda s, _: task(s, hyper), state, None, length=n_tasks)
+    def run_one(state: LoopState, cfg: Config, n_tasks: int):
+        return jax.lax.scan(lambda s, _: task(s, cfg), state, None, length=n_tasks)
 
     per_seed = jax.vmap(run_one, in_axes=(0, None, None))
     run_chunk = jax.jit(per_seed, static_argnums=2)
-    # A grid of hyper-parameters times the seeds: states [G, S], hyper leaves [G].
     run_chunk_grid = jax.jit(jax.vmap(per_seed, in_axes=(0, 0, None)), static_argnums=2)
-    init = jax.jit(jax.vmap(init_one))
+    jit_init = jax.jit(jax.vmap(init_one, in_axes=(0, None)))
+
+    def init(seed_ids) -> LoopState:
+        return jit_init(jnp.asarray(seed_ids), traced(config))
+
     return Trainer(config=config, family=family, context=ctx, init=init, run_chunk=run_chunk,
                    run_chunk_grid=run_chunk_grid, task=task)

@@ -1,7 +1,7 @@
 """Learning curves and bounds of run directories (matplotlib, Agg backend: no display needed).
 
 `plot_dirs(dirs, "fig.png")` writes
-  - fig.png: task return (`experiment.task_returns`: the mean over all of a task's episodes)
+  - fig.png: task return (`metrics.task_returns`: the mean over all of a task's episodes)
     against task index, one curve per run, each seed EMA-smoothed (debiased, weight 0.99 as
     in the paper), the mean over seeds with a band of +-std (or the paper's +-0.1 std);
   - fig_bounds.png: bound_sqrt, bound_klinv, window_cost and KL(P||P0) at each meta update
@@ -41,7 +41,7 @@ def ema(x: np.ndarray, weight: float) -> np.ndarray:
 
 def _labels(dirs: list[str]) -> list[tuple[str, str]]:
     """[(label, run_dir)] for the runs found under each of `dirs`."""
-    from pblrl_jax.runner import find_runs
+    from pblrl_jax.rundir import find_runs
 
     out = []
     for d in dirs:
@@ -87,9 +87,8 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pblrl_jax import yaml_config
-    from pblrl_jax.experiment import task_returns
-    from pblrl_jax.runner import CONFIG_FILE, load_metrics
+    from pblrl_jax import rundir
+    from pblrl_jax.metrics import task_returns
 
     if band not in BANDS:
         raise ValueError(f"band={band!r}: allowed {BANDS}")
@@ -97,10 +96,10 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
         raise ValueError(f"ema={ema_weight!r}: allowed 0 <= ema < 1")
     runs, run_dirs = [], []
     for label, r in _labels(dirs):
-        m, covered = load_metrics(r)
+        m, covered = rundir.load_metrics(r)
         if covered == 0:
             continue
-        cfg = yaml_config.read_yaml(os.path.join(r, CONFIG_FILE))
+        cfg = rundir.read_config_mapping(r)
         runs.append((label, m, cfg))
         run_dirs.append(r)
     if not runs:
@@ -132,9 +131,8 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     plt.close(fig)
     written = [out]
 
-    from pblrl_jax.guarantees import read_certificates  # `pblrl certify`'s output, oldest first
-
-    meta_runs = [(_name(lb, c), m, read_certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
+    # `pblrl certify`'s output, oldest first.
+    meta_runs = [(_name(lb, c), m, rundir.read_certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
                  if has_bound(m)]
     if meta_runs:
         root, ext = os.path.splitext(out)

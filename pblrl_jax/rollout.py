@@ -14,8 +14,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from envs.registry import env_traits
 from pblrl_jax.policy import Policy
+
+
+def env_traits(env) -> tuple[bool, bool]:
+    """(stochastic_step, never_terminates) that a gymnax env declares as class attributes; the
+    safe (True, False) for an env that declares neither."""
+    return bool(getattr(env, "stochastic_step", True)), bool(getattr(env, "never_terminates", False))
 
 
 @struct.dataclass
@@ -75,7 +80,7 @@ def rollout(
       horizon: H (static).
       block: steps per loop iteration (static).
       stochastic_step: whether `env.step_env` uses its key; if not, no step keys are drawn.
-        Default (None): the env's own `stochastic_step` attribute (`envs.registry.env_traits`:
+        Default (None): the env's own `stochastic_step` attribute (`env_traits`:
         True where the env does not declare it).
       never_terminates: the env's `terminated` is always False (static; e.g. Swimmer-Vel).
         Default (None): the env's own `never_terminates` attribute (False if undeclared). Then

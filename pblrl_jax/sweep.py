@@ -1,8 +1,8 @@
 """Hyper-parameter sweeps in one call: the grid times the seeds, vmapped and jitted once.
 
-Only the traced hyper-parameters (`TRACED`) can be swept: they are leaves of `Hyper`, so the
-grid is one more `vmap` axis over the same compiled program, and each grid point gives the same
-metrics as its own run (same seed keys).
+Only the traced fields of `Config` (`config.TRACED`) can be swept in one call: they are the
+pytree's leaves, so the grid is one more `vmap` axis over the same compiled program, and each
+grid point gives the same metrics as its own run (same seed keys).
 
     res = run_sweep(Config(), {"N": [25, 50, 100]}, n_seeds=10, n_tasks=2000)
     res.metrics["cost"].shape   # (3, 10, 2000)
@@ -17,14 +17,10 @@ from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from pblrl_jax import devices
-from pblrl_jax.config import Config
-from pblrl_jax.experiment import run_chunks
+from pblrl_jax import driver
+from pblrl_jax.config import TRACED, Config, stack
 from pblrl_jax.loop import Trainer, make_train
-
-TRACED = ("alpha", "beta", "lam", "delta", "N", "gamma", "maml_lr")
 
 
 @dataclasses.dataclass
@@ -40,7 +36,8 @@ class SweepResults:
 
 
 def parse_grid(specs: list[str]) -> dict:
-    """["N=25,50", "beta=0.01,0.03"] -> {"N": [25, 50], "beta": [0.01, 0.03]}."""
+    """["N=25,50", "beta=0.01,0.03"] -> {"N": [25, 50], "beta": [0.01, 0.03]} (the CLI's
+    --grid; parsed once, here)."""
     grid = {}
     for spec in specs:
         if "=" not in spec:
@@ -57,8 +54,6 @@ def parse_grid(specs: list[str]) -> dict:
                 out.append(int(v) if key == "N" else float(v))
             except ValueError:
                 raise ValueError(f"--grid {key}: {v!r} is not a number") from None
-        if not out:
-            raise ValueError(f"--grid {key}: no values")
         grid[key] = out
     return grid
 
@@ -75,6 +70,18 @@ def grid_points(config: Config, grid: dict) -> list[dict]:
     return points
 
 
+def run_configs(configs: list[Config], n_seeds: int, n_tasks: int,
+                chunk_size: Optional[int] = None, trainer: Optional[Trainer] = None,
+                on_chunk: Optional[Callable] = None) -> driver.DriveResult:
+    """G configs that differ only in traced fields x `n_seeds` seeds in one jitted call."""
+    cfg = stack(configs)
+    trainer = trainer or make_train(configs[0])
+    state = trainer.init(jnp.arange(n_seeds))
+    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(configs),) + x.shape), state)
+    return driver.run_chunks(trainer, state, cfg, n_tasks, chunk_size or n_tasks, grid=True,
+                             on_chunk=on_chunk)
+
+
 def run_sweep(
     config: Config,
     grid: dict,
@@ -86,19 +93,10 @@ def run_sweep(
 ) -> SweepResults:
     """Runs every grid point x `n_seeds` seeds x `n_tasks` tasks in one jitted, vmapped call."""
     points = grid_points(config, grid)
-    trainer = trainer or make_train(config)
-    hypers = [config.replace(**p).hyper() for p in points]
-    hyper = jax.tree.map(lambda *xs: jnp.stack(xs), *hypers)
-    g = len(points)
-    state = trainer.init(jnp.arange(n_seeds))
-    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (g,) + x.shape), state)
-    # Shard the grid axis if it divides over the devices, else the seed axis.
-    n_dev = len(jax.devices())
-    state = devices.shard_leading(state, axis=0 if g % n_dev == 0 else 1)
-    chunk_size = n_tasks if chunk_size is None else chunk_size
-    t_start = time.perf_counter()
-    state, metrics, compile_s = run_chunks(trainer.run_chunk_grid, state, hyper, n_tasks,
-                                           chunk_size, on_chunk, task_axis=2)
-    return SweepResults(config=config, points=points, metrics=metrics, n_seeds=n_seeds,
-                        n_tasks=n_tasks, wall_s=time.perf_counter() - t_start,
-                        compile_s=compile_s, state=state)
+    hook = None if on_chunk is None else (lambda s, done, m, dt: on_chunk(done, m, dt))
+    t0 = time.perf_counter()
+    out = run_configs([config.replace(**p) for p in points], n_seeds, n_tasks, chunk_size,
+                      trainer or make_train(config), hook)
+    return SweepResults(config=config, points=points, metrics=out.metrics, n_seeds=n_seeds,
+                        n_tasks=n_tasks, wall_s=time.perf_counter() - t0,
+                        compile_s=out.compile_s, state=out.state)

@@ -10,6 +10,8 @@ from pblrl_jax.policy import Policy
 from pblrl_jax.rollout import Trajectory, rollout
 
 BASELINES = ("normalize", "time", "none")
+# The direction part of each optimiser (see `make_optimizer`).
+OPTIMIZERS = {"sgd": optax.identity, "adam": optax.scale_by_adam}
 
 
 def reward_to_go(rewards: jax.Array, gamma: jax.Array) -> jax.Array:
@@ -115,11 +117,9 @@ def make_optimizer(name: str) -> optax.GradientTransformation:
     Both "sgd" and "adam" end in `scale(-lr)` in optax, so scaling this direction by the learning
     rate ourselves is exactly `optax.sgd(lr)` / `optax.adam(lr)` while keeping lr a traced leaf.
     """
-    if name == "sgd":
-        return optax.identity()
-    if name == "adam":
-        return optax.scale_by_adam()
-    raise ValueError(f"optimizer={name!r}; allowed: 'sgd', 'adam'")
+    if name not in OPTIMIZERS:
+        raise ValueError(f"optimizer={name!r}; allowed: {sorted(OPTIMIZERS)}")
+    return OPTIMIZERS[name]()
 
 
 def finetune(

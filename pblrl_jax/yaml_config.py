@@ -182,10 +182,22 @@ def read_yaml(path: str) -> dict:
     return spec
 
 
-def load(path: str, overrides: Iterable[str] = ()) -> Experiment:
-    """Reads, overrides and validates an experiment file."""
+def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = None) -> Experiment:
+    """Reads an experiment file, applies `--set` strings and typed `settings` (e.g. the CLI's
+    `{"seeds": 2, "tasks": 100}`, set as they are), and expands and validates it."""
     spec = apply_overrides(read_yaml(path), overrides)
+    spec = apply_settings(spec, settings)
     return parse(spec, source=path)
+
+
+def apply_settings(spec: dict, settings: Optional[dict]) -> dict:
+    """Top-level keys set to typed values (None values are skipped)."""
+    spec = copy.deepcopy(spec)
+    for key, v in (settings or {}).items():
+        if v is not None:
+            _check_known("settings", [key], ALLOWED_KEYS)
+            spec[key] = v
+    return spec
 
 
 def _run_int(source: str, spec: dict, key: str, default):
@@ -197,14 +209,36 @@ def _run_int(source: str, spec: dict, key: str, default):
     return v
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return repr(v)
-    return str(v)
+def sweep_grid(source: str, sweep: Any) -> dict:
+    """The `sweep:` block checked: {key: [values]} with Config keys or env_kwargs.<arg>."""
+    if not isinstance(sweep, dict) or not sweep:
+        raise _bad(source, "sweep", sweep, "a mapping {key: [values, ...]}, e.g. {N: [25, 50]}")
+    for key, values in sweep.items():
+        top = str(key).split(".")[0]
+        if key == "method":
+            raise _err(source, "sweep over method: give method as a list instead")
+        if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
+            allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
+            raise _bad(source, f"sweep.{key}", values, f"a sweep over one of {allowed}")
+        if not isinstance(values, list) or not values:
+            raise _bad(source, f"sweep.{key}", values, "a non-empty list of values")
+        if len(set(map(repr, values))) != len(values):
+            raise _bad(source, f"sweep.{key}", values, "a list without repeats")
+    return {str(k): list(v) for k, v in sweep.items()}
+
+
+def point_name(point: dict) -> str:
+    """The sub-directory of one sweep point: "N=25", "beta=0.01,lam=0.2" (the same for
+    `pblrl run` and `pblrl sweep`)."""
+    def fmt(v):
+        return f"{v:g}" if isinstance(v, float) else str(v)
+
+    return ",".join(f"{k}={fmt(v)}" for k, v in point.items())
 
 
 def parse(spec: dict, source: str = "<config>") -> Experiment:
-    """Validates a mapping (see the module doc) and expands it into its grid of runs."""
+    """Maps a mapping (see the module doc) onto `Config`s and run settings: one `RunSpec` per
+    method x sweep point. Values are checked by `Config`'s own validator."""
     _check_known(source, spec, ALLOWED_KEYS)
     base: dict = {}
 
@@ -233,50 +267,26 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     for k in CONFIG_KEYS:
         if k in spec and k != "method":
             base[k] = spec[k]
-
     if "env_kwargs" in base:
         if base["env_kwargs"] is None:
             base["env_kwargs"] = {}
         if not isinstance(base["env_kwargs"], dict):
             raise _bad(source, "env_kwargs", base["env_kwargs"],
                        "a mapping of task arguments, e.g. {s: 0.1}")
-    if "hidden" in base:
-        h = base["hidden"]
-        if not isinstance(h, (list, tuple)) or not h or not all(_is_int(x) and x >= 1 for x in h):
-            raise _bad(source, "hidden", h, "a non-empty list of positive integers")
 
     methods = spec.get("method", Config.method)
     method_list = isinstance(methods, list)
     if method_list:
-        if not methods:
-            raise _bad(source, "method", methods, f"a method or a non-empty list of {config_mod.METHODS}")
-        if len(set(map(str, methods))) != len(methods):
-            raise _bad(source, "method", methods, "a list without repeats")
+        if not methods or len(set(map(str, methods))) != len(methods):
+            raise _bad(source, "method", methods, "a non-empty list of methods without repeats")
     else:
         methods = [methods]
-    for m in methods:
-        if m not in config_mod.METHODS:
-            raise _bad(source, "method", m, f"one of {config_mod.METHODS} (or a list of them)")
 
-    sweep = spec.get("sweep")
-    grid: list = [()]
-    if sweep is not None:
-        if not isinstance(sweep, dict) or not sweep:
-            raise _bad(source, "sweep", sweep, "a mapping {key: [values, ...]}, e.g. {N: [25, 50]}")
-        axes = []
-        for key, values in sweep.items():
-            top = str(key).split(".")[0]
-            if key == "method":
-                raise _err(source, "sweep over method: give method as a list instead")
-            if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
-                allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
-                raise _bad(source, f"sweep.{key}", values, f"a sweep over one of {allowed}")
-            if not isinstance(values, list) or not values:
-                raise _bad(source, f"sweep.{key}", values, "a non-empty list of values")
-            if len(set(map(_fmt, values))) != len(values):
-                raise _bad(source, f"sweep.{key}", values, "a list without repeats")
-            axes.append([(str(key), v) for v in values])
-        grid = list(itertools.product(*axes))
+    grid: list = [{}]
+    if spec.get("sweep") is not None:
+        axes = sweep_grid(source, spec["sweep"])
+        keys = list(axes)
+        grid = [dict(zip(keys, vals)) for vals in itertools.product(*axes.values())]
 
     seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
     tasks = _run_int(source, spec, "tasks", RUN_DEFAULTS["tasks"])
@@ -291,36 +301,22 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
         for point in grid:
             d = copy.deepcopy(base)
             d["method"] = m
-            for key, v in point:
+            for key, v in point.items():
                 if key.startswith("env_kwargs."):
                     d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
                 else:
                     d[key] = v
-            name_parts = [str(m)] if method_list else []
-            if point:
-                name_parts.append(",".join(f"{k}={_fmt(v)}" for k, v in point))
-            name = "/".join(p for p in name_parts if p)
+            name = "/".join(p for p in ([str(m)] if method_list else []) + [point_name(point)]
+                            if p)
             where = f"{source}" + (f" [{name}]" if name else "")
-            cfg = _make_config(d, where)
-            runs.append(RunSpec(config=cfg, seeds=seeds, tasks=tasks, chunk=chunk,
-                                checkpoint_every=ckpt, keep=keep, name=name,
+            runs.append(RunSpec(config=_make_config(d, where), seeds=seeds, tasks=tasks,
+                                chunk=chunk, checkpoint_every=ckpt, keep=keep, name=name,
                                 description=description))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
-                      grouped=method_list or sweep is not None)
+                      grouped=method_list or spec.get("sweep") is not None)
 
 
 def _make_config(d: dict, where: str) -> Config:
-    """`Config.from_dict` with env_kwargs completed by the env's defaults (so it is resolved)."""
-    from envs import registry
-
-    env = d.get("env", Config.env)
-    if "env_kwargs" not in d:
-        d["env_kwargs"] = dict(Config().env_kwargs) if env == Config.env else {}
-    if isinstance(env, str) and env in registry.names():
-        kw = registry.task_kwargs(env)
-        _check_known(where, d["env_kwargs"], kw, where="env_kwargs.")
-        kw.update(d["env_kwargs"])
-        d["env_kwargs"] = kw
     try:
         return Config.from_dict(d)
     except (ValueError, TypeError) as e:

@@ -1,10 +1,21 @@
+"""Certificates: the posterior certificate of the learned distribution equals an independent
+recomputation from its ingredients, on the very tasks of the window; vacuity is reported."""
+
+import math
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
-from pblrl_jax import bounds, experiment
-from pblrl_jax.certify import FIELDS, certify
+from pblrl_jax import experiment
+from pblrl_jax.certify import FIELDS, POSTERIOR_STREAM, certify
 from pblrl_jax.config import Config
-from pblrl_jax.loop import make_train
+from pblrl_jax.costs import trajectory_costs
+from pblrl_jax.distributions import sample
+from pblrl_jax.loop import make_train, seed_key
+from pblrl_jax.rollout import rollout
 
 TINY = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=3,
               init_std=0.1)
@@ -13,14 +24,25 @@ TINY = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_upd
 @pytest.fixture(scope="module")
 def run():
     tr = make_train(TINY)
-    return tr, experiment.run(TINY, n_seeds=2, n_tasks=7, trainer=tr)
+    res = experiment.run(TINY, n_seeds=2, n_tasks=7, trainer=tr)
+    return tr, res, certify(tr, res.state, n_tasks=50, batch=20, samples_per_task=4)
 
 
-def test_certificate_fields_and_consistency(run):
-    tr, res = run
-    certs = certify(tr, res.state, n_tasks=50, batch=20)
-    assert len(certs) == 2
+def kl_inv(q, c):
+    """sup {p in [q, 1]: kl(q || p) <= c} by scipy's root finder (independent of bounds.py)."""
+    def f(p):
+        t1 = q * math.log(q / p) if q > 0 else 0.0
+        t2 = (1 - q) * math.log((1 - q) / (1 - p)) if q < 1 else 0.0
+        return t1 + t2 - c
+    if f(1 - 1e-12) <= 0:
+        return 1.0
+    return brentq(f, max(q, 1e-12), 1 - 1e-12, xtol=1e-12)
+
+
+def test_certificate_fields_and_training_bound(run):
+    tr, res, certs = run
     m = res.metrics
+    assert len(certs) == 2
     for i, cert in enumerate(certs):
         assert set(cert) == set(FIELDS)
         # The last window closed at task 6 (0-based 5): its recorded bound is reproduced.
@@ -31,21 +53,91 @@ def test_certificate_fields_and_consistency(run):
         assert 0 <= cert["heldout_cost"] <= cert["heldout_test_bound"] <= 1
         assert cert["heldout_below_bound_klinv"] == (cert["heldout_cost"] < cert["bound_klinv"])
         assert cert["tasks_trained"] == 7 and cert["window_tasks"] == 3
+        assert cert["window_start"] == 3
+        # P_k's test-set bound on its window, and it is tighter than its PAC-Bayes bound.
+        q, n, d = cert["window_cost"], 3, cert["delta"]
+        assert cert["test_bound_pk"] == pytest.approx(kl_inv(q, math.log(1 / d) / n), abs=2e-5)
+        assert cert["test_bound_pk"] >= kl_inv(q, math.log(1 / d) / n) - 1e-6
+        assert cert["test_bound_pk"] <= cert["bound_klinv"] + 1e-6
+
+
+def test_recreated_window_tasks_are_the_ones_training_saw(run):
+    _, res, certs = run
+    for i, cert in enumerate(certs):
+        a = cert["window_start"]
+        np.testing.assert_array_equal(np.float32(cert["window_task_params"]),
+                                      res.metrics["task_param"][i, a:a + 3])
+
+
+def test_posterior_bound_equals_an_independent_recomputation(run):
+    tr, res, certs = run
+    state = res.state
+    for i, cert in enumerate(certs):
+        n, L, d = cert["window_tasks"], cert["posterior_samples_per_task"], cert["delta"]
+        # KL(P_{k+1} || P0_k) in float64 numpy.
+        p = jax.tree.map(lambda x: np.asarray(x[i], np.float64), state.method.dist)
+        q = jax.tree.map(lambda x: np.asarray(x[i], np.float64), state.method.last_window.prior)
+        kl = 0.5 * np.sum(q.log_var - p.log_var
+                          + (np.exp(p.log_var) + (p.mu - q.mu) ** 2) / np.exp(q.log_var) - 1)
+        assert cert["posterior_kl"] == pytest.approx(kl, rel=1e-4, abs=1e-5)
+        # c_L from the documented streams: window task t, L fresh thetas of P_{k+1}.
+        fam, pol, c = tr.family, tr.context.policy, tr.config
+        root = jax.random.fold_in(seed_key(c.seed, i), POSTERIOR_STREAM)
+        dist = jax.tree.map(lambda x: x[i], state.method.dist)
+        loop_key = state.key[i]
+
+        @jax.jit
+        def one(t, k):
+            params = fam.sample_params(jax.random.split(jax.random.fold_in(loop_key, t))[0])
+            k_theta, k_roll = jax.random.split(k)
+            theta, _ = sample(k_theta, dist)
+            traj = rollout(k_roll, theta, fam.env, params, pol, c.cost_episodes, c.horizon)
+            return jnp.mean(trajectory_costs(traj, fam))
+
+        vals = [float(one(t, k)) for t in range(cert["window_start"], cert["window_start"] + n)
+                for k in jax.random.split(jax.random.fold_in(root, t), L)]
+        c_l = float(np.mean(vals))
+        assert cert["posterior_window_cost"] == pytest.approx(c_l, abs=1e-5)
+        s = kl_inv(c_l, math.log(1 / d) / (n * L))
+        b = kl_inv(s, (kl + math.log(2 * math.sqrt(n) / d)) / n)
+        assert cert["posterior_sample_bound"] == pytest.approx(s, abs=2e-5)
+        assert cert["posterior_bound"] == pytest.approx(b, abs=5e-5)
+        assert cert["posterior_bound"] >= b - 1e-6  # a certified upper end
+        lo, hi = fam.return_bounds
+        assert cert["posterior_return_guarantee"] == pytest.approx(
+            lo + (1 - cert["posterior_bound"]) * (hi - lo), rel=1e-6)
+        assert cert["posterior_heldout_below"] == (cert["posterior_heldout_cost"]
+                                                   < cert["posterior_bound"])
+        assert cert["posterior_confidence"] == pytest.approx(1 - 2 * d)
+
+
+def test_vacuous_certificates_are_reported_as_such(run):
+    tr, res, certs = run
+    # Three tasks per window: the bound says nothing, and the certificate says so.
+    for cert in certs:
+        assert cert["posterior_bound"] >= 0.99
+        assert cert["vacuous"] and "VACUOUS" in cert["statement"]
+    # Below 0.99 but above the initial policy's cost is vacuous too.
+    again = certify(tr, res.state, n_tasks=10, samples_per_task=4, delta=0.999,
+                    initial_cost=np.zeros(2))
+    assert all(c["vacuous"] for c in again)
 
 
 def test_heldout_is_deterministic_and_independent_of_batching(run):
-    tr, res = run
-    a = certify(tr, res.state, n_tasks=30, batch=30)
-    b = certify(tr, res.state, n_tasks=30, batch=30)
+    tr, res, _ = run
+    a = certify(tr, res.state, n_tasks=30, batch=30, samples_per_task=2)
+    b = certify(tr, res.state, n_tasks=30, batch=30, samples_per_task=2)
     assert a == b
-    c = certify(tr, res.state, n_tasks=30, batch=10)
+    c = certify(tr, res.state, n_tasks=30, batch=10, samples_per_task=2)
     np.testing.assert_allclose([x["heldout_cost"] for x in c], [x["heldout_cost"] for x in a],
                                rtol=1e-5)
 
 
 def test_certify_errors(run):
-    tr, res = run
+    tr, res, _ = run
     with pytest.raises(ValueError, match="--delta=1.5"):
         certify(tr, res.state, n_tasks=10, delta=1.5)
     with pytest.raises(ValueError, match="--tasks=0"):
         certify(tr, res.state, n_tasks=0)
+    with pytest.raises(ValueError, match="--samples=0"):
+        certify(tr, res.state, n_tasks=10, samples_per_task=0)

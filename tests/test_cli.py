@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax import cli, runner
+from pblrl_jax import cli, compilation_cache, rundir
+from pblrl_jax.commands import info, run
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -32,13 +33,13 @@ TINY = {
 # Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
 SLOW_CLI = """
 import sys, time
-import pblrl_jax.runner as r
-_write = r._write_chunk
+import pblrl_jax.rundir as r
+_write = r.write_chunk
 def slow(*a):
     out = _write(*a)
     time.sleep(float(sys.argv[1]))
     return out
-r._write_chunk = slow
+r.write_chunk = slow
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[2:]))
 """
@@ -51,13 +52,13 @@ def env(request, tmp_path_factory):
         cache = str(request.config.cache.mkdir("pblrl_jax_compilation_cache"))
     except Exception:  # cacheprovider disabled
         cache = str(tmp_path_factory.mktemp("jax_cache"))
-    old = os.environ.get(runner.CACHE_ENV)
-    os.environ[runner.CACHE_ENV] = cache
+    old = os.environ.get(compilation_cache.CACHE_ENV)
+    os.environ[compilation_cache.CACHE_ENV] = cache
     yield dict(os.environ)
     if old is None:
-        os.environ.pop(runner.CACHE_ENV, None)
+        os.environ.pop(compilation_cache.CACHE_ENV, None)
     else:
-        os.environ[runner.CACHE_ENV] = old
+        os.environ[compilation_cache.CACHE_ENV] = old
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +73,7 @@ def baseline(env, tiny_yaml, tmp_path_factory):
     """An uninterrupted run of the tiny config (in process)."""
     out = str(tmp_path_factory.mktemp("runs") / "baseline")
     assert cli.main(["run", tiny_yaml, "--out", out, "--quiet"]) == 0
-    metrics, covered = runner.load_metrics(out)
+    metrics, covered = rundir.load_metrics(out)
     assert covered == TINY["tasks"]
     return out, metrics
 
@@ -97,7 +98,7 @@ def _wait_for_checkpoint(run_dir, step, proc, timeout=120):
     # orbax renames a step directory into place when it is complete.
     t0 = time.time()
     while time.time() - t0 < timeout:
-        if step in runner.checkpoint_steps(run_dir):
+        if step in rundir.checkpoint_steps(run_dir):
             return
         if proc.poll() is not None:
             pytest.fail(f"run ended early: {proc.communicate()}")
@@ -114,15 +115,15 @@ def test_sigkill_then_resume_is_bit_identical(env, tiny_yaml, baseline, tmp_path
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
     assert proc.returncode == -signal.SIGKILL
-    prog = runner.read_progress(out)
+    prog = rundir.read_progress(out)
     assert prog["status"] == "running" and prog["tasks_done"] < TINY["tasks"]
-    assert "stopped (its process is gone" in runner.format_info(out)
+    assert "stopped (its process is gone" in info.format_info(out)
 
     assert cli.main(["resume", out, "--quiet"]) == 0
-    metrics, covered = runner.load_metrics(out)
+    metrics, covered = rundir.load_metrics(out)
     assert covered == TINY["tasks"]
     assert _same(metrics, baseline[1])
-    assert runner.read_progress(out)["status"] == "finished"
+    assert rundir.read_progress(out)["status"] == "finished"
     assert os.path.getsize(os.path.join(out, "summary.json")) > 0
     # Resuming a finished run is a no-op.
     assert cli.main(["resume", out, "--quiet"]) == 0
@@ -132,18 +133,18 @@ def test_sigint_checkpoints_exits_nonzero_and_resumes(env, tiny_yaml, baseline, 
     out = str(tmp_path / "interrupted")
     proc = _slow_cli(tmp_path, env, 0.4, "run", tiny_yaml, "--out", out)
     _wait_for_checkpoint(out, 0, proc)
-    while not runner.list_chunks(out):  # the first chunk is done
+    while not rundir.list_chunks(out):  # the first chunk is done
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGINT, err
     assert "stopped by SIGINT" in err and f"pblrl resume {out}" in err
-    prog = runner.read_progress(out)
+    prog = rundir.read_progress(out)
     assert prog["status"] == "interrupted"
     assert prog["tasks_done"] < TINY["tasks"]
-    assert runner.checkpoint_steps(out)[-1] == prog["tasks_done"]  # checkpointed on the way out
+    assert rundir.checkpoint_steps(out)[-1] == prog["tasks_done"]  # checkpointed on the way out
     assert cli.main(["resume", out, "--quiet"]) == 0
-    assert _same(runner.load_metrics(out)[0], baseline[1])
+    assert _same(rundir.load_metrics(out)[0], baseline[1])
 
 
 def _copy(baseline, tmp_path, name):
@@ -170,14 +171,14 @@ def test_changed_config_is_refused(baseline, tmp_path, capsys, changes, key):
     assert rc == 2, err
     assert "differs from the config the checkpoint was made with" in err and key in err
     assert "Traceback" not in err
-    assert runner.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
+    assert rundir.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
 
 
 def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
     run_dir = _copy(baseline, tmp_path, "extended")
     _edit_config(run_dir, tasks=10)
     assert cli.main(["resume", run_dir, "--quiet"]) == 0
-    metrics, covered = runner.load_metrics(run_dir)
+    metrics, covered = rundir.load_metrics(run_dir)
     assert covered == 10
     assert _same({k: v[:, :8] for k, v in metrics.items()}, baseline[1])
 
@@ -185,7 +186,7 @@ def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
 def test_corrupted_checkpoint_is_reported(baseline, tmp_path, capsys):
     run_dir = _copy(baseline, tmp_path, "corrupt")
     _edit_config(run_dir, tasks=10)
-    latest = runner.checkpoint_steps(run_dir)[-1]
+    latest = rundir.checkpoint_steps(run_dir)[-1]
     for f in glob.glob(os.path.join(run_dir, "checkpoints", str(latest), "state", "**", "d", "*"),
                        recursive=True):
         open(f, "wb").write(os.urandom(os.path.getsize(f)))
@@ -209,7 +210,7 @@ def test_existing_dir_refused_without_overwrite(env, tiny_yaml, baseline, tmp_pa
     rc = cli.main(["run", tiny_yaml, "--out", run_dir, "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "already exists" in err and "--overwrite" in err
-    assert runner.load_metrics(run_dir)[1] == TINY["tasks"]  # untouched
+    assert rundir.load_metrics(run_dir)[1] == TINY["tasks"]  # untouched
     other = tmp_path / "not_a_run"
     other.mkdir()
     (other / "precious.txt").write_text("keep me")
@@ -218,7 +219,7 @@ def test_existing_dir_refused_without_overwrite(env, tiny_yaml, baseline, tmp_pa
     assert (other / "precious.txt").exists()
     assert cli.main(["run", tiny_yaml, "--out", run_dir, "--overwrite", "--quiet",
                      "--tasks", "4"]) == 0
-    assert runner.load_metrics(run_dir)[1] == 4
+    assert rundir.load_metrics(run_dir)[1] == 4
 
 
 def test_plot_writes_pngs(baseline, tmp_path, capsys):
@@ -247,15 +248,12 @@ def test_last_meta_of_a_method_without_bound(baseline, tmp_path, capsys):
     """MAML records NaN bounds: progress leaves them out and info says so (no NaN, no warning)."""
     import warnings
 
-
-    from pblrl_jax import runner
-
     nan = np.full((2, 3), np.nan, np.float32)
     m = {"is_meta": np.array([[False, True, True]] * 2), "window_cost": nan, "kl": nan,
          "bound_sqrt": nan, "bound_klinv": nan}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert runner._last_meta(m, 10) == {"task": 13}
+        assert run._last_meta(m, 10) == {"task": 13}
     from pblrl_jax import plotting
 
     assert not plotting.has_bound(m)  # no empty bounds figure for MAML
@@ -275,7 +273,7 @@ def test_sweep_group_runs_each_point(env, tiny_yaml, tmp_path, capsys):
     out = str(tmp_path / "sweep")
     assert cli.main(["run", tiny_yaml, "--out", out, "--quiet", "--tasks", "4",
                      "--set", "sweep.N=[2,4]"]) == 0
-    assert [os.path.relpath(r, out) for r in runner.find_runs(out)] == ["N=2", "N=4"]
+    assert [os.path.relpath(r, out) for r in rundir.find_runs(out)] == ["N=2", "N=4"]
     assert os.path.isfile(os.path.join(out, "experiment.yaml"))
     assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
     assert cli.main(["resume", out, "--quiet"]) == 0  # all finished: nothing to do

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax import cli, runner
+from pblrl_jax import cli, rundir
 from pblrl_jax.certify import FIELDS
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
+TINY_DELTA = 0.01  # Config's default
 TINY = {
     "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
     "seeds": 2, "tasks": 6, "chunk": 3, "horizon": 20,
@@ -32,17 +33,27 @@ def tiny(tmp_path_factory):
 
 def test_certify_writes_every_field(tiny, capsys):
     _, run_dir, _ = tiny
-    assert cli.main(["certify", run_dir, "--tasks", "20", "--json", "--cache-dir", "off"]) == 0
-    printed = json.loads(capsys.readouterr().out)
+    assert cli.main(["certify", run_dir, "--tasks", "20", "--samples", "3", "--json",
+                     "--cache-dir", "off"]) == 0
+    printed = json.loads(capsys.readouterr().out)  # one object per seed
     with open(os.path.join(run_dir, "certificate.json")) as f:
         cert = json.load(f)
-    assert cert == printed
+    assert cert["seeds"] == printed
     assert cert["tasks_done"] == 6 and cert["heldout_tasks"] == 20 and len(cert["seeds"]) == 2
     for s in cert["seeds"]:
-        assert set(s) == set(FIELDS)
+        assert set(s) == set(FIELDS) | {"tasks_done"}
         assert s["bound_klinv"] <= s["bound_sqrt"]
-    assert set(cert["terms"]) == {"bound_sqrt", "bound_klinv", "bound_klinv_mc",
-                                  "heldout_test_bound"}
+        assert s["posterior_samples_per_task"] == 3
+        # A 2-task window certifies nothing, and says so (in the JSON and the table).
+        assert s["vacuous"] is True
+    for key in ("posterior_bound", "posterior_return_guarantee", "test_bound_pk", "vacuous",
+                "union"):
+        assert key in cert["terms"]
+    assert cli.main(["certify", run_dir, "--tasks", "20", "--samples", "3",
+                     "--cache-dir", "off"]) == 0
+    table = capsys.readouterr().out
+    rows = [r for r in table.splitlines() if r.strip().startswith(("0 ", "1 "))]
+    assert len(rows) == 4 and all("vacuous" in r and "VACUOUS" in r for r in rows[:2])
     # And the bounds figure picks it up.
     out = os.path.join(os.path.dirname(run_dir), "p.png")
     assert cli.main(["plot", run_dir, "--out", out]) == 0
@@ -51,23 +62,30 @@ def test_certify_writes_every_field(tiny, capsys):
 
 def test_certify_all_checkpoints(tiny, capsys):
     """--all: one certificate per kept checkpoint past the first meta update, all plotted."""
-    from pblrl_jax import guarantees
 
     _, run_dir, _ = tiny
-    steps = [s for s in runner.checkpoint_steps(run_dir) if s >= TINY["N"]]
+    steps = [s for s in rundir.checkpoint_steps(run_dir) if s >= TINY["N"]]
     assert len(steps) >= 2, steps
     assert cli.main(["certify", run_dir, "--all", "--tasks", "10", "--json",
                      "--cache-dir", "off"]) == 0
-    printed = json.loads(capsys.readouterr().out)
-    certs = guarantees.read_certificates(run_dir)
-    assert [c["tasks_done"] for c in printed] == steps
+    printed = json.loads(capsys.readouterr().out)  # one object per seed and checkpoint
+    certs = rundir.read_certificates(run_dir)
+    assert sorted({s["tasks_done"] for s in printed}) == steps and len(printed) == 2 * len(steps)
     assert [c["tasks_done"] for c in certs][-len(steps):] == steps
-    for c in printed:
+    for c in certs[-len(steps):]:
         assert c["last_meta_task"] == (c["tasks_done"] // TINY["N"]) * TINY["N"]
+        assert c["union_windows"] == 1 and c["delta"] == c["delta_requested"]
     # The same held-out tasks at every checkpoint, different P: the costs differ.
-    assert printed[0]["seeds"][0]["heldout_cost"] != printed[-1]["seeds"][0]["heldout_cost"]
+    assert printed[0]["heldout_cost"] != printed[-1]["heldout_cost"]
     with open(os.path.join(run_dir, "certificate.json")) as f:
-        assert json.load(f) == printed[-1]
+        assert json.load(f)["seeds"] == printed[-2:]
+    # --union: K windows, each at delta / K.
+    assert cli.main(["certify", run_dir, "--all", "--union", "--tasks", "10", "--samples", "2",
+                     "--json", "--cache-dir", "off"]) == 0
+    union = json.loads(capsys.readouterr().out)
+    assert all(s["delta"] == pytest.approx(TINY_DELTA / len(steps)) for s in union)
+    assert cli.main(["certify", run_dir, "--union", "--cache-dir", "off"]) == 2
+    assert "--union applies to --all" in capsys.readouterr().err
     out = os.path.join(os.path.dirname(run_dir), "all.png")
     assert cli.main(["plot", run_dir, "--out", out]) == 0
     assert os.path.getsize(out.replace(".png", "_bounds.png")) > 1000
@@ -89,11 +107,11 @@ def test_sweep_writes_runs_equal_to_separate_runs(tiny, capsys):
     out = str(d / "sweep")
     assert cli.main(["sweep", cfg, "--grid", "N=2,3", "--out", out, "--quiet", "--no-plot",
                      "--cache-dir", "off"]) == 0
-    runs = runner.find_runs(out)
+    runs = rundir.find_runs(out)
     assert [os.path.basename(r) for r in runs] == ["N=2", "N=3"]
     # The N=2 point is the same experiment as the plain run.
-    m_sweep, n = runner.load_metrics(runs[0])
-    m_run, _ = runner.load_metrics(run_dir)
+    m_sweep, n = rundir.load_metrics(runs[0])
+    m_run, _ = rundir.load_metrics(run_dir)
     assert n == 6
     for k in m_run:
         np.testing.assert_allclose(m_sweep[k], m_run[k], rtol=1e-5, atol=1e-6, err_msg=k)

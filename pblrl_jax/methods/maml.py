@@ -20,11 +20,13 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from pblrl_jax.costs import episode_costs
-from pblrl_jax.methods.common import (MethodContext, init_distribution, meta_period_done,
-                                      no_meta_metrics)
+from pblrl_jax.costs import trajectory_costs
+from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
+                                      meta_period_done, no_meta_metrics, select)
 from pblrl_jax.rollout import Trajectory, rollout
-from pblrl_jax.vpg import advantages, finetune, make_optimizer, surrogate
+from pblrl_jax.vpg import advantages, make_optimizer, surrogate
+
+ORDERS = (1, 2)
 
 
 @struct.dataclass
@@ -41,9 +43,9 @@ def split_episodes(cost_episodes: int) -> tuple[int, int]:
     return n_adapt, cost_episodes - n_adapt
 
 
-def init(ctx: MethodContext, key: jax.Array) -> MAMLState:
-    phi = init_distribution(ctx, key).mu
-    opt = make_optimizer(ctx.config.meta_optimizer)
+def init(ctx: MethodContext, cfg, key: jax.Array) -> MAMLState:
+    phi = init_distribution(ctx, cfg, key).mu
+    opt = make_optimizer(cfg.meta_optimizer)
     return MAMLState(phi=phi, opt_state=opt.init(phi), grad_sum=jnp.zeros_like(phi),
                      count=jnp.float32(0.0))
 
@@ -61,41 +63,38 @@ def post_adaptation_loss(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int):
     return -surrogate(adapt(phi, traj_a, w_a, lr, policy, order), traj_e, w_e, policy)
 
 
-def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, hyper):
-    c, fam, policy = ctx.config, ctx.family, ctx.policy
+def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
+    c, fam, policy = cfg, ctx.family, ctx.policy
     n_a, n_e = split_episodes(c.cost_episodes)
     k_a, k_e, k_ft = jax.random.split(key, 3)
     phi = state.phi
 
     traj_a = rollout(k_a, phi, fam.env, env_params, policy, n_a, c.horizon)
-    w_a = advantages(traj_a, hyper.gamma, c.baseline)
-    phi_adapted = adapt(phi, traj_a, w_a, hyper.maml_lr, policy, c.maml_order)
+    w_a = advantages(traj_a, c.gamma, c.baseline)
+    phi_adapted = adapt(phi, traj_a, w_a, c.maml_lr, policy, c.maml_order)
     traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon)
-    w_e = advantages(traj_e, hyper.gamma, c.baseline)
-    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, hyper.maml_lr, policy,
+    w_e = advantages(traj_e, c.gamma, c.baseline)
+    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy,
                                        c.maml_order)
 
-    _, ft_returns, ft_steps = finetune(
-        k_ft, phi_adapted, fam.env, env_params, policy, n_episodes=c.finetune_episodes,
-        episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
-        gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
-    )
+    _, ft_returns, ft_steps = finetune(ctx, c, k_ft, phi_adapted, env_params,
+                                       c.finetune_episodes)
 
     grad_sum = state.grad_sum + g
     count = state.count + 1.0
-    is_meta = meta_period_done(task_index, hyper.n)
+    is_meta = meta_period_done(task_index, c.N)
     scale = 1.0 / count if c.grad_reduction == "mean" else 1.0
     opt = make_optimizer(c.meta_optimizer)
     direction, opt_state = opt.update(grad_sum * scale, state.opt_state, phi)
-    updated = MAMLState(phi=phi - hyper.beta * direction, opt_state=opt_state,
+    updated = MAMLState(phi=phi - c.beta * direction, opt_state=opt_state,
                         grad_sum=jnp.zeros_like(phi), count=jnp.float32(0.0))
     kept = state.replace(grad_sum=grad_sum, count=count)
-    new_state = jax.tree.map(lambda a, b: jnp.where(is_meta, a, b), updated, kept)
+    new_state = select(is_meta, updated, kept)
 
     metrics = dict(
         cost_returns=jnp.concatenate([traj_a.returns, traj_e.returns]),
         finetune_returns=ft_returns,
-        cost=jnp.mean(episode_costs(traj_a.returns, fam.return_bounds)),
+        cost=jnp.mean(trajectory_costs(traj_a, fam)),
         steps=jnp.sum(traj_a.lengths) + jnp.sum(traj_e.lengths) + ft_steps,
         **no_meta_metrics(),
     )

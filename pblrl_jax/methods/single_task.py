@@ -3,7 +3,9 @@
 P_init is drawn once (the same initialisation as PB-LRL's P) and never updated. The method spends
 the whole per-task budget (cost_episodes + finetune_episodes) on fine-tuning: it runs no meta
 rollouts. Its `cost` is the normalised cost of the first update's episodes (those of the
-sampled theta itself, i.e. zero-shot), and it has no meta updates.
+sampled theta itself, i.e. zero-shot), and it has no meta updates. Only the returns of the
+fine-tuning episodes reach it, so for families with per-step reward ranges this reported cost is
+the return's cost clipped at the episode level (no bound is computed from it).
 """
 
 from __future__ import annotations
@@ -14,8 +16,7 @@ from flax import struct
 
 from pblrl_jax.costs import episode_costs
 from pblrl_jax.distributions import DiagGaussian, sample
-from pblrl_jax.methods.common import MethodContext, init_distribution, no_meta_metrics
-from pblrl_jax.vpg import finetune
+from pblrl_jax.methods.common import MethodContext, finetune, init_distribution, no_meta_metrics
 
 
 @struct.dataclass
@@ -23,19 +24,15 @@ class SingleTaskState:
     dist: DiagGaussian  # P_init, never updated
 
 
-def init(ctx: MethodContext, key: jax.Array) -> SingleTaskState:
-    return SingleTaskState(dist=init_distribution(ctx, key))
+def init(ctx: MethodContext, cfg, key: jax.Array) -> SingleTaskState:
+    return SingleTaskState(dist=init_distribution(ctx, cfg, key))
 
 
-def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, hyper):
-    c, fam = ctx.config, ctx.family
+def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, cfg):
+    c, fam = cfg, ctx.family
     k_theta, k_ft = jax.random.split(key)
     theta, _ = sample(k_theta, state.dist)
-    _, returns, steps = finetune(
-        k_ft, theta, fam.env, env_params, ctx.policy, n_episodes=c.episodes_per_task,
-        episodes_per_update=c.episodes_per_update, horizon=c.horizon, alpha=hyper.alpha,
-        gamma=hyper.gamma, optimizer=c.inner_optimizer, baseline=c.baseline,
-    )
+    _, returns, steps = finetune(ctx, c, k_ft, theta, env_params, c.episodes_per_task)
     first = returns[: c.episodes_per_update]
     metrics = dict(
         cost_returns=jnp.zeros((0,), jnp.float32),

@@ -67,11 +67,16 @@ def test_task_distributions():
 
 
 def test_registry_errors():
-    with pytest.raises(ValueError, match="unknown env 'nope'"):
+    with pytest.raises(ValueError, match="env='nope' is invalid: allowed one of \\['cartpole-goal'"):
         envs.make("nope")
     with pytest.raises(ValueError, match=r"unknown task argument\(s\) \['sigma'\]"):
         envs.make("cartpole-goal", sigma=1.0)
     with pytest.raises(ValueError, match="std=-1"):
         envs.make("cartpole-mass", std=-1.0)
+    with pytest.raises(ValueError, match="s=True is invalid"):  # YAML's `true` is no number
+        envs.make("cartpole-goal", s=True)
     fam = envs.make("cartpole-goal", max_steps=123)
     assert fam.return_bounds == (0.0, 123.0)
+    # Each argument's default is written once, in its factory's signature.
+    assert envs.task_kwargs("cartpole-goal") == {"s": 0.1, "mean": 0.0}
+    assert envs.make("cartpole-mass").kwargs == envs.task_kwargs("cartpole-mass")

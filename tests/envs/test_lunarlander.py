@@ -222,4 +222,6 @@ def test_registry_kwargs():
         registry.make("lunarlander-goal", reward="nope")
     with pytest.raises(ValueError):
         registry.make("lunarlander-goal", goal_low=1.0, goal_high=-1.0)
-    assert registry.make("lunarlander").return_bounds == registry.LUNAR_BOUNDS
+    fam = registry.make("lunarlander")
+    assert fam.reward_range == ll.DENSE_STEP_RANGE and fam.final_reward_range == ll.DENSE_FINAL_RANGE
+    assert fam.return_bounds == (299 * -5.0 - 100.0, 299 * 5.0 + 100.0)

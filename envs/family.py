@@ -1,0 +1,111 @@
+"""`TaskFamily`: a distribution over tasks of one gymnax environment, and the checks that every
+family's factory uses on its arguments.
+
+A family module (`envs/cartpole.py`, ...) holds its env, its task sampler, its return bounds and
+its defaults, the defaults written once, in the factory's signature
+(`def cartpole_goal(max_steps=300, s=0.1, mean=0.0) -> TaskFamily`). `envs.registry` maps names
+to those factories.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Optional, Sequence
+
+import jax
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TaskFamily:
+    """A distribution over tasks of one gymnax environment.
+
+    Attributes:
+      name: registry name.
+      env: the gymnax environment (its `reset_env`/`step_env` are used without auto-reset). It
+        declares the static traits `stochastic_step` and `never_terminates` (read by
+        `pblrl_jax.rollout.rollout`).
+      sample_params: `key -> EnvParams`, one task drawn from the task distribution.
+      task_param: `EnvParams -> f32[]`, the scalar that identifies a task (for metrics).
+      return_bounds: (lo, hi) of one episode's (cost) return at the configured horizon; the cost
+        of an episode is (hi - G) / (hi - lo), in [0, 1] by construction (`pblrl_jax.costs`).
+        Exact bounds derived from the reward where no `reward_range` is declared; else derived
+        from the ranges (`clipped_return_bounds`).
+      obs_dim: observation size.
+      action_kind: "discrete" or "continuous".
+      action_dim: number of actions (discrete) or action size (continuous).
+      max_steps: the horizon the bounds were declared for.
+      kwargs: the task arguments, defaults filled in (for the record).
+      reward_range: (r_lo, r_hi) per-step range that the cost clips each reward into, for
+        families whose return has no derivable bound; None where `return_bounds` are exact.
+      final_reward_range: the range for an episode's last step (terminal bonuses), containing
+        `reward_range`; None: the same as `reward_range`.
+    """
+
+    name: str
+    env: Any
+    sample_params: Callable[[jax.Array], Any]
+    task_param: Callable[[Any], jax.Array]
+    return_bounds: tuple[float, float]
+    obs_dim: int
+    action_kind: str
+    action_dim: int
+    max_steps: int
+    kwargs: dict
+    reward_range: Optional[tuple[float, float]] = None
+    final_reward_range: Optional[tuple[float, float]] = None
+
+    @property
+    def stochastic_step(self) -> bool:
+        """Whether `env.step_env` uses its PRNG key (CartPole's and Swimmer's do not)."""
+        return bool(self.env.stochastic_step)
+
+    @property
+    def never_terminates(self) -> bool:
+        """Whether `env.step_env`'s `terminated` is always False (Swimmer-Vel's is)."""
+        return bool(self.env.never_terminates)
+
+
+def clipped_return_bounds(max_steps: int, reward_range: tuple[float, float],
+                          final_reward_range: Optional[tuple[float, float]] = None
+                          ) -> tuple[float, float]:
+    """(lo, hi) that bound the return of any episode of at most `max_steps` steps whose rewards
+    lie in `reward_range`, its last step's in `final_reward_range` (episodes may end early, so a
+    range on one side of 0 contributes 0 on the other)."""
+    r_lo, r_hi = reward_range
+    f_lo, f_hi = final_reward_range or reward_range
+    if not (f_lo <= r_lo <= r_hi <= f_hi):
+        raise ValueError(f"final_reward_range {final_reward_range} must contain reward_range "
+                         f"{reward_range}")
+    lo = (max_steps - 1) * min(r_lo, 0.0) + min(f_lo, 0.0)
+    hi = (max_steps - 1) * max(r_hi, 0.0) + max(f_hi, 0.0)
+    return float(lo), float(hi)
+
+
+def check_number(family: str, key: str, value: Any, *, minimum: float | None = None,
+                 strict: bool = False) -> float:
+    """`value` as a float, or ValueError naming the family, the argument and what is allowed.
+
+    Booleans and strings are refused (YAML reads `true` and `"0.1"` as such).
+    """
+    bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and minimum is not None:
+        ok = value > minimum if strict else value >= minimum
+    if not ok:
+        raise ValueError(f"env {family!r}: {key}={value!r} is invalid: allowed a finite "
+                         f"number{bound}")
+    return float(value)
+
+
+def check_choice(family: str, key: str, value: Any, allowed: Sequence[str]) -> str:
+    if value not in allowed:
+        raise ValueError(f"env {family!r}: {key}={value!r} is invalid: allowed one of "
+                         f"{sorted(allowed)}")
+    return value
+
+
+def check_order(family: str, low_key: str, low: float, high_key: str, high: float) -> None:
+    if high < low:
+        raise ValueError(f"env {family!r}: {high_key}={high!r} is invalid: allowed a number >= "
+                         f"{low_key}={low!r}")

@@ -1,0 +1,146 @@
+"""`pblrl certify`: restore a PB-LRL run's checkpoint, certify every seed (`certify.certify`) and
+write the certificates into the run directory.
+
+- `certify_dir(run_dir, n_tasks, delta, step, samples)`: one checkpoint (default latest); writes
+  DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json.
+- `certify_all(run_dir, ..., union)`: every kept checkpoint past the first meta update (each at
+  delta / K with `union`, K the number certified), so that `pblrl plot` draws the held-out cost
+  at several meta updates.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Optional
+
+import numpy as np
+
+from pblrl_jax import rundir
+from pblrl_jax.certify import VACUOUS
+from pblrl_jax.commands.run import load_checkpoint
+from pblrl_jax.errors import CheckpointError, ConfigError
+
+TERMS = {
+    "posterior_bound": "C_D(P_{k+1}) <= kl^-1(S, (KL(P_{k+1} || P0_k) + ln(2 sqrt(N)/delta)) / N) "
+                       "with S = kl^-1(c_L, ln(1/delta)/(N L)) from L fresh thetas of P_{k+1} on "
+                       "each re-created task of window k; probability 1 - 2 delta",
+    "posterior_return_guarantee": "lo + (1 - posterior_bound)(hi - lo): the guaranteed expected "
+                                  "zero-shot (cost) return of P_{k+1}",
+    "test_bound_pk": "kl^-1(window_cost, ln(1/delta)/N): test-set bound for P_k, which was fixed "
+                     "before window k; probability 1 - delta",
+    "bound_sqrt": "eq. 5 on window k's recorded mean cost (P_k, prior P0_k): the training-time "
+                  "bound; probability 1 - delta",
+    "bound_klinv": "kl-inverse form of the same; probability 1 - delta",
+    "bound_klinv_mc": "bound_klinv with the window's Monte-Carlo mean cost replaced by its "
+                      "sample-convergence upper end kl^-1(c, ln(2/delta)/N); probability "
+                      "1 - 2 delta",
+    "heldout_test_bound": "kl^-1(held-out mean cost of P_k, ln(1/delta)/M)",
+    "posterior_heldout_test_bound": "kl^-1(held-out mean cost of P_{k+1}, ln(1/delta)/M)",
+    "vacuous": "posterior_bound >= 0.99, or >= the initial policy's cost (its first window's)",
+    "union": "each window's statement holds with its own confidence; K windows read together "
+             "need delta / K each (--union)",
+}
+
+
+def _initial_cost(run_dir: str, n_seeds: int):
+    """f32[S]: the first window's mean cost (the initial policy's), from the metrics; None if
+    the metrics do not cover it."""
+    m, covered = rundir.load_metrics(run_dir)
+    if not covered or "is_meta" not in m or not m["is_meta"][0].any():
+        return None
+    j = int(np.nonzero(m["is_meta"][0])[0][0])
+    v = m["window_cost"][:, j]
+    return v if v.shape[0] == n_seeds and np.all(np.isfinite(v)) else None
+
+
+def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
+                step: Optional[int] = None, samples: int = 10, union_k: int = 1) -> dict:
+    from pblrl_jax.certify import certify
+
+    spec, trainer, state, done = load_checkpoint(run_dir, step)
+    if spec.config.method != "pblrl":
+        raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "
+                          f"{spec.config.method!r}")
+    base = spec.config.delta if delta is None else delta
+    each = base / union_k
+    t0 = time.perf_counter()
+    try:
+        seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
+                        initial_cost=_initial_cost(run_dir, spec.seeds))
+    except ValueError as e:
+        raise ConfigError(f"{run_dir}: {e}") from None
+    for s in seeds:
+        s["tasks_done"] = done
+    out = {
+        "run_dir": os.path.abspath(run_dir), "tasks_done": done,
+        # The meta update that closed the certified window (tasks are counted from 1).
+        "last_meta_task": seeds[0]["window_start"] + seeds[0]["window_tasks"],
+        "heldout_tasks": n_tasks, "posterior_samples_per_task": samples,
+        "delta": each, "delta_requested": base, "union_windows": union_k,
+        "seconds": time.perf_counter() - t0,
+        "all_heldout_below_bound_klinv": all(s["heldout_below_bound_klinv"] for s in seeds),
+        "all_posterior_heldout_below": all(s["posterior_heldout_below"] for s in seeds),
+        "any_vacuous": any(s["vacuous"] for s in seeds),
+        "terms": TERMS, "seeds": seeds,
+    }
+    rundir.write_certificate(run_dir, out)
+    return out
+
+
+def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
+                samples: int = 10, union: bool = False) -> list[dict]:
+    """`certify_dir` for every kept checkpoint that follows a meta update, oldest first.
+
+    The held-out tasks are the same at every checkpoint (their keys depend on the seed only), so
+    the certificates compare one P after another on one test set.
+    """
+    spec = rundir.read_spec(run_dir) if rundir.is_run_dir(run_dir) else None
+    if spec is None:
+        load_checkpoint(run_dir)  # raises the not-a-run-directory error
+    steps = [s for s in rundir.checkpoint_steps(run_dir) if s >= spec.config.N]
+    if not steps:
+        raise CheckpointError(f"{run_dir}: no checkpoint at or after the first meta update (task "
+                              f"{spec.config.N}); checkpoints: {rundir.checkpoint_steps(run_dir)}")
+    k = len(steps) if union else 1
+    return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k)
+            for s in steps]
+
+
+def format_certificate(cert: dict) -> str:
+    lo_hi = ""
+    rows = [f"{cert['run_dir']}: window ending at task {cert['last_meta_task']} (checkpoint at "
+            f"{cert['tasks_done']}); delta {cert['delta']:g} per bound"
+            + (f" (= {cert['delta_requested']:g} / {cert['union_windows']} windows)"
+               if cert.get("union_windows", 1) > 1 else "")
+            + f", L = {cert['posterior_samples_per_task']} thetas per window task, "
+              f"M = {cert['heldout_tasks']} held-out tasks{lo_hi}",
+            "",
+            "learned P_{k+1}: posterior bound B (PAC-Bayes + sample convergence, prob 1 - 2 delta), "
+            "guaranteed return, held-out cost of P_{k+1} (below B?)",
+            "seed  posterior_bound  return_guarantee  heldout_cost  heldout_return  below_B  "
+            "clipped_steps  verdict"]
+    def below(ok: bool, vacuous: bool) -> str:
+        # Lying below a vacuous bound is no evidence of anything: say so instead of "yes".
+        return "vacuous" if vacuous else ("yes" if ok else "NO")
+
+    for s in cert["seeds"]:
+        verdict = "VACUOUS" if s["vacuous"] else "certified"
+        rows.append(f"{s['seed']:>4}  {s['posterior_bound']:15.4f}  "
+                    f"{s['posterior_return_guarantee']:16.4g}  {s['posterior_heldout_cost']:12.4f}"
+                    f"  {s['posterior_heldout_return']:14.4g}  "
+                    f"{below(s['posterior_heldout_below'], s['vacuous']):>7}  "
+                    f"{s['clipped_step_fraction']:13.2%}  {verdict}")
+    rows += ["",
+             "P_k (generated window k): test-set bound, training-time PAC-Bayes bounds, held-out "
+             "cost of P_k (below bound_klinv?)",
+             "seed  window_cost  test_bound_pk  bound_sqrt  bound_klinv  bound_klinv_mc  "
+             "heldout_cost  below_klinv"]
+    for s in cert["seeds"]:
+        rows.append(f"{s['seed']:>4}  {s['window_cost']:11.4f}  {s['test_bound_pk']:13.4f}  "
+                    f"{s['bound_sqrt']:10.4f}  {s['bound_klinv']:11.4f}  "
+                    f"{s['bound_klinv_mc']:14.4f}  {s['heldout_cost']:12.4f}  "
+                    f"{below(s['heldout_below_bound_klinv'], s['bound_klinv'] >= VACUOUS):>11}")
+    rows += ["", cert["seeds"][0]["statement"] + (" (seed 0; one line per seed in the JSON)"
+                                                  if len(cert["seeds"]) > 1 else "")]
+    return "\n".join(rows)

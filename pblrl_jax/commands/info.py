@@ -1,0 +1,81 @@
+"""`pblrl info`: a run's config, progress, checkpoints and latest metrics."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+
+from pblrl_jax import rundir
+from pblrl_jax.errors import ConfigError, RunDirError
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+        return True
+    except (OSError, TypeError, ValueError):
+        return False
+
+
+def info_dict(run_dir: str) -> dict:
+    prog = rundir.read_progress(run_dir)
+    status = prog.get("status", "?")
+    if status in ("running", "starting") and (prog.get("host") == socket.gethostname()
+                                               and not _pid_alive(prog.get("pid"))):
+        status = "stopped (its process is gone: killed?)"
+    try:
+        cfg = rundir.read_config_mapping(run_dir)
+    except ConfigError as e:
+        cfg = {"error": str(e)}
+    return {"run_dir": run_dir, "status": status, "progress": prog, "config": cfg,
+            "checkpoints": rundir.checkpoint_steps(run_dir),
+            "metrics_chunks": len(rundir.list_chunks(run_dir))}
+
+
+def format_info(run_dir: str) -> str:
+    d = info_dict(run_dir)
+    p, c = d["progress"], d["config"]
+    done, total = p.get("tasks_done", 0), p.get("tasks", 0)
+    lines = [f"run:         {run_dir}",
+             f"status:      {d['status']}, {done}/{total} tasks "
+             f"({100.0 * done / max(total, 1):.0f}%), {p.get('seeds')} seeds"]
+    run_s, comp_s = p.get("run_s", 0.0), p.get("compile_s", 0.0)
+    if run_s:
+        lines.append(f"time:        {run_s:.1f} s running + {comp_s:.1f} s compiling over "
+                     f"{p.get('sessions', 1)} session(s); {done / run_s:.2f} tasks/s, "
+                     f"{p.get('env_steps', 0) / run_s:.3g} env steps/s (all seeds)")
+    if done < total and run_s and p.get("status") != "finished":
+        lines.append(f"remaining:   ~{(total - done) * run_s / max(done, 1):.0f} s at that rate")
+    ck = d["checkpoints"]
+    lines.append(f"checkpoints: {ck if ck else 'none'}")
+    lc = p.get("last_chunk")
+    if lc:
+        lines.append(f"last chunk:  tasks {lc['start']}-{lc['end']}: mean return "
+                     f"{lc['mean_return']:.2f}" + (f", mean cost {lc['mean_cost']:.3f}"
+                                                  if lc.get("mean_cost") is not None else "")
+                     + f"  ({lc['tasks_per_s']:.2f} tasks/s, {lc['env_steps_per_s']:.3g} "
+                       "steps/s)")
+    lm = p.get("last_meta")
+    if lm:
+        fmt = {"window_cost": ".3f", "kl": ".4g", "bound_sqrt": ".3f", "bound_klinv": ".3f"}
+        parts = [f"{k} {lm[k]:{f}}" for k, f in fmt.items() if lm.get(k) is not None]
+        # MAML's meta updates carry no bound.
+        lines.append(f"last meta:   task {lm['task']}: "
+                     + (", ".join(parts) + " (mean over seeds)" if parts else "no bound (method "
+                        "without a PAC-Bayes bound)"))
+    if p.get("message"):
+        lines.append(f"message:     {p['message']}")
+    lines.append("config:")
+    for k, v in c.items():
+        lines.append(f"  {k}: {json.dumps(v) if isinstance(v, (dict, list)) else v}")
+    return "\n".join(lines)
+
+
+def info(path: str, as_json: bool = False) -> str:
+    runs = rundir.find_runs(path)
+    if not runs:
+        raise RunDirError(f"{path}: no pblrl run directories found")
+    if as_json:
+        return rundir.to_json([info_dict(r) for r in runs])
+    return "\n\n".join(format_info(r) for r in runs)

@@ -1,0 +1,418 @@
+"""`pblrl run` and `pblrl resume`: set a run directory up (fresh, or from its checkpoint), then
+drive the loop through `driver.run_chunks`, checkpointing from its `on_chunk` hook and stopping on
+SIGINT/SIGTERM through `should_stop`.
+
+Task t's randomness is fold_in(seed key, t), so a resumed run's metrics are bit-identical to an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from typing import Optional
+
+from pblrl_jax import driver, rundir, yaml_config
+from pblrl_jax.errors import CheckpointError, ConfigError, Interrupted, RunDirError
+from pblrl_jax.yaml_config import Experiment, RunSpec
+
+
+def say(quiet: bool, msg: str) -> None:
+    if not quiet:
+        print(msg, file=sys.stderr, flush=True)
+
+
+class StopFlag:
+    """Within `with StopFlag():`, SIGINT/SIGTERM ask the loop to stop after the current chunk.
+
+    A second signal aborts at once (KeyboardInterrupt); kill -9 loses the chunk in progress
+    and anything since the last checkpoint.
+    """
+
+    def __init__(self, quiet: bool = False):
+        self.signum: Optional[int] = None
+        self.quiet = quiet
+        self._old = {}
+
+    def _handler(self, signum, frame):
+        if self.signum is not None:
+            for s, h in self._old.items():
+                signal.signal(s, h)
+            raise KeyboardInterrupt
+        self.signum = signum
+        print(f"\npblrl: got {signal.Signals(signum).name}: stopping after the current chunk "
+              "and checkpointing (send it again to abort now)", file=sys.stderr, flush=True)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self._old[s] = signal.signal(s, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        self._old = {}
+        return False
+
+
+def describe(spec: RunSpec) -> str:
+    c = spec.config
+    kw = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
+                   for k, v in c.env_kwargs)
+    return (f"{c.env}({kw}) method={c.method} N={c.N}, {spec.seeds} seeds x {spec.tasks} "
+            f"tasks, {c.cost_episodes}+{c.finetune_episodes} episodes/task, horizon "
+            f"{c.horizon}")
+
+
+def make_trainer(spec: RunSpec):
+    from pblrl_jax.loop import make_train
+
+    try:
+        return make_train(spec.config)
+    except ValueError as e:
+        raise ConfigError(f"method={spec.config.method!r} with env={spec.config.env!r} "
+                          f"cannot be built: {e}") from None
+
+
+@dataclasses.dataclass
+class RunOutcome:
+    run_dir: str
+    status: str  # finished | already_finished
+    tasks_done: int
+    run_s: float
+    compile_s: float
+
+
+@dataclasses.dataclass
+class _Session:
+    """Where a run stands when the loop starts: fresh, or restored from a checkpoint."""
+
+    state: object
+    done: int
+    digests: dict  # metrics file name -> SHA-256, as recorded in the checkpoint
+    totals: dict  # run_s, compile_s, env_steps over all sessions
+    progress: dict
+    ckpt: object
+    fresh: bool
+
+
+def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
+    from pblrl_jax.checkpoint import Checkpointer
+
+    import jax.numpy as jnp
+
+    os.makedirs(run_dir, exist_ok=True)
+    rundir.write_config(run_dir, spec, header=(
+        f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
+        "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
+        "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
+        "extend a finished run)."))
+    progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks, "seeds": spec.seeds,
+                "identity_hash": spec.identity_hash(), "started_at": time.time(), "sessions": 0,
+                "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
+    return _Session(state=trainer.init(jnp.arange(spec.seeds)), done=0, digests={},
+                    totals={"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}, progress=progress,
+                    ckpt=Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep),
+                    fresh=True)
+
+
+def _check_identity(run_dir: str, meta: dict, spec: RunSpec) -> None:
+    diffs = yaml_config.diff_identity(meta.get("identity", {}), spec.identity())
+    if diffs or meta.get("identity_hash") != spec.identity_hash():
+        lines = "; ".join(f"{k}: {a!r} (checkpoint) -> {b!r} (config.yaml)" for k, a, b in diffs)
+        raise ConfigError(
+            f"{rundir.RunPaths(run_dir).config} differs from the config the checkpoint was made "
+            f"with: {lines or 'identity hash differs'}. Resuming would not reproduce the run: "
+            "revert the edit, or start a new run with `pblrl run`.")
+
+
+def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None):
+    """(state, meta, Checkpointer) of the checkpoint at `step` (default latest), the config
+    checked against it once, before the arrays are read."""
+    import jax.numpy as jnp
+
+    from pblrl_jax.checkpoint import Checkpointer
+
+    ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
+    try:
+        steps = ckpt.steps()
+        if steps and (step is None or step in steps):
+            _check_identity(run_dir, ckpt.read_meta(step if step is not None else steps[-1]),
+                            spec)
+        state, meta = ckpt.restore(trainer.init(jnp.arange(spec.seeds)), step)
+    except BaseException:
+        ckpt.close(quiet=True)
+        raise
+    return state, meta, ckpt
+
+
+def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bool,
+             label: str) -> _Session:
+    progress = rundir.read_progress(run_dir)
+    state, meta, ckpt = restore(run_dir, spec, trainer, step)
+    done = int(meta["tasks_done"])
+    if spec.tasks < done:
+        ckpt.close(quiet=True)
+        raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below the "
+                          f"{done} tasks already done")
+    newer = [s for s in ckpt.steps() if s > done]
+    if newer:  # resume --step K: the later checkpoints would collide with the new ones
+        say(quiet, f"{label}: discarding the checkpoints after task {done}: {newer}")
+        ckpt.delete(newer)
+    digests = rundir.reconcile_metrics(run_dir, done, meta.get("metrics_files", {}),
+                                       say=lambda m: say(quiet, m))
+    totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
+    progress["tasks"] = spec.tasks
+    say(quiet, f"{label}: resuming from the checkpoint at task {done}/{spec.tasks}")
+    return _Session(state=state, done=done, digests=digests, totals=totals, progress=progress,
+                    ckpt=ckpt, fresh=False)
+
+
+def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
+            stop: Optional[StopFlag] = None, step: Optional[int] = None, label: str = "",
+            plot: bool = True) -> RunOutcome:
+    """Runs (fresh=True) or resumes one run in `run_dir` up to `spec.tasks` tasks."""
+    import jax
+    from tqdm.auto import tqdm
+
+    stop = stop or StopFlag(quiet)
+    label = label or os.path.basename(os.path.normpath(run_dir))
+    trainer = make_trainer(spec)
+    if not fresh:
+        progress = rundir.read_progress(run_dir)
+        if (not os.path.isdir(rundir.RunPaths(run_dir).checkpoints)
+                and not rundir.list_chunks(run_dir) and progress.get("tasks_done", 0) == 0):
+            say(quiet, f"{label}: no checkpoint yet (it stopped before its first task): "
+                       "starting at task 0")
+            fresh = True
+    s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
+                                                             quiet, label)
+    identity, ident_hash = spec.identity(), spec.identity_hash()
+    last_ckpt = s.done
+
+    def ckpt_meta() -> dict:
+        return {"identity": identity, "identity_hash": ident_hash, "config": spec.to_dict(),
+                "metrics_files": dict(s.digests), "totals": dict(s.totals),
+                "saved_at": time.time()}
+
+    def write_progress(status: str, **extra) -> None:
+        s.progress.update(status=status, tasks_done=s.done, updated_at=time.time(),
+                          pid=os.getpid(), host=socket.gethostname(), **s.totals, **extra)
+        rundir.write_progress(run_dir, s.progress)
+
+    try:
+        s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
+        write_progress("running")
+        if s.fresh:
+            s.ckpt.save(0, s.state, ckpt_meta())
+        if s.done >= spec.tasks:
+            s.ckpt.close()
+            write_progress("finished")
+            say(quiet, f"{label}: already finished ({s.done}/{spec.tasks} tasks)")
+            return RunOutcome(run_dir, "already_finished", s.done, s.totals["run_s"],
+                              s.totals["compile_s"])
+
+        bar = None
+        start = s.done
+
+        def on_compile(k: int, dt: float) -> None:
+            s.totals["compile_s"] += dt
+            cache = jax.config.jax_compilation_cache_dir
+            say(quiet, f"{label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
+                       + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
+
+        def before_chunk() -> bool:
+            """The driver's should_stop: opens the progress bar once compiling is done, and
+            stops on a signal."""
+            nonlocal bar
+            if bar is None:
+                bar = tqdm(total=spec.tasks, initial=start, desc=label, unit="task",
+                           disable=quiet, dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
+            return stop.signum is not None
+
+        def on_chunk(state, ran: int, m: dict, dt: float) -> None:
+            nonlocal last_ckpt
+            a, b = s.done, start + ran
+            name, digest = rundir.write_chunk(run_dir, a, b, m)
+            s.digests[name] = digest
+            stats = _chunk_stats(m, dt)
+            s.totals["run_s"] += dt
+            s.totals["env_steps"] += stats["env_steps"]
+            s.state, s.done = state, b
+            extra = {"last_chunk": dict(stats, start=a, end=b)}
+            meta_stats = _last_meta(m, a)
+            if meta_stats:
+                extra["last_meta"] = meta_stats
+            if b - last_ckpt >= spec.checkpoint_every or b == spec.tasks:
+                s.ckpt.save(b, state, ckpt_meta())
+                last_ckpt = b
+            write_progress("running", **extra)
+            bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
+                                f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
+            bar.update(b - a)
+
+        try:
+            driver.run_chunks(trainer, s.state, spec.config, spec.tasks - s.done, spec.chunk,
+                              collect=False, on_compile=on_compile, on_chunk=on_chunk,
+                              should_stop=before_chunk)
+        finally:
+            if bar is not None:
+                bar.close()
+
+        wall = s.totals["run_s"] + s.totals["compile_s"]
+        if stop.signum is not None and s.done < spec.tasks:
+            if last_ckpt != s.done:
+                s.ckpt.save(s.done, s.state, ckpt_meta())
+            s.ckpt.close()
+            name = signal.Signals(stop.signum).name
+            write_progress("interrupted", message=f"stopped by {name}")
+            rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
+                                 _summary_extra(spec))
+            raise Interrupted(
+                f"{label}: stopped by {name} after {s.done}/{spec.tasks} tasks; checkpoint saved "
+                f"at task {s.done}. Continue with: pblrl resume {run_dir}", stop.signum)
+
+        s.ckpt.close()  # waits for the async saves
+        write_progress("finished")
+        rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
+                             _summary_extra(spec))
+        if plot:
+            _plot(quiet, label, [run_dir], os.path.join(rundir.RunPaths(run_dir).plots,
+                                                       "returns.png"))
+        return RunOutcome(run_dir, "finished", s.done, s.totals["run_s"], s.totals["compile_s"])
+    except BaseException:
+        s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
+        raise
+
+
+def _summary_extra(spec: RunSpec) -> dict:
+    return {"tasks_planned": spec.tasks, "identity_hash": spec.identity_hash()}
+
+
+def _plot(quiet: bool, label: str, dirs: list, out: str) -> None:
+    try:
+        from pblrl_jax import plotting
+
+        plotting.plot_dirs(dirs, out)
+    except Exception as e:  # plots are a convenience: never fail a finished run on them
+        say(quiet, f"{label}: plotting failed: {e}")
+
+
+def _chunk_stats(m: dict, dt: float) -> dict:
+    import numpy as np
+
+    from pblrl_jax.metrics import task_returns
+
+    ret = task_returns(m)
+    steps = int(np.sum(m["steps"])) if "steps" in m else 0
+    out = {"mean_return": float(ret.mean()), "env_steps": steps,
+           "env_steps_per_s": steps / max(dt, 1e-9), "tasks_per_s": ret.shape[1] / max(dt, 1e-9)}
+    if "cost" in m:
+        out["mean_cost"] = float(np.mean(m["cost"]))
+    return out
+
+
+def _last_meta(m: dict, offset: int) -> Optional[dict]:
+    import numpy as np
+
+    from pblrl_jax.metrics import META_KEYS
+
+    if "is_meta" not in m or not np.any(m["is_meta"][0]):
+        return None
+    j = int(np.nonzero(m["is_meta"][0])[0][-1])
+    out = {"task": offset + j + 1}
+    for k in META_KEYS:
+        # Methods without a bound (MAML) record NaN there: leave the key out, not a NaN.
+        if k in m and not np.all(np.isnan(m[k][:, j])):
+            out[k] = float(np.nanmean(m[k][:, j]))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Experiments: one run, or a group of runs (a method list or a sweep)
+
+
+def start(config_path: str, out: Optional[str] = None, overrides=(),
+          settings: Optional[dict] = None, overwrite: bool = False, quiet: bool = False,
+          plot: bool = True) -> list[RunOutcome]:
+    """`pblrl run`: validates the whole experiment, then runs each of its runs in turn."""
+    exp = yaml_config.load(config_path, overrides, settings)
+    for spec in exp.runs:  # fail before running anything when a method cannot be built
+        make_trainer(spec)
+    out = out or rundir.default_out(config_path)
+    rundir.prepare_out(out, overwrite)
+    if exp.grouped:
+        rundir.write_experiment(out, exp.spec, header=(
+            f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
+                                                if overrides else "")
+            + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues them."))
+    return _run_all(out, exp, quiet=quiet, plot=plot, resume=False)
+
+
+def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
+             step: Optional[int] = None) -> list[RunOutcome]:
+    outcomes = []
+    with StopFlag(quiet) as stop:
+        for i, spec in enumerate(exp.runs):
+            run_dir = os.path.join(out, spec.name) if exp.grouped else out
+            label = spec.name or os.path.basename(os.path.normpath(out))
+            if exp.grouped:
+                label = f"[{i + 1}/{len(exp.runs)}] {label}"
+            if resume and rundir.is_run_dir(run_dir):
+                prog = rundir.read_progress(run_dir)
+                if prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks:
+                    say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
+                    continue
+                outcomes.append(execute(run_dir, rundir.read_spec(run_dir), fresh=False,
+                                        quiet=quiet, stop=stop, step=step, label=label,
+                                        plot=plot))
+            else:
+                if resume and os.path.isdir(run_dir) and os.listdir(run_dir):
+                    raise RunDirError(f"{run_dir} exists but is not a pblrl run directory")
+                say(quiet, f"{label}: {describe(spec)}")
+                outcomes.append(execute(run_dir, spec, fresh=True, quiet=quiet, stop=stop,
+                                        label=label, plot=plot))
+            if stop.signum is not None and i + 1 < len(exp.runs):
+                raise Interrupted(
+                    f"stopped by {signal.Signals(stop.signum).name} after run {i + 1}/"
+                    f"{len(exp.runs)}; continue with: pblrl resume {out}", stop.signum)
+    if exp.grouped and plot and outcomes:
+        _plot(quiet, out, [out], os.path.join(out, rundir.PLOTS_DIR, "returns.png"))
+    return outcomes
+
+
+def resume(path: str, quiet: bool = False, step: Optional[int] = None,
+           plot: bool = True) -> list[RunOutcome]:
+    """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint."""
+    if not os.path.isdir(path):
+        raise RunDirError(f"{path}: no such run directory")
+    if rundir.is_group_dir(path):
+        if step is not None:
+            raise RunDirError("--step applies to one run: give that run's directory")
+        return _run_all(path, rundir.read_experiment(path), quiet=quiet, plot=plot, resume=True)
+    if not rundir.is_run_dir(path):
+        raise RunDirError(f"{path} is not a pblrl run directory (no {rundir.CONFIG_FILE} and "
+                          f"{rundir.PROGRESS_FILE}, no {rundir.EXPERIMENT_FILE})")
+    exp = Experiment(source=path, spec={}, runs=(rundir.read_spec(path),), grouped=False)
+    return _run_all(path, exp, quiet=quiet, plot=plot, resume=True, step=step)
+
+
+def load_checkpoint(run_dir: str, step: Optional[int] = None):
+    """(RunSpec, Trainer, LoopState, tasks_done) of a run's checkpoint (default latest), for
+    tools that read a run (certify)."""
+    if not rundir.is_run_dir(run_dir):
+        raise RunDirError(f"{run_dir} is not a pblrl run directory (no config.yaml/progress.json)")
+    spec = rundir.read_spec(run_dir)
+    if not os.path.isdir(rundir.RunPaths(run_dir).checkpoints):
+        raise CheckpointError(f"{run_dir} has no checkpoints/ (a sweep point, a saved API run, "
+                              "or a run stopped before its first checkpoint): nothing to restore")
+    trainer = make_trainer(spec)
+    state, meta, ckpt = restore(run_dir, spec, trainer, step)
+    ckpt.close(quiet=True)
+    return spec, trainer, state, int(meta["tasks_done"])

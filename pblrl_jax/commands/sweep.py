@@ -1,0 +1,82 @@
+"""`pblrl sweep`: every point of an experiment's sweep grid x the seeds in one jitted call.
+
+The grid is the config's `sweep:` block (the same one `pblrl run` runs point by point) plus any
+`--grid` axes; every axis must be a traced field (`config.TRACED`). Each point is written as a
+finished run directory DIR/<point>/ (the name `pblrl run` gives it), so `pblrl plot` and
+`pblrl info` treat it like any run. A sweep is one call and is not checkpointed: each point's
+directory is written whole at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Optional
+
+from pblrl_jax import rundir, yaml_config
+from pblrl_jax.commands.run import make_trainer
+from pblrl_jax.config import TRACED
+from pblrl_jax.errors import ConfigError
+
+
+def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overrides=(),
+                 settings: Optional[dict] = None, overwrite: bool = False, quiet: bool = False,
+                 plot: bool = True) -> dict:
+    """Runs the grid of `config_path` (its sweep block and the typed `grid` axes) in one call."""
+    from pblrl_jax.sweep import run_configs
+
+    raw = yaml_config.apply_settings(
+        yaml_config.apply_overrides(yaml_config.read_yaml(config_path), overrides), settings)
+    sweep = dict(raw.get("sweep") or {})
+    for key, values in grid.items():
+        if key in sweep:
+            raise ConfigError(f"--grid {key!r} is also in {config_path}'s sweep block")
+        sweep[key] = values
+    if not sweep:
+        raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,... (or a sweep: "
+                          "block in the config)")
+    not_traced = [k for k in sweep if k not in TRACED]
+    if not_traced:
+        raise ConfigError(f"{config_path}: sweep over {not_traced} cannot run in one call "
+                          f"(allowed: {TRACED}); `pblrl run` runs such a sweep point by point")
+    if isinstance(raw.get("method"), list):
+        raise ConfigError(f"{config_path}: pblrl sweep takes a config with one method (it has "
+                          f"{raw['method']})")
+    raw["sweep"] = sweep
+    exp = yaml_config.parse(raw, source=config_path)
+    specs = exp.runs
+    out = out or rundir.default_out(config_path) + "-sweep"
+    rundir.prepare_out(out, overwrite)
+    trainer = make_trainer(specs[0])
+    seeds, tasks = specs[0].seeds, specs[0].tasks
+    if not quiet:
+        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call",
+              file=sys.stderr, flush=True)
+    res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer)
+    wall = res.run_s + res.compile_s
+    rundir.write_experiment(out, raw, header=(
+        f"Sweep from {config_path}: {len(specs)} points in one vmapped call (no checkpoints)."))
+    dirs = []
+    for i, spec in enumerate(specs):
+        d = os.path.join(out, spec.name)
+        metrics = {k: v[i] for k, v in res.metrics.items()}
+        point = {k: getattr(spec.config, k) for k in sweep}
+        rundir.write_finished_run(
+            d, spec, metrics, wall_s=wall / len(specs), compile_s=res.compile_s / len(specs),
+            header=f"Grid point {spec.name} of `pblrl sweep {config_path}` (one vmapped call; "
+                   "no checkpoints).",
+            extra_summary={"sweep_point": point, "sweep_wall_s": wall,
+                           "sweep_compile_s": res.compile_s, "sweep_points": len(specs)},
+            extra_progress={"sweep": True})
+        dirs.append(d)
+    if plot:
+        from pblrl_jax import plotting
+
+        plotting.plot_dirs([out], os.path.join(out, rundir.PLOTS_DIR, "returns.png"))
+    info = {"out": out, "points": [s.name for s in specs], "dirs": dirs, "wall_s": wall,
+            "compile_s": res.compile_s}
+    rundir.write_json(os.path.join(out, "sweep.json"), info)
+    if not quiet:
+        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call: "
+              f"{wall:.1f} s ({res.compile_s:.1f} s compiling)")
+    return info

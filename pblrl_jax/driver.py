@@ -1,0 +1,109 @@
+"""The one chunk driver: runs a `Trainer`'s jitted chunk over T tasks, K tasks per call.
+
+Every caller goes through `run_chunks`: the Python API (`experiment.run`), one-call sweeps
+(`sweep.run_sweep`, with `grid=True`) and `pblrl run / resume` (which checkpoints from the
+`on_chunk` hook and stops on a signal through `should_stop`). Each distinct chunk length is
+compiled ahead of time (`lower(...).compile()`), so compile time is measured apart from run
+time. Results do not depend on the chunk size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from pblrl_jax import devices
+from pblrl_jax.config import Config, traced
+from pblrl_jax.loop import Trainer
+
+
+@dataclasses.dataclass
+class DriveResult:
+    state: object  # the LoopState after the last chunk run
+    tasks_done: int  # tasks run by this call (== n_tasks unless should_stop stopped it)
+    metrics: Optional[dict]  # concatenated along the task axis (None unless collect=True)
+    compile_s: float
+    run_s: float
+
+
+def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
+    """Chunk lengths covering n_tasks: [K, K, ..., rest]."""
+    plan, t = [], 0
+    while t < n_tasks:
+        plan.append(min(chunk_size, n_tasks - t))
+        t += plan[-1]
+    return plan
+
+
+def run_chunks(
+    trainer: Trainer,
+    state,
+    cfg: Config,
+    n_tasks: int,
+    chunk_size: int,
+    *,
+    grid: bool = False,
+    collect: bool = True,
+    on_compile: Optional[Callable[[int, float], None]] = None,
+    on_chunk: Optional[Callable[[object, int, dict, float], None]] = None,
+    should_stop: Optional[Callable[[], bool]] = None,
+) -> DriveResult:
+    """Runs `n_tasks` more tasks from `state` in chunks of `chunk_size`.
+
+    Args:
+      trainer: `make_train(...)`; `cfg` must have its static fields.
+      state: LoopState with leading axis S (or [G, S] with `grid`).
+      cfg: the Config to run with: Python numbers, or f32[G] leaves with `grid` (`config.stack`).
+      n_tasks, chunk_size: integers >= 1.
+      grid: run `trainer.run_chunk_grid` (a grid of configs x seeds) instead of `run_chunk`.
+      collect: keep and concatenate every chunk's metrics (the API); False when a hook stores
+        them (the CLI writes each chunk to disk).
+      on_compile: called as on_compile(chunk_length, seconds) after each compilation.
+      on_chunk: called as on_chunk(state, tasks_done_by_this_call, chunk_metrics, seconds).
+      should_stop: checked before each chunk; True stops the loop (the state so far returned).
+    """
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}={v!r} must be an integer >= 1")
+    trainer.check_config(cfg)
+    cfg = traced(cfg)
+    fn = trainer.run_chunk_grid if grid else trainer.run_chunk
+    if grid:  # the grid axis where it divides over the devices, else the seed axis
+        g = jax.tree.leaves(state)[0].shape[0]
+        state = devices.shard_leading(state, axis=0 if g % len(jax.devices()) == 0 else 1)
+    else:
+        state = devices.shard_leading(state)
+    plan = chunk_plan(n_tasks, chunk_size)
+    compiled, compile_s = {}, 0.0
+    for k in sorted(set(plan), reverse=True):
+        t0 = time.perf_counter()
+        compiled[k] = fn.lower(state, cfg, k).compile()
+        dt = time.perf_counter() - t0
+        compile_s += dt
+        if on_compile is not None:
+            on_compile(k, dt)
+    chunks, done, run_s = [], 0, 0.0
+    task_axis = 2 if grid else 1
+    for k in plan:
+        if should_stop is not None and should_stop():
+            break
+        t0 = time.perf_counter()
+        state, m = compiled[k](state, cfg)
+        m = jax.device_get(m)
+        dt = time.perf_counter() - t0
+        run_s += dt
+        done += k
+        if collect:
+            chunks.append(m)
+        if on_chunk is not None:
+            on_chunk(state, done, m, dt)
+    metrics = None
+    if collect and chunks:
+        metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis)
+                   for key in chunks[0]}
+    return DriveResult(state=state, tasks_done=done, metrics=metrics, compile_s=compile_s,
+                       run_s=run_s)

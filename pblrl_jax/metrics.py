@@ -1,0 +1,67 @@
+"""What the loop records per seed and task, and the summary of a run computed from it.
+
+Metrics are numpy arrays with leading axes [S, T] (`METRIC_DOCS`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METRIC_DOCS = {
+    "cost_returns": "f32[S, T, cost_episodes] return of each zero-shot episode of theta ~ P",
+    "finetune_returns": "f32[S, T, finetune_episodes] return of each fine-tuning episode",
+    "cost": "f32[S, T] the task's normalised cost in [0, 1] (mean over its cost episodes)",
+    "task_param": "f32[S, T] the task parameter (x_goal, or the cart mass)",
+    "steps": "i32[S, T] env steps actually taken in the task",
+    "is_meta": "bool[S, T] whether a meta update closed the window at this task",
+    "window_cost": "f32[S, T] mean cost of the window (NaN where is_meta is False)",
+    "kl": "f32[S, T] KL(P||P0) of the window's P and prior (NaN where no meta update)",
+    "bound_sqrt": "f32[S, T] eq. 5 bound for the window (NaN where no meta update)",
+    "bound_klinv": "f32[S, T] kl-inverse bound for the window (NaN where no meta update)",
+}
+META_KEYS = ("window_cost", "kl", "bound_sqrt", "bound_klinv")
+
+
+def task_returns(metrics: dict) -> np.ndarray:
+    """f32[S, T]: the mean return over all of a task's episodes (the training return)."""
+    parts = [metrics[k] for k in ("cost_returns", "finetune_returns")
+             if k in metrics and metrics[k].shape[-1] > 0]
+    return np.concatenate(parts, axis=-1).mean(axis=-1)
+
+
+def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
+    """A JSON-able summary: learning (first vs last 200 tasks), bounds, throughput.
+
+    Args:
+      config: the run's `Config`.
+      metrics: arrays [S, T, ...] of tasks 0..T-1.
+      wall_s, compile_s: seconds in all and compiling.
+    """
+    m = metrics
+    ret = task_returns(m)
+    n_seeds, n_tasks = ret.shape
+    w = min(200, n_tasks)
+    c = config
+    budget = n_seeds * n_tasks * c.episodes_per_task * c.horizon
+    taken = int(np.sum(m["steps"]))
+    run_s = max(wall_s - compile_s, 1e-9)
+    meta = m["is_meta"][0]
+    out = {
+        "env": c.env, "env_kwargs": c.env_kwargs_dict, "method": c.method,
+        "n_seeds": n_seeds, "n_tasks": n_tasks,
+        "mean_return_all_tasks": float(ret.mean()),
+        "mean_return_all_tasks_per_seed": ret.mean(axis=1).tolist(),
+        f"mean_return_first_{w}": float(ret[:, :w].mean()),
+        f"mean_return_last_{w}": float(ret[:, -w:].mean()),
+        "mean_cost_all_tasks": float(m["cost"].mean()) if "cost" in m else None,
+        "wall_s": wall_s, "compile_s": compile_s, "run_s": run_s,
+        "tasks_per_s": n_tasks / run_s,
+        "env_steps_budget": budget, "env_steps_taken": taken,
+        "env_steps_per_s_taken": taken / run_s, "env_steps_per_s_budget": budget / run_s,
+    }
+    if meta.any():
+        last = np.nonzero(meta)[0][-1]
+        for k in META_KEYS:
+            out[f"final_{k}_per_seed"] = m[k][:, last].tolist()
+        out["n_meta_updates"] = int(meta.sum())
+    return out

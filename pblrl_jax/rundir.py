@@ -1,0 +1,375 @@
+"""The run directory: the one on-disk format, and the only module that reads or writes it.
+
+A run directory holds:
+
+    config.yaml                  the resolved run (every Config field + seeds, tasks, chunk,
+                                 checkpoint_every, keep); `pblrl resume` reads it back
+    progress.json                status, tasks done, timings, latest metrics (rewritten atomically)
+    metrics/chunk_AAAAAAAA_BBBBBBBB.npz
+                                 metrics of tasks [A, B) (arrays [S, B-A, ...], see
+                                 metrics.METRIC_DOCS), one file per chunk, written atomically
+    checkpoints/<tasks_done>/    orbax checkpoints (checkpoint.py), the last `keep` kept
+    summary.json                 metrics.summarize() of the whole run (when it stops)
+    certificate.json, certificates/<tasks>.json
+                                 `pblrl certify`'s output (the latest call; one per checkpoint)
+    plots/returns.png, plots/returns_bounds.png
+
+A method list or a sweep makes a group directory: experiment.yaml (the experiment after
+overrides) and one run directory per grid point (DIR/<method>/N=25, ...). `pblrl run`, `resume`,
+`sweep`, `certify`, `info`, `plot` and the Python API's `experiment.save` all go through here, so
+what one writes the others read. JSON files never hold NaN or Infinity: they are written as null.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import math
+import os
+import shutil
+import time
+from typing import Optional
+
+import numpy as np
+
+from pblrl_jax import yaml_config
+from pblrl_jax.errors import CheckpointError, RunDirError
+
+CONFIG_FILE = "config.yaml"
+PROGRESS_FILE = "progress.json"
+SUMMARY_FILE = "summary.json"
+EXPERIMENT_FILE = "experiment.yaml"
+CERTIFICATE_FILE = "certificate.json"
+CERTIFICATES_DIR = "certificates"
+METRICS_DIR = "metrics"
+CHECKPOINT_DIR = "checkpoints"
+PLOTS_DIR = "plots"
+_NOT_RUNS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunPaths:
+    root: str
+
+    @property
+    def config(self) -> str:
+        return os.path.join(self.root, CONFIG_FILE)
+
+    @property
+    def progress(self) -> str:
+        return os.path.join(self.root, PROGRESS_FILE)
+
+    @property
+    def summary(self) -> str:
+        return os.path.join(self.root, SUMMARY_FILE)
+
+    @property
+    def metrics(self) -> str:
+        return os.path.join(self.root, METRICS_DIR)
+
+    @property
+    def checkpoints(self) -> str:
+        return os.path.join(self.root, CHECKPOINT_DIR)
+
+    @property
+    def plots(self) -> str:
+        return os.path.join(self.root, PLOTS_DIR)
+
+    @property
+    def experiment(self) -> str:
+        return os.path.join(self.root, EXPERIMENT_FILE)
+
+
+# ----------------------------------------------------------------------------------------------
+# Finding runs
+
+
+def is_run_dir(path: str) -> bool:
+    return os.path.isfile(os.path.join(path, CONFIG_FILE)) and (
+        os.path.isfile(os.path.join(path, PROGRESS_FILE)))
+
+
+def is_group_dir(path: str) -> bool:
+    return os.path.isfile(os.path.join(path, EXPERIMENT_FILE))
+
+
+def find_runs(path: str) -> list[str]:
+    """The run directories at or below `path` (sorted); [] when there are none."""
+    if is_run_dir(path):
+        return [path]
+    out = []
+    if os.path.isdir(path):
+        for name in sorted(os.listdir(path)):
+            sub = os.path.join(path, name)
+            if os.path.isdir(sub) and name not in _NOT_RUNS:
+                out.extend(find_runs(sub))
+    return out
+
+
+def default_out(config_path: str) -> str:
+    return os.path.join("runs", os.path.splitext(os.path.basename(config_path))[0])
+
+
+def prepare_out(out: str, overwrite: bool) -> None:
+    """Makes `out` ready for a new run or group: refuses a non-empty directory unless
+    `overwrite`, and never deletes a directory that is not ours."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise RunDirError(f"{out} exists and is not a directory")
+    if os.path.isdir(out) and os.listdir(out):
+        ours = is_run_dir(out) or is_group_dir(out)
+        if not overwrite:
+            what = ""
+            if is_run_dir(out):
+                p = read_progress(out)
+                what = f" (a {p.get('status')} run, {p.get('tasks_done')}/{p.get('tasks')} tasks)"
+            elif is_group_dir(out):
+                what = f" (a group of {len(find_runs(out))} runs)"
+            hint = f", or `pblrl resume {out}` to continue it" if ours else ""
+            raise RunDirError(f"{out} already exists{what}; pass --overwrite to replace it{hint}")
+        if not ours:
+            raise RunDirError(f"{out} is not empty and is not a pblrl run directory; refusing to "
+                              "delete it even with --overwrite")
+        shutil.rmtree(out)
+    os.makedirs(out, exist_ok=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# Atomic JSON (no NaN: null)
+
+
+def _finite(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _json_default(x):
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.floating):
+        return float(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def to_json(data) -> str:
+    """JSON text of `data` with NaN and +-Infinity written as null (valid JSON for every
+    parser)."""
+    plain = json.loads(json.dumps(data, default=_json_default))
+    return json.dumps(_finite(plain), indent=2, allow_nan=False)
+
+
+def write_json(path: str, data) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as f:
+        f.write(to_json(data) + "\n")
+    os.replace(tmp, path)
+
+
+def read_json(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+# ----------------------------------------------------------------------------------------------
+# config.yaml, experiment.yaml, progress.json
+
+
+def write_config(run_dir: str, spec: "yaml_config.RunSpec", header: str) -> None:
+    yaml_config.dump_yaml(spec.to_dict(), os.path.join(run_dir, CONFIG_FILE), header=header)
+
+
+def read_spec(run_dir: str) -> "yaml_config.RunSpec":
+    return yaml_config.load_run_spec(os.path.join(run_dir, CONFIG_FILE))
+
+
+def read_config_mapping(run_dir: str) -> dict:
+    return yaml_config.read_yaml(os.path.join(run_dir, CONFIG_FILE))
+
+
+def write_experiment(group_dir: str, spec: dict, header: str) -> None:
+    yaml_config.dump_yaml(spec, os.path.join(group_dir, EXPERIMENT_FILE), header=header)
+
+
+def read_experiment(group_dir: str) -> "yaml_config.Experiment":
+    path = os.path.join(group_dir, EXPERIMENT_FILE)
+    return yaml_config.parse(yaml_config.read_yaml(path), source=path)
+
+
+def read_progress(run_dir: str) -> dict:
+    try:
+        return read_json(os.path.join(run_dir, PROGRESS_FILE))
+    except (OSError, ValueError) as e:
+        raise RunDirError(f"{run_dir}: cannot read {PROGRESS_FILE}: {e}") from None
+
+
+def write_progress(run_dir: str, progress: dict) -> None:
+    write_json(os.path.join(run_dir, PROGRESS_FILE), progress)
+
+
+def checkpoint_steps(run_dir: str) -> list[int]:
+    d = os.path.join(run_dir, CHECKPOINT_DIR)
+    if not os.path.isdir(d):
+        return []
+    return sorted(int(n) for n in os.listdir(d)
+                  if n.isdigit() and os.path.isdir(os.path.join(d, n)))
+
+
+# ----------------------------------------------------------------------------------------------
+# Metrics chunks
+
+
+def _chunk_name(start: int, end: int) -> str:
+    return f"chunk_{start:08d}_{end:08d}.npz"
+
+
+def list_chunks(run_dir: str) -> list[tuple[int, int, str]]:
+    """[(start, end, path)] of the metrics files, by start."""
+    d = os.path.join(run_dir, METRICS_DIR)
+    out = []
+    if os.path.isdir(d):
+        for name in os.listdir(d):
+            if name.startswith("chunk_") and name.endswith(".npz"):
+                try:
+                    a, b = name[len("chunk_"):-len(".npz")].split("_")
+                    out.append((int(a), int(b), os.path.join(d, name)))
+                except ValueError:
+                    continue
+    return sorted(out)
+
+
+def load_metrics(run_dir: str) -> tuple[dict, int]:
+    """(metrics concatenated over the contiguous chunks from task 0, tasks covered)."""
+    parts, end = [], 0
+    for a, b, path in list_chunks(run_dir):
+        if a != end:
+            break
+        with np.load(path) as z:
+            parts.append({k: z[k] for k in z.files})
+        end = b
+    if not parts:
+        return {}, 0
+    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}, end
+
+
+def file_digest(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_chunk(run_dir: str, start: int, end: int, metrics: dict) -> tuple[str, str]:
+    """Writes the metrics of tasks [start, end) atomically; returns (file name, SHA-256)."""
+    d = os.path.join(run_dir, METRICS_DIR)
+    os.makedirs(d, exist_ok=True)
+    name = _chunk_name(start, end)
+    path = os.path.join(d, name)
+    tmp = os.path.join(d, f".{name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        np.savez(f, **metrics)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return name, file_digest(path)
+
+
+def reconcile_metrics(run_dir: str, tasks_done: int, expected: dict, say=None) -> dict:
+    """Makes the metrics files match a checkpoint at `tasks_done` whose recorded files are
+    `expected` ({name: sha256}): drops chunks past it and half-written files, checks the rest."""
+    d = os.path.join(run_dir, METRICS_DIR)
+    if os.path.isdir(d):
+        for name in os.listdir(d):
+            if name.startswith(".chunk_"):  # a write killed half-way
+                os.remove(os.path.join(d, name))
+    dropped = []
+    for a, b, path in list_chunks(run_dir):
+        if b > tasks_done:
+            os.remove(path)
+            dropped.append(os.path.basename(path))
+    if dropped and say is not None:
+        say(f"  dropped {len(dropped)} metrics chunk(s) past the checkpoint at task "
+            f"{tasks_done}: {dropped[0]}{' ...' if len(dropped) > 1 else ''}")
+    present = {os.path.basename(p): p for _, _, p in list_chunks(run_dir)}
+    missing = sorted(set(expected) - set(present))
+    extra = sorted(set(present) - set(expected))
+    if missing or extra:
+        raise CheckpointError(
+            f"{run_dir}: the metrics files do not match the checkpoint at task {tasks_done} "
+            f"(missing: {missing[:3]}, unexpected: {extra[:3]}); the run directory was "
+            "changed by hand")
+    for name, digest in expected.items():
+        if file_digest(present[name]) != digest:
+            raise CheckpointError(f"{run_dir}: metrics file {name} changed since the "
+                                  f"checkpoint at task {tasks_done} (SHA-256 mismatch)")
+    return dict(expected)
+
+
+# ----------------------------------------------------------------------------------------------
+# Summary, finished runs, certificates
+
+
+def write_summary(run_dir: str, config, wall_s: float, compile_s: float,
+                  extra: Optional[dict] = None) -> Optional[dict]:
+    """summary.json from the metrics on disk (None when there are none yet)."""
+    from pblrl_jax.metrics import summarize
+
+    metrics, covered = load_metrics(run_dir)
+    if not covered:
+        return None
+    s = summarize(config, metrics, wall_s=wall_s, compile_s=compile_s)
+    s.update(extra or {})
+    write_json(os.path.join(run_dir, SUMMARY_FILE), s)
+    return s
+
+
+def write_finished_run(run_dir: str, spec: "yaml_config.RunSpec", metrics: dict, wall_s: float,
+                       compile_s: float, header: str, extra_summary: Optional[dict] = None,
+                       extra_progress: Optional[dict] = None) -> dict:
+    """A whole run written at once (no checkpoints): config.yaml, metrics, summary.json,
+    progress.json. Used by `experiment.save` and by each point of `pblrl sweep`."""
+    os.makedirs(run_dir, exist_ok=True)
+    write_config(run_dir, spec, header)
+    n_tasks = int(metrics["steps"].shape[1])
+    write_chunk(run_dir, 0, n_tasks, metrics)
+    summary = write_summary(run_dir, spec.config, wall_s, compile_s, extra_summary)
+    progress = {"status": "finished", "tasks_done": n_tasks, "tasks": spec.tasks,
+                "seeds": spec.seeds, "run_s": wall_s - compile_s, "compile_s": compile_s,
+                "env_steps": int(np.sum(metrics["steps"])), "sessions": 1,
+                "identity_hash": spec.identity_hash(), "updated_at": time.time()}
+    progress.update(extra_progress or {})
+    write_progress(run_dir, progress)
+    return summary
+
+
+def write_certificate(run_dir: str, cert: dict) -> None:
+    """certificate.json (the latest) and certificates/<tasks done>.json (one per checkpoint)."""
+    write_json(os.path.join(run_dir, CERTIFICATE_FILE), cert)
+    os.makedirs(os.path.join(run_dir, CERTIFICATES_DIR), exist_ok=True)
+    write_json(os.path.join(run_dir, CERTIFICATES_DIR, f"{int(cert['tasks_done']):08d}.json"),
+               cert)
+
+
+def read_certificates(run_dir: str) -> list[dict]:
+    """The certificates of `run_dir`, oldest first: certificates/*.json, else certificate.json."""
+    paths = sorted(glob.glob(os.path.join(run_dir, CERTIFICATES_DIR, "*.json")))
+    if not paths:
+        paths = [os.path.join(run_dir, CERTIFICATE_FILE)]
+    out = []
+    for path in paths:
+        try:
+            out.append(read_json(path))
+        except (OSError, ValueError):
+            continue
+    return sorted(out, key=lambda c: c.get("tasks_done", 0))
