@@ -116,10 +116,10 @@ class Checkpointer:
             out = self._mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
             meta = out.meta
         except Exception as e:  # orbax raises many kinds
-            _mute_closed_loop_noise()
+            mute_closed_loop_noise()
             self.close(quiet=True)
             raise CheckpointError(
-                f"checkpoint {self._where(step)} is unreadable (meta): {_short(e)}") from None
+                f"checkpoint {self._where(step)} is unreadable (meta): {short_error(e)}") from None
         if not isinstance(meta, dict) or "tasks_done" not in meta:
             raise CheckpointError(f"checkpoint {self._where(step)} has no valid meta item")
         return meta
@@ -161,10 +161,10 @@ class Checkpointer:
                 state=ocp.args.StandardRestore(abstract)))
             leaves = {k: np.asarray(v) for k, v in out.state.items()}
         except Exception as e:
-            _mute_closed_loop_noise()
+            mute_closed_loop_noise()
             self.close(quiet=True)
             raise CheckpointError(
-                f"checkpoint {self._where(step)} is corrupted or incomplete: {_short(e)}"
+                f"checkpoint {self._where(step)} is corrupted or incomplete: {short_error(e)}"
                 + self._others(step, steps)) from None
         if set(leaves) != set(leaves_t) or leaves_digest(leaves) != meta.get("leaves_sha256"):
             raise CheckpointError(
@@ -198,7 +198,7 @@ class Checkpointer:
                 f"{os.path.dirname(os.path.dirname(self.directory + os.sep))} --step {older[-1]}` continues from one (metrics past it are dropped)")
 
 
-def _mute_closed_loop_noise() -> None:
+def mute_closed_loop_noise() -> None:
     """After a failed orbax restore, tensorstore's pending callbacks hit orbax's closed asyncio
     loop and print "RuntimeError: Event loop is closed" tracebacks as unraisable exceptions;
     drop those (only those), so the user sees the one-line error instead."""
@@ -218,7 +218,7 @@ def _mute_closed_loop_noise() -> None:
     sys.unraisablehook = hook
 
 
-def _short(e: BaseException, limit: int = 300) -> str:
+def short_error(e: BaseException, limit: int = 300) -> str:
     msg = f"{type(e).__name__}: {e}"
     msg = " ".join(msg.split())
     return msg if len(msg) <= limit else msg[:limit] + "..."

@@ -235,8 +235,9 @@ def _plot(a) -> int:
     try:
         paths = plotting.plot_dirs(a.dirs, a.out, ema_weight=a.ema, band=a.band,
                                    title=a.title)
-    except (FileNotFoundError, ValueError) as e:
-        print(f"pblrl: error: {e}", file=sys.stderr)
+    except (OSError, ValueError) as e:
+        print(f"pblrl: error: {_os_message(e) if isinstance(e, OSError) else e}",
+              file=sys.stderr)
         return 2
     for path in paths:
         print(path)
@@ -298,6 +299,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
                 "certify": _certify, "sweep": _sweep}[a.command](a)
     except PblrlError as e:
+        _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
         return e.exit_code
     except BrokenPipeError:  # e.g. `pblrl info DIR | head`
@@ -307,9 +309,30 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             pass
         return 0
     except KeyboardInterrupt:
+        _quiet_teardown()
         print("pblrl: aborted (the last checkpoint is intact; `pblrl resume` continues)",
               file=sys.stderr)
         return 130
+    except OSError as e:  # an unwritable --out, a read-only plot path, ...
+        _quiet_teardown()
+        print(f"pblrl: error: {_os_message(e)}", file=sys.stderr)
+        return 2
+
+
+def _os_message(e: OSError) -> str:
+    where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+    return f"{where}{e.strerror or e}"
+
+
+def _quiet_teardown() -> None:
+    """After an error, orbax/tensorstore callbacks may still hit a closed asyncio loop and print
+    tracebacks at exit: drop exactly those, so our one line is the last thing printed."""
+    try:
+        from pblrl_jax.checkpoint import mute_closed_loop_noise
+
+        mute_closed_loop_noise()
+    except Exception:  # pragma: no cover
+        pass
 
 
 if __name__ == "__main__":

@@ -28,3 +28,9 @@ class Interrupted(PblrlError):
         super().__init__(message)
         self.signum = signum
         self.exit_code = 128 + signum
+
+
+class Diverged(PblrlError):
+    """The loop's state left the finite numbers; the run stopped at its last finite checkpoint."""
+
+    exit_code = 3

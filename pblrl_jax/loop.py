@@ -84,7 +84,10 @@ def make_train(config: Config) -> Trainer:
         k_task, k_step = task_keys(state.key, state.task_index)
         env_params = family.sample_params(k_task)
         mstate, metrics = method.task_step(state.method, k_step, env_params, state.task_index, cfg)
-        metrics = dict(metrics, task_param=family.task_param(env_params))
+        # A divergence flag computed in the loop (no host round trip): `pblrl run` stops on it.
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(mstate)
+                                    if jnp.issubdtype(x.dtype, jnp.floating)]))
+        metrics = dict(metrics, task_param=family.task_param(env_params), finite=finite)
         return state.replace(task_index=state.task_index + 1, method=mstate), metrics
 
     def run_one(state: LoopState, cfg: Config, n_tasks: int):

@@ -18,6 +18,8 @@ METRIC_DOCS = {
     "kl": "f32[S, T] KL(P||P0) of the window's P and prior (NaN where no meta update)",
     "bound_sqrt": "f32[S, T] eq. 5 bound for the window (NaN where no meta update)",
     "bound_klinv": "f32[S, T] kl-inverse bound for the window (NaN where no meta update)",
+    "finite": "bool[S, T] whether every float of the method's state is finite after the task "
+              "(False: diverged; `pblrl run` stops there)",
 }
 META_KEYS = ("window_cost", "kl", "bound_sqrt", "bound_klinv")
 

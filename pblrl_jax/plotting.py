@@ -99,6 +99,11 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
         m, covered = rundir.load_metrics(r)
         if covered == 0:
             continue
+        warning = rundir.config_edited(r)
+        if warning:
+            import sys
+
+            print(f"pblrl plot: warning: {warning}", file=sys.stderr)
         cfg = rundir.read_config_mapping(r)
         runs.append((label, m, cfg))
         run_dirs.append(r)

@@ -28,6 +28,7 @@ import json
 import math
 import os
 import shutil
+import socket
 import time
 from typing import Optional
 
@@ -36,6 +37,7 @@ import numpy as np
 from pblrl_jax import yaml_config
 from pblrl_jax.errors import CheckpointError, RunDirError
 
+LOCK_FILE = ".lock"
 CONFIG_FILE = "config.yaml"
 PROGRESS_FILE = "progress.json"
 SUMMARY_FILE = "summary.json"
@@ -111,18 +113,82 @@ def default_out(config_path: str) -> str:
     return os.path.join("runs", os.path.splitext(os.path.basename(config_path))[0])
 
 
+class RunLock:
+    """An exclusive lock on a run (or group) directory, held by the one process that writes it.
+
+    `flock` on DIR/.lock, which the kernel releases when the holder dies (kill -9 included), so a
+    stale lock is taken over by the next writer with no clean-up. The file records the holder's
+    PID and host for the message a second writer gets.
+    """
+
+    def __init__(self, directory: str):
+        self.path = os.path.join(directory, LOCK_FILE)
+        self._fd: Optional[int] = None
+
+    def acquire(self) -> "RunLock":
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 200).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise RunDirError(f"{os.path.dirname(self.path)} is being written by {holder}; "
+                              "wait for it or stop it (Ctrl-C checkpoints) first") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"PID {os.getpid()} on {socket.gethostname()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing releases the flock
+            self._fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+def is_locked(directory: str) -> bool:
+    """Whether a live process holds `directory`'s lock."""
+    if not os.path.isfile(os.path.join(directory, LOCK_FILE)):
+        return False
+    try:
+        RunLock(directory).acquire().release()
+        return False
+    except RunDirError:
+        return True
+
+
+def check_unlocked(directory: str) -> None:
+    """Raises the holder's message if a live process writes `directory` (or a run below it)."""
+    for d in [directory] + (find_runs(directory) if os.path.isdir(directory) else []):
+        if os.path.isdir(d) and os.path.isfile(os.path.join(d, LOCK_FILE)):
+            RunLock(d).acquire().release()
+
+
 def prepare_out(out: str, overwrite: bool) -> None:
     """Makes `out` ready for a new run or group: refuses a non-empty directory unless
-    `overwrite`, and never deletes a directory that is not ours."""
+    `overwrite`, never deletes a directory that is not ours, nor one a live process writes."""
     if os.path.exists(out) and not os.path.isdir(out):
         raise RunDirError(f"{out} exists and is not a directory")
     if os.path.isdir(out) and os.listdir(out):
         ours = is_run_dir(out) or is_group_dir(out)
+        if ours:
+            check_unlocked(out)
         if not overwrite:
             what = ""
             if is_run_dir(out):
                 p = read_progress(out)
-                what = f" (a {p.get('status')} run, {p.get('tasks_done')}/{p.get('tasks')} tasks)"
+                status = p.get("status")
+                if status in ("running", "starting"):
+                    status = "stopped (its process is gone)"
+                what = f" (a {status} run, {p.get('tasks_done')}/{p.get('tasks')} tasks)"
             elif is_group_dir(out):
                 what = f" (a group of {len(find_runs(out))} runs)"
             hint = f", or `pblrl resume {out}` to continue it" if ours else ""
@@ -131,7 +197,12 @@ def prepare_out(out: str, overwrite: bool) -> None:
             raise RunDirError(f"{out} is not empty and is not a pblrl run directory; refusing to "
                               "delete it even with --overwrite")
         shutil.rmtree(out)
-    os.makedirs(out, exist_ok=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+    except OSError as e:
+        raise RunDirError(f"{out}: cannot create the run directory: {e.strerror}") from None
+    if not os.access(out, os.W_OK):
+        raise RunDirError(f"{out}: the run directory is not writable")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -213,6 +284,20 @@ def read_progress(run_dir: str) -> dict:
 
 def write_progress(run_dir: str, progress: dict) -> None:
     write_json(os.path.join(run_dir, PROGRESS_FILE), progress)
+
+
+def config_edited(run_dir: str) -> Optional[str]:
+    """A one-line warning when config.yaml no longer describes the run its progress records
+    (edited by hand after the run was made); None when it does, or when it cannot tell."""
+    try:
+        recorded = read_progress(run_dir).get("identity_hash")
+        now = read_spec(run_dir).identity_hash()
+    except Exception:
+        return None
+    if recorded and recorded != now:
+        return (f"{run_dir}/{CONFIG_FILE} was edited after the run was made (identity "
+                f"{recorded} -> {now}): its metrics and plots are of the original config")
+    return None
 
 
 def checkpoint_steps(run_dir: str) -> list[int]:

@@ -54,7 +54,22 @@ DEFAULT_CHUNK = 50
 
 
 class _Loader(yaml.SafeLoader):
-    """SafeLoader that also reads `1e-4` as a float (YAML 1.1 wants `1.0e-4`)."""
+    """SafeLoader that also reads `1e-4` as a float (YAML 1.1 wants `1.0e-4`) and refuses a
+    key given twice in one mapping (plain YAML silently keeps the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r} (first at line {seen[key] + 1})",
+                        key_node.start_mark)
+                seen[key] = key_node.start_mark.line
+            except TypeError:  # an unhashable key: let SafeLoader report it
+                pass
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -173,9 +188,10 @@ def read_yaml(path: str) -> dict:
         with open(path) as f:
             spec = yaml.load(f, Loader=_Loader)
     except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    if spec is None:
-        spec = {}
+        raise ConfigError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
+    if spec is None or spec == {}:
+        raise ConfigError(f"{path}: the file is empty; an experiment names at least its env "
+                          "(see experiments/default.yaml)")
     if not isinstance(spec, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of keys, got "
                           f"{type(spec).__name__}")

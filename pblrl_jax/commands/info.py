@@ -22,13 +22,15 @@ def info_dict(run_dir: str) -> dict:
     prog = rundir.read_progress(run_dir)
     status = prog.get("status", "?")
     if status in ("running", "starting") and (prog.get("host") == socket.gethostname()
-                                               and not _pid_alive(prog.get("pid"))):
+                                               and (not _pid_alive(prog.get("pid"))
+                                                    or not rundir.is_locked(run_dir))):
         status = "stopped (its process is gone: killed?)"
     try:
         cfg = rundir.read_config_mapping(run_dir)
     except ConfigError as e:
         cfg = {"error": str(e)}
     return {"run_dir": run_dir, "status": status, "progress": prog, "config": cfg,
+            "warning": rundir.config_edited(run_dir),
             "checkpoints": rundir.checkpoint_steps(run_dir),
             "metrics_chunks": len(rundir.list_chunks(run_dir))}
 
@@ -66,6 +68,8 @@ def format_info(run_dir: str) -> str:
                         "without a PAC-Bayes bound)"))
     if p.get("message"):
         lines.append(f"message:     {p['message']}")
+    if d["warning"]:
+        lines.append(f"WARNING:     {d['warning']}")
     lines.append("config:")
     for k, v in c.items():
         lines.append(f"  {k}: {json.dumps(v) if isinstance(v, (dict, list)) else v}")

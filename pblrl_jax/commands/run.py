@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import signal
 import socket
 import sys
@@ -18,7 +19,7 @@ import time
 from typing import Optional
 
 from pblrl_jax import driver, rundir, yaml_config
-from pblrl_jax.errors import CheckpointError, ConfigError, Interrupted, RunDirError
+from pblrl_jax.errors import CheckpointError, ConfigError, Diverged, Interrupted, RunDirError
 from pblrl_jax.yaml_config import Experiment, RunSpec
 
 
@@ -177,20 +178,27 @@ def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: b
 def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
             stop: Optional[StopFlag] = None, step: Optional[int] = None, label: str = "",
             plot: bool = True) -> RunOutcome:
-    """Runs (fresh=True) or resumes one run in `run_dir` up to `spec.tasks` tasks."""
-    import jax
-    from tqdm.auto import tqdm
-
+    """Runs (fresh=True) or resumes one run in `run_dir` up to `spec.tasks` tasks, holding the
+    directory's lock throughout."""
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
     trainer = make_trainer(spec)
-    if not fresh:
-        progress = rundir.read_progress(run_dir)
-        if (not os.path.isdir(rundir.RunPaths(run_dir).checkpoints)
-                and not rundir.list_chunks(run_dir) and progress.get("tasks_done", 0) == 0):
-            say(quiet, f"{label}: no checkpoint yet (it stopped before its first task): "
-                       "starting at task 0")
+    os.makedirs(run_dir, exist_ok=True)
+    with rundir.RunLock(run_dir):
+        if not fresh and not rundir.checkpoint_steps(run_dir) and not rundir.list_chunks(run_dir):
+            # Killed before its first checkpoint was committed: nothing to lose, start over.
+            say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): starting "
+                       "at task 0")
+            shutil.rmtree(rundir.RunPaths(run_dir).checkpoints, ignore_errors=True)
             fresh = True
+        return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop, step=step,
+                        label=label, plot=plot)
+
+
+def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -> RunOutcome:
+    import jax
+    from tqdm.auto import tqdm
+
     s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
                                                              quiet, label)
     identity, ident_hash = spec.identity(), spec.identity_hash()
@@ -201,6 +209,20 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
                 "metrics_files": dict(s.digests), "totals": dict(s.totals),
                 "saved_at": time.time()}
 
+    def save(step: int) -> None:
+        """Starts the checkpoint at `step`; a failed write (disk full, ...) is a one-line error
+        that names the path and the checkpoint still intact."""
+        try:
+            s.ckpt.save(step, s.state, ckpt_meta())
+        except Exception as e:  # orbax raises many kinds
+            raise _fail_checkpoint(run_dir, step, last_ckpt, e) from None
+
+    def close() -> None:
+        try:
+            s.ckpt.close()  # waits for the async saves
+        except Exception as e:
+            raise _fail_checkpoint(run_dir, s.done, last_ckpt, e) from None
+
     def write_progress(status: str, **extra) -> None:
         s.progress.update(status=status, tasks_done=s.done, updated_at=time.time(),
                           pid=os.getpid(), host=socket.gethostname(), **s.totals, **extra)
@@ -210,11 +232,19 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
         s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
         write_progress("running")
         if s.fresh:
-            s.ckpt.save(0, s.state, ckpt_meta())
+            save(0)
         if s.done >= spec.tasks:
-            s.ckpt.close()
+            close()
             write_progress("finished")
             say(quiet, f"{label}: already finished ({s.done}/{spec.tasks} tasks)")
+            # Killed after its final checkpoint: the summary and plots may be missing.
+            wall = s.totals["run_s"] + s.totals["compile_s"]
+            rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
+                                 _summary_extra(spec))
+            if plot and not os.path.isfile(os.path.join(rundir.RunPaths(run_dir).plots,
+                                                        "returns.png")):
+                _plot(quiet, label, [run_dir], os.path.join(rundir.RunPaths(run_dir).plots,
+                                                           "returns.png"))
             return RunOutcome(run_dir, "already_finished", s.done, s.totals["run_s"],
                               s.totals["compile_s"])
 
@@ -239,6 +269,7 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
         def on_chunk(state, ran: int, m: dict, dt: float) -> None:
             nonlocal last_ckpt
             a, b = s.done, start + ran
+            _check_finite(run_dir, state, m, a, last_ckpt, write_progress)
             name, digest = rundir.write_chunk(run_dir, a, b, m)
             s.digests[name] = digest
             stats = _chunk_stats(m, dt)
@@ -250,7 +281,7 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
             if meta_stats:
                 extra["last_meta"] = meta_stats
             if b - last_ckpt >= spec.checkpoint_every or b == spec.tasks:
-                s.ckpt.save(b, state, ckpt_meta())
+                save(b)
                 last_ckpt = b
             write_progress("running", **extra)
             bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
@@ -268,8 +299,8 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
         wall = s.totals["run_s"] + s.totals["compile_s"]
         if stop.signum is not None and s.done < spec.tasks:
             if last_ckpt != s.done:
-                s.ckpt.save(s.done, s.state, ckpt_meta())
-            s.ckpt.close()
+                save(s.done)
+            close()
             name = signal.Signals(stop.signum).name
             write_progress("interrupted", message=f"stopped by {name}")
             rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
@@ -278,7 +309,7 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
                 f"{label}: stopped by {name} after {s.done}/{spec.tasks} tasks; checkpoint saved "
                 f"at task {s.done}. Continue with: pblrl resume {run_dir}", stop.signum)
 
-        s.ckpt.close()  # waits for the async saves
+        close()
         write_progress("finished")
         rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
                              _summary_extra(spec))
@@ -289,6 +320,43 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     except BaseException:
         s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
         raise
+
+
+def _fail_checkpoint(run_dir: str, step: int, intact: int, e: BaseException) -> CheckpointError:
+    import errno
+
+    from pblrl_jax.checkpoint import short_error
+
+    text = short_error(e)
+    full = "disk full: " if ("No space left" in str(e) or getattr(e, "errno", None)
+                             == errno.ENOSPC) else ""
+    return CheckpointError(
+        f"{rundir.RunPaths(run_dir).checkpoints}: writing the checkpoint at task {step} failed "
+        f"({full}{text}); the last checkpoint, at task {intact}, is intact: free the space and "
+        f"`pblrl resume {run_dir}`")
+
+
+def _check_finite(run_dir: str, state, m: dict, start: int, last_ckpt: int,
+                  write_progress) -> None:
+    """Stops a diverged run: the loop flags each task whose method state left the finite
+    numbers (`finite` metric); the chunk is not written and no checkpoint taken, so the last
+    checkpoint holds finite numbers."""
+    import jax
+    import numpy as np
+
+    ok = np.asarray(m.get("finite", True))
+    if ok.all():
+        return
+    seed, t = (int(v[0]) for v in np.nonzero(~ok))
+    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(
+        jax.tree.map(lambda a: a[seed], state.method))[0]
+        if not np.all(np.isfinite(np.asarray(x, np.float64)))]
+    what = ", ".join(f"method{b}" for b in bad[:4]) + (" ..." if len(bad) > 4 else "")
+    msg = (f"diverged: seed {seed}, task {start + t}: non-finite {what or 'state'}; the last "
+           f"finite checkpoint is at task {last_ckpt} (lower alpha/beta and start again, or "
+           f"`pblrl resume --step` from an earlier checkpoint)")
+    write_progress("diverged", message=msg)
+    raise Diverged(f"{run_dir}: {msg}")
 
 
 def _summary_extra(spec: RunSpec) -> dict:
@@ -345,6 +413,7 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
     exp = yaml_config.load(config_path, overrides, settings)
     for spec in exp.runs:  # fail before running anything when a method cannot be built
         make_trainer(spec)
+    warn_no_meta_update(exp.runs, quiet)
     out = out or rundir.default_out(config_path)
     rundir.prepare_out(out, overwrite)
     if exp.grouped:
@@ -355,8 +424,24 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
     return _run_all(out, exp, quiet=quiet, plot=plot, resume=False)
 
 
+def warn_no_meta_update(specs, quiet: bool) -> None:
+    for spec in specs:
+        c = spec.config
+        if c.method in ("pblrl", "maml") and spec.tasks < c.N:
+            say(quiet, f"pblrl: warning: {spec.name or 'the run'}: tasks={spec.tasks} < N={c.N}: "
+                       "no meta update will happen (nothing is learned across tasks)")
+
+
 def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
              step: Optional[int] = None) -> list[RunOutcome]:
+    if exp.grouped:
+        with rundir.RunLock(out):
+            return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
+    return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
+
+
+def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
+               step: Optional[int] = None) -> list[RunOutcome]:
     outcomes = []
     with StopFlag(quiet) as stop:
         for i, spec in enumerate(exp.runs):
@@ -366,7 +451,8 @@ def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool
                 label = f"[{i + 1}/{len(exp.runs)}] {label}"
             if resume and rundir.is_run_dir(run_dir):
                 prog = rundir.read_progress(run_dir)
-                if prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks:
+                if (prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks
+                        and os.path.isfile(rundir.RunPaths(run_dir).summary)):
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
                     continue
                 outcomes.append(execute(run_dir, rundir.read_spec(run_dir), fresh=False,

@@ -14,7 +14,7 @@ import sys
 from typing import Optional
 
 from pblrl_jax import rundir, yaml_config
-from pblrl_jax.commands.run import make_trainer
+from pblrl_jax.commands.run import make_trainer, say, warn_no_meta_update
 from pblrl_jax.config import TRACED
 from pblrl_jax.errors import ConfigError
 
@@ -52,7 +52,14 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     if not quiet:
         print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call",
               file=sys.stderr, flush=True)
-    res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer)
+    warn_no_meta_update(specs, quiet)
+
+    def progress(state, done, m, dt):
+        say(quiet, f"{out}: {done}/{tasks} tasks ({dt:.1f} s for the last "
+                   f"{m['steps'].shape[2]})")
+
+    res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer,
+                      on_chunk=progress)
     wall = res.run_s + res.compile_s
     rundir.write_experiment(out, raw, header=(
         f"Sweep from {config_path}: {len(specs)} points in one vmapped call (no checkpoints)."))

@@ -1,0 +1,250 @@
+"""Faults, injected: concurrent writers, kill -9 at start-up, at random moments and after the
+final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
+newer checkpoints, and bad files. Each ends in a bit-identical recovery or a clean one-line
+refusal with the data intact."""
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from pblrl_jax import cli, compilation_cache, rundir
+
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+
+# The CLI in a subprocess, with one fault injected (FAULT=kind:arg).
+FAULTY_CLI = r"""
+import errno, os, signal, sys, time
+kind, _, arg = os.environ.get("FAULT", "").partition(":")
+import pblrl_jax.rundir as rd
+from pblrl_jax.checkpoint import Checkpointer
+if kind == "slow":  # sleep after each metrics chunk, so a signal can land mid-run
+    _write = rd.write_chunk
+    def slow(*a):
+        out = _write(*a)
+        time.sleep(float(arg))
+        return out
+    rd.write_chunk = slow
+if kind in ("kill_before_first_checkpoint", "enospc_at"):
+    _save = Checkpointer.save
+    def save(self, step, state, meta):
+        if kind == "kill_before_first_checkpoint" and step == 0:
+            os.kill(os.getpid(), signal.SIGKILL)
+        if kind == "enospc_at" and step == int(arg):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return _save(self, step, state, meta)
+    Checkpointer.save = save
+if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
+    def die(*a, **k):
+        os.kill(os.getpid(), signal.SIGKILL)
+    rd.write_summary = die
+from pblrl_jax.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def env(request, tmp_path_factory):
+    try:
+        cache = str(request.config.cache.mkdir("pblrl_jax_compilation_cache"))
+    except Exception:
+        cache = str(tmp_path_factory.mktemp("jax_cache"))
+    os.environ[compilation_cache.CACHE_ENV] = cache
+    yield dict(os.environ)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("faults")
+    cfg = d / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(TINY))
+    script = d / "faulty_cli.py"
+    script.write_text(FAULTY_CLI)
+    return str(cfg), str(script), d
+
+
+@pytest.fixture(scope="module")
+def baseline(env, files):
+    cfg, _, d = files
+    out = str(d / "baseline")
+    assert cli.main(["run", cfg, "--out", out, "--quiet", "--no-plot"]) == 0
+    return rundir.load_metrics(out)[0]
+
+
+def _cli(script, env, fault, *args, wait=True):
+    e = dict(env, FAULT=fault)
+    p = subprocess.Popen([sys.executable, script, *args], env=e, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    if not wait:
+        return p
+    out, err = p.communicate(timeout=300)
+    return p.returncode, out, err
+
+
+def _same(a, b):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        nan = np.issubdtype(a[k].dtype, np.floating)
+        assert np.array_equal(a[k], b[k], equal_nan=nan), k
+    return True
+
+
+def _one_line(err):
+    lines = [x for x in err.strip().splitlines() if x.strip()]
+    assert "Traceback" not in err, err
+    return lines[-1]
+
+
+def test_concurrent_writers_are_refused(env, files, baseline):
+    cfg, script, d = files
+    out = str(d / "locked")
+    first = _cli(script, env, "slow:6", "run", cfg, "--out", out, "--no-plot", wait=False)
+    t0 = time.time()
+    while not rundir.list_chunks(out):  # it is running
+        assert first.poll() is None, first.communicate()
+        assert time.time() - t0 < 120
+        time.sleep(0.05)
+    others = [_cli(script, env, "", *args, "--quiet", "--no-plot", wait=False)
+              for args in (["run", cfg, "--out", out, "--overwrite"], ["run", cfg, "--out", out],
+                           ["resume", out])]
+    for p in others:  # all three while the first still runs (4 chunks x 6 s)
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 2 and f"is being written by PID {first.pid}" in _one_line(err), err
+    assert first.poll() is None  # the refusals came while it ran
+    first.communicate(timeout=300)
+    assert first.returncode == 0
+    assert os.path.isfile(os.path.join(out, "summary.json"))
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+def test_kill_before_the_first_checkpoint_resumes_from_task_0(env, files, baseline):
+    cfg, script, d = files
+    out = str(d / "startup")
+    rc, _, _ = _cli(script, env, "kill_before_first_checkpoint", "run", cfg, "--out", out,
+                    "--quiet", "--no-plot")
+    assert rc == -signal.SIGKILL and rundir.checkpoint_steps(out) == []
+    # `run` points to `resume`, and `resume` does it.
+    rc, _, err = _cli(script, env, "", "run", cfg, "--out", out, "--quiet")
+    assert rc == 2 and f"pblrl resume {out}" in _one_line(err)
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+def test_kill_after_the_final_checkpoint_gets_its_summary_from_resume(env, files, baseline):
+    cfg, script, d = files
+    out = str(d / "final")
+    rc, _, _ = _cli(script, env, "kill_at_summary", "run", cfg, "--out", out, "--quiet")
+    assert rc == -signal.SIGKILL
+    assert rundir.checkpoint_steps(out)[-1] == TINY["tasks"]
+    assert not os.path.exists(os.path.join(out, "summary.json"))
+    assert cli.main(["resume", out, "--quiet"]) == 0
+    assert os.path.isfile(os.path.join(out, "summary.json"))
+    assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+@pytest.mark.parametrize("trial", range(2))
+def test_kill_at_a_random_moment_then_resume_is_bit_identical(env, files, baseline, trial):
+    cfg, script, d = files
+    out = str(d / f"random{trial}")
+    p = _cli(script, env, "slow:0.3", "run", cfg, "--out", out, "--quiet", "--no-plot",
+             wait=False)
+    t0 = time.time()
+    while not rundir.checkpoint_steps(out):
+        assert p.poll() is None and time.time() - t0 < 120
+        time.sleep(0.02)
+    time.sleep(random.Random(trial).uniform(0.0, 1.5))
+    p.send_signal(signal.SIGKILL)
+    p.communicate()
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+def test_disk_full_during_a_checkpoint(env, files, baseline):
+    cfg, script, d = files
+    out = str(d / "enospc")
+    rc, _, err = _cli(script, env, "enospc_at:4", "run", cfg, "--out", out, "--quiet",
+                      "--no-plot")
+    line = _one_line(err)
+    assert rc == 2 and "disk full" in line and "the last checkpoint, at task 0, is intact" in line
+    assert rundir.checkpoint_steps(out) == [0]
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+def test_divergence_stops_with_the_last_finite_checkpoint(env, files, tmp_path, capsys):
+    cfg, _, d = files
+    out = str(tmp_path / "diverged")
+    rc = cli.main(["run", cfg, "--out", out, "--quiet", "--no-plot", "--set", "alpha=1e6",
+                   "beta=1e6"])
+    err = capsys.readouterr().err
+    assert rc == 3, err
+    assert "diverged: seed" in err and "non-finite method." in err, err
+    prog = rundir.read_progress(out)
+    assert prog["status"] == "diverged" and "diverged" in prog["message"]
+    metrics, covered = rundir.load_metrics(out)
+    assert covered == prog["tasks_done"] < TINY["tasks"]
+    assert covered == 0 or metrics["finite"].all()  # nothing non-finite was kept
+    assert rundir.checkpoint_steps(out)[-1] == covered
+    for name in os.listdir(out):  # every JSON file is valid, NaN-free JSON
+        if name.endswith(".json"):
+            json.loads(open(os.path.join(out, name)).read(),
+                       parse_constant=lambda c: pytest.fail(f"{name}: {c}"))
+
+
+def test_resume_from_an_older_checkpoint_with_newer_ones_present(env, files, baseline,
+                                                                 tmp_path, capsys):
+    cfg, _, d = files
+    out = str(tmp_path / "older")
+    shutil.copytree(str(d / "baseline"), out)
+    path = os.path.join(out, "config.yaml")
+    spec = yaml.safe_load(open(path))
+    spec["tasks"] = 12
+    open(path, "w").write(yaml.safe_dump(spec))
+    assert cli.main(["resume", out, "--step", "4"]) == 0
+    err = capsys.readouterr().err
+    assert "discarding the checkpoints after task 4" in err
+    assert rundir.load_metrics(out)[1] == 12
+    m = rundir.load_metrics(out)[0]
+    _same({k: v[:, :8] for k, v in m.items()}, baseline)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "the file is empty"),
+    ("{}\n", "the file is empty"),
+    ("N: 2\nN: 3\n", "duplicate key 'N'"),
+    ("env: cartpole-goal\nenv_kwargs: {s: 0.1, s: 0.2}\n", "duplicate key 's'"),
+    ("env: cartpole-goal\nenv_kwargs: {s: abc}\n", "s='abc' is invalid"),
+    ("env: cartpole-goal\nenv_kwargs: {s: true}\n", "s=True is invalid"),
+])
+def test_bad_files_are_one_line_errors(tmp_path, capsys, text, message):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    assert cli.main(["run", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in _one_line(err) and "Traceback" not in err
+
+
+def test_unwritable_out_is_a_one_line_error(files, tmp_path, capsys):
+    cfg, _, _ = files
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a directory")
+    assert cli.main(["run", cfg, "--out", str(blocker / "run"), "--quiet"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "cannot create the run directory" in line
+    assert cli.main(["plot", str(files[2] / "baseline"), "--out", str(blocker / "x.png")]) == 2
+    assert "pblrl: error:" in _one_line(capsys.readouterr().err)
