@@ -38,6 +38,7 @@ to extend a finished run.
 
 PLOT_EPILOG = """\
 examples:
+  pblrl plot runs/default                            # runs/default/plots/returns.png (+ _bounds)
   pblrl plot runs/default --out default.png          # also writes default_bounds.png
   pblrl plot runs/fig2a --out fig2a.png --band 0.1std
   pblrl plot runs/a runs/b --out ab.png --ema 0.9 --title "s=0.1 vs s=0.5"
@@ -97,9 +98,11 @@ def _parser() -> argparse.ArgumentParser:
                                     "bounds at each meta update into FILE_bounds.png.",
                         epilog=PLOT_EPILOG, formatter_class=fmt)
     pl.add_argument("dirs", metavar="DIR", nargs="+", help="run or group directories")
-    pl.add_argument("--out", metavar="FILE.png", required=True, help="output PNG")
-    pl.add_argument("--ema", type=float, default=0.99, metavar="W",
-                    help="EMA weight, 0 <= W < 1 (default 0.99, as in the paper; 0 = raw)")
+    pl.add_argument("--out", metavar="FILE.png",
+                    help="output PNG (default, for one DIR: DIR/plots/returns.png)")
+    pl.add_argument("--ema", type=float, default=None, metavar="W",
+                    help="EMA weight, 0 <= W < 1 (default: the paper's 0.99, lowered for runs "
+                         "under 1000 tasks to 1 - 10/T so the curve does not lag; 0 = raw)")
     pl.add_argument("--band", choices=("std", "0.1std", "none"), default="std",
                     help="band across seeds: +-std (default), the paper's +-0.1 std, or none")
     pl.add_argument("--title", help="figure title (default: env and task arguments)")

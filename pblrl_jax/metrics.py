@@ -42,7 +42,8 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
     m = metrics
     ret = task_returns(m)
     n_seeds, n_tasks = ret.shape
-    w = min(200, n_tasks)
+    # First and last 200 tasks (the paper's windows); a shorter run compares its halves.
+    w = min(200, max(1, n_tasks // 2))
     c = config
     budget = n_seeds * n_tasks * c.episodes_per_task * c.horizon
     taken = int(np.sum(m["steps"]))

@@ -79,9 +79,18 @@ def has_bound(m: dict) -> bool:
         key in m and not np.all(np.isnan(m[key])) for key, _ in BOUND_KEYS))
 
 
-def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "std",
-              title: Optional[str] = None, dpi: int = 120) -> list[str]:
-    """Plots the runs at or below each of `dirs`; returns the paths written."""
+def default_ema(n_tasks: int) -> float:
+    """The paper's 0.99, or less for short runs: the EMA's effective window 1 / (1 - w) is kept
+    to at most a tenth of the run (0.95 at 200 tasks), so its curve does not lag the returns."""
+    return float(min(0.99, max(0.0, 1.0 - 10.0 / max(n_tasks, 1))))
+
+
+def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[float] = None,
+              band: str = "std", title: Optional[str] = None, dpi: int = 120) -> list[str]:
+    """Plots the runs at or below each of `dirs`; returns the paths written.
+
+    `out` defaults to DIR/plots/returns.png for one DIR; `ema_weight` to `default_ema` of the
+    longest run."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -92,8 +101,12 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
 
     if band not in BANDS:
         raise ValueError(f"band={band!r}: allowed {BANDS}")
-    if not 0 <= ema_weight < 1:
+    if ema_weight is not None and not 0 <= ema_weight < 1:
         raise ValueError(f"ema={ema_weight!r}: allowed 0 <= ema < 1")
+    if out is None:
+        if len(dirs) != 1:
+            raise ValueError("several directories: give --out FILE.png")
+        out = os.path.join(dirs[0], rundir.PLOTS_DIR, "returns.png")
     runs, run_dirs = [], []
     for label, r in _labels(dirs):
         m, covered = rundir.load_metrics(r)
@@ -110,6 +123,8 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
     if not runs:
         raise FileNotFoundError(f"{', '.join(dirs)}: no metrics yet (no finished chunk)")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    if ema_weight is None:
+        ema_weight = default_ema(max(m["steps"].shape[1] for _, m, _ in runs))
     scale = {"std": 1.0, "0.1std": 0.1, "none": 0.0}[band]
     band_txt = {"std": "±1 std", "0.1std": "±0.1 std", "none": "no band"}[band]
     head = title or _title([c for _, _, c in runs])
@@ -163,11 +178,22 @@ def plot_dirs(dirs: list[str], out: str, ema_weight: float = 0.99, band: str = "
                     ax.errorbar(xs, [v.mean() for v in h],
                                 yerr=[v.std() for v in h] if len(h[0]) > 1 else None,
                                 fmt="x", ms=8, capsize=3, color=line.get_color(),
-                                label=f"{label}: held-out cost ({certs[-1]['heldout_tasks']} "
+                                label=f"{label}: held-out cost of P_k ({certs[-1]['heldout_tasks']} "
                                       "tasks)")
+                    post = [c for c in certs if c["seeds"] and "posterior_bound" in c["seeds"][0]]
+                    if post and key == "bound_klinv":
+                        # The learned P_{k+1}: its certified bound and its held-out cost.
+                        xp = [c["last_meta_task"] for c in post]
+                        for field, fmt, what in (("posterior_bound", "^", "posterior bound"),
+                                                 ("posterior_heldout_cost", "v",
+                                                  "held-out cost of P_k+1")):
+                            ax.plot(xp, [np.mean([x[field] for x in c["seeds"]]) for c in post],
+                                    fmt, ms=7, color=line.get_color(), mfc="none",
+                                    label=f"{label}: {what}")
                     if key != "window_cost":
                         ax.legend(fontsize=6)
             ax.set_title(desc, fontsize=9)
+            ax.set_ylabel("nats" if key == "kl" else "cost in [0, 1]", fontsize=8)
             ax.grid(alpha=0.3)
         for ax in axes[1]:
             ax.set_xlabel("task index of the meta update")
