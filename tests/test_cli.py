@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax import cli, compilation_cache, rundir
+from pblrl_jax import cli, rundir
 from pblrl_jax.commands import info, run
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
@@ -43,22 +43,6 @@ r.write_chunk = slow
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[2:]))
 """
-
-
-@pytest.fixture(scope="module")
-def env(request, tmp_path_factory):
-    """A compilation cache shared by this module's runs (and later sessions)."""
-    try:
-        cache = str(request.config.cache.mkdir("pblrl_jax_compilation_cache"))
-    except Exception:  # cacheprovider disabled
-        cache = str(tmp_path_factory.mktemp("jax_cache"))
-    old = os.environ.get(compilation_cache.CACHE_ENV)
-    os.environ[compilation_cache.CACHE_ENV] = cache
-    yield dict(os.environ)
-    if old is None:
-        os.environ.pop(compilation_cache.CACHE_ENV, None)
-    else:
-        os.environ[compilation_cache.CACHE_ENV] = old
 
 
 @pytest.fixture(scope="module")

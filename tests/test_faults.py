@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax import cli, compilation_cache, rundir
+from pblrl_jax import cli, rundir
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -55,16 +55,6 @@ if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
 """
-
-
-@pytest.fixture(scope="module")
-def env(request, tmp_path_factory):
-    try:
-        cache = str(request.config.cache.mkdir("pblrl_jax_compilation_cache"))
-    except Exception:
-        cache = str(tmp_path_factory.mktemp("jax_cache"))
-    os.environ[compilation_cache.CACHE_ENV] = cache
-    yield dict(os.environ)
 
 
 @pytest.fixture(scope="module")
