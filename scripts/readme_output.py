@@ -29,15 +29,19 @@ def pblrl(args: list, cwd: str, env: dict) -> str:
                        capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"pblrl {' '.join(args)} failed ({r.returncode}):\n{r.stderr}")
-    return r.stdout + r.stderr
+    return r.stderr + r.stdout  # messages and the bar first, then the final line
 
 
 def clean(text: str) -> str:
-    """Progress bars keep their final state only; the scratch directory is not shown."""
+    """A progress bar keeps its final state only; the home directory is not shown."""
     out = []
-    for line in text.splitlines():
-        line = line.split("\r")[-1].rstrip()
-        if line.strip():
+    for line in text.replace("\r", "\n").splitlines():
+        line = line.rstrip().replace(os.path.expanduser("~"), "~")
+        if not line.strip():
+            continue
+        if "%|" in line and out and "%|" in out[-1]:
+            out[-1] = line  # the same bar, later
+        else:
             out.append(line)
     return "\n".join(out)
 
@@ -60,7 +64,7 @@ def main() -> None:
             time.sleep(0.05)
         out, err = p.communicate()
         blocks.append(("$ pblrl run experiments/default.yaml --out runs/default   # Ctrl-C "
-                       "after a few chunks", clean(out + err)))
+                       "after a few chunks", clean(err + out)))
         info = pblrl(["info", "runs/default"], work, env)
         keep = ("status:", "checkpoints:", "last meta:")
         blocks.append(("$ pblrl info runs/default            # while it runs, or after",
@@ -69,9 +73,7 @@ def main() -> None:
                        clean(pblrl(["resume", "runs/default"], work, env))))
         blocks.append(("$ pblrl plot runs/default            # runs/default/plots/returns.png "
                        "and returns_bounds.png",
-                       "\n".join(os.path.relpath(x.strip(), work) for x in
-                                 pblrl(["plot", "runs/default"], work, env).splitlines()
-                                 if x.strip())))
+                       clean(pblrl(["plot", "runs/default"], work, env))))
         cert = pblrl(["certify", "runs/default", "--tasks", "200", "--all"], work, env)
         last = cert.strip().split(os.path.join(work, "runs", "default") + ": window")[-1]
         blocks.append(("$ pblrl certify runs/default --tasks 200 --all   # every kept checkpoint; "
