@@ -23,7 +23,7 @@ import sys
 import time
 
 
-def bench_loop(seeds: int, tasks: int, chunk: int, env: str) -> dict:
+def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 1) -> dict:
     import jax
     import numpy as np
 
@@ -31,11 +31,19 @@ def bench_loop(seeds: int, tasks: int, chunk: int, env: str) -> dict:
     from pblrl_jax.config import Config
 
     c = Config(env=env)
-    res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=min(chunk, tasks))
+    t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
+    res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=min(chunk, tasks),
+                         seed_groups=seed_groups)
+    r1, wall = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter() - t0
+    cpu = (r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime) / wall
     s = experiment.summarize(res)
     ret = experiment.task_returns(res.metrics)
+    w = min(200, tasks)
     return {
         "bench": "loop", "env": env, "seeds": seeds, "tasks": tasks, "chunk": chunk,
+        "seed_groups": seed_groups, "wall_s": round(wall, 2), "cpu_percent": round(100 * cpu),
+        f"return_first_{w}": round(float(ret[:, :w].mean()), 2),
+        f"return_last_{w}": round(float(ret[:, -w:].mean()), 2),
         "compile_s": round(s["compile_s"], 2), "run_s": round(s["run_s"], 2),
         "tasks_per_s": round(s["tasks_per_s"], 2),
         "env_steps_per_s_taken": round(s["env_steps_per_s_taken"]),
@@ -100,14 +108,17 @@ def main() -> None:
     ap.add_argument("--env-batch", type=int, default=1024)
     ap.add_argument("--env-steps", type=int, default=300)
     ap.add_argument("--skip-env", action="store_true")
+    ap.add_argument("--seed-groups", type=int, default=1,
+                    help="seed groups run side by side from threads (driver.run_chunks)")
     ap.add_argument("--_one", type=int, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._one is not None:
-        print(json.dumps(bench_loop(a._one, a.tasks, a.chunk, a.env)), flush=True)
+        print(json.dumps(bench_loop(a._one, a.tasks, a.chunk, a.env, a.seed_groups)), flush=True)
         return
     for s in a.seeds:
         cmd = [sys.executable, __file__, "--_one", str(s), "--tasks", str(a.tasks),
-               "--chunk", str(a.chunk), "--env", a.env]
+               "--chunk", str(a.chunk), "--env", a.env,
+               "--seed-groups", str(a.seed_groups if s % a.seed_groups == 0 else 1)]
         subprocess.run(cmd, check=True)
     if not a.skip_env:
         for line in bench_env(a.env_batch, a.env_steps):

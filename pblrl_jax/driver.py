@@ -10,7 +10,9 @@ time. Results do not depend on the chunk size.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
 
 import jax
@@ -28,6 +30,23 @@ class DriveResult:
     metrics: Optional[dict]  # concatenated along the task axis (None unless collect=True)
     compile_s: float
     run_s: float
+
+
+def default_seed_groups(n_seeds: int) -> int:
+    """How many seed groups to run side by side: on one CPU device, one per core the process may
+    use (the largest divisor of S that does not exceed it); elsewhere 1 (devices shard instead).
+
+    One jitted call keeps XLA's CPU runtime near one core (its per-op work is too small to spread);
+    groups of seeds dispatched from threads use all cores. Seeds are independent, so the metrics
+    agree up to float rounding (tests/test_driver.py).
+    """
+    if len(jax.devices()) > 1 or jax.default_backend() != "cpu":
+        return 1
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    return max(g for g in range(1, min(cores, n_seeds) + 1) if n_seeds % g == 0)
 
 
 def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
@@ -51,6 +70,7 @@ def run_chunks(
     on_compile: Optional[Callable[[int, float], None]] = None,
     on_chunk: Optional[Callable[[object, int, dict, float], None]] = None,
     should_stop: Optional[Callable[[], bool]] = None,
+    seed_groups=1,
 ) -> DriveResult:
     """Runs `n_tasks` more tasks from `state` in chunks of `chunk_size`.
 
@@ -65,6 +85,11 @@ def run_chunks(
       on_compile: called as on_compile(chunk_length, seconds) after each compilation.
       on_chunk: called as on_chunk(state, tasks_done_by_this_call, chunk_metrics, seconds).
       should_stop: checked before each chunk; True stops the loop (the state so far returned).
+      seed_groups: split the seeds into this many equal groups, each chunk's groups run side by
+        side from threads ("auto": `default_seed_groups`). 1 (the default) is one call, the
+        reference. Seeds are independent, but XLA vectorises float functions differently at
+        different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
+        `bound_sqrt`; tests/test_driver.py), not bit for bit.
     """
     for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -77,30 +102,64 @@ def run_chunks(
         state = devices.shard_leading(state, axis=0 if g % len(jax.devices()) == 0 else 1)
     else:
         state = devices.shard_leading(state)
+    seed_axis = 1 if grid else 0
+    n_seeds = jax.tree.leaves(state)[0].shape[seed_axis]
+    groups = default_seed_groups(n_seeds) if seed_groups == "auto" else seed_groups
+    if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1 or n_seeds % groups:
+        raise ValueError(f"seed_groups={groups!r} must be an integer >= 1 that divides the "
+                         f"{n_seeds} seeds")
+    size = n_seeds // groups
+
+    def split(tree):
+        if groups == 1:
+            return [tree]
+        return [jax.tree.map(lambda x: jax.lax.slice_in_dim(x, i * size, (i + 1) * size,
+                                                            axis=seed_axis), tree)
+                for i in range(groups)]
+
+    def join(trees):
+        return jax.tree.map(lambda *xs: np.concatenate(xs, axis=seed_axis) if isinstance(
+            xs[0], np.ndarray) else jax.numpy.concatenate(xs, axis=seed_axis), *trees)
+
+    pool = ThreadPoolExecutor(groups) if groups > 1 else None
     plan = chunk_plan(n_tasks, chunk_size)
     compiled, compile_s = {}, 0.0
     for k in sorted(set(plan), reverse=True):
         t0 = time.perf_counter()
-        compiled[k] = fn.lower(state, cfg, k).compile()
+        compiled[k] = fn.lower(split(state)[0], cfg, k).compile()
         dt = time.perf_counter() - t0
         compile_s += dt
         if on_compile is not None:
             on_compile(k, dt)
     chunks, done, run_s = [], 0, 0.0
     task_axis = 2 if grid else 1
-    for k in plan:
-        if should_stop is not None and should_stop():
-            break
-        t0 = time.perf_counter()
-        state, m = compiled[k](state, cfg)
-        m = jax.device_get(m)
-        dt = time.perf_counter() - t0
-        run_s += dt
-        done += k
-        if collect:
-            chunks.append(m)
-        if on_chunk is not None:
-            on_chunk(state, done, m, dt)
+    parts = split(state)
+    try:
+        for k in plan:
+            if should_stop is not None and should_stop():
+                break
+            t0 = time.perf_counter()
+
+            def one(part, k=k):
+                st, mm = compiled[k](part, cfg)
+                return st, jax.device_get(mm)
+
+            outs = list(pool.map(one, parts)) if pool else [one(parts[0])]
+            parts = [o[0] for o in outs]
+            state = join(parts) if groups > 1 else parts[0]
+            m = join([o[1] for o in outs]) if groups > 1 else outs[0][1]
+            dt = time.perf_counter() - t0
+            run_s += dt
+            done += k
+            if collect:
+                chunks.append(m)
+            if on_chunk is not None:
+                on_chunk(state, done, m, dt)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    if groups > 1:
+        state = join(parts)
     metrics = None
     if collect and chunks:
         metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis)

@@ -45,6 +45,7 @@ def run(
     trainer: Optional[Trainer] = None,
     seed_ids: Optional[np.ndarray] = None,
     state: Optional[LoopState] = None,
+    seed_groups=1,
 ) -> Results:
     """Runs `n_tasks` tasks for `n_seeds` seeds (vmapped) in chunks of `chunk_size` tasks.
 
@@ -58,6 +59,8 @@ def run(
       seed_ids: i32[S] seed ids (default 0..S-1); seed i's results do not depend on S.
       state: a `LoopState` (leading axis S) to continue from, e.g. a restored checkpoint; then
         `n_tasks` more tasks are run from `state.task_index`, and the metrics cover only those.
+      seed_groups: run the seeds in this many groups from threads (`driver.run_chunks`; "auto":
+        one per core): faster on a multi-core CPU, equal up to float rounding.
     """
     if isinstance(n_seeds, bool) or not isinstance(n_seeds, (int, np.integer)) or n_seeds < 1:
         raise ValueError(f"n_seeds={n_seeds!r} must be an integer >= 1")
@@ -70,7 +73,8 @@ def run(
         raise ValueError(f"state has {state.task_index.shape} seeds, but n_seeds={n_seeds}")
     hook = None if on_chunk is None else (lambda s, done, m, dt: on_chunk(done, m, dt))
     t0 = time.perf_counter()
-    out = driver.run_chunks(trainer, state, config, n_tasks, chunk_size, on_chunk=hook)
+    out = driver.run_chunks(trainer, state, config, n_tasks, chunk_size, on_chunk=hook,
+                            seed_groups=seed_groups)
     return Results(config=config, metrics=out.metrics, n_seeds=n_seeds, n_tasks=n_tasks,
                    wall_s=time.perf_counter() - t0, compile_s=out.compile_s, state=out.state)
 

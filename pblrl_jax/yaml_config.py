@@ -4,6 +4,8 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
 (`env`, `env_kwargs`, `N`, `alpha`, `horizon`, ...), plus:
 
   seeds             int >= 1, seeds run side by side (vmapped), ids 0..seeds-1   (default 10)
+  seed_groups       int >= 1 dividing seeds: groups of seeds run from threads, one per core
+                    (default 1, one call; G > 1 agrees up to float rounding, see driver.py)
   tasks             int >= 1, tasks per seed                                     (default 2000)
   chunk             int >= 1, tasks per jitted call (results do not depend on it) (default min(tasks, 50))
   checkpoint_every  int >= 1, a multiple of chunk                                (default chunk)
@@ -41,7 +43,8 @@ from pblrl_jax.config import Config
 from pblrl_jax.errors import ConfigError
 
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
-RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3}
+RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
+                "seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description")
 ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
 EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
@@ -101,6 +104,7 @@ class RunSpec:
     chunk: int
     checkpoint_every: int
     keep: int
+    seed_groups: int = 1
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
 
@@ -110,12 +114,18 @@ class RunSpec:
         d.update(self.config.to_dict())
         d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
+        if self.seed_groups != 1:
+            d["seed_groups"] = self.seed_groups
         return d
 
     def identity(self) -> dict:
         """What determines the results (Config + seeds): a resume must match it exactly."""
         d = self.config.to_dict()
         d.update({k: getattr(self, k) for k in IDENTITY_RUN_KEYS})
+        # Seed groups change results at the level of float rounding: part of the identity, but
+        # only when used, so runs made before the option keep theirs.
+        if self.seed_groups != 1:
+            d["seed_groups"] = self.seed_groups
         return d
 
     def identity_hash(self) -> str:
@@ -309,6 +319,9 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
     ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
     keep = _run_int(source, spec, "keep", RUN_DEFAULTS["keep"])
+    groups = _run_int(source, spec, "seed_groups", RUN_DEFAULTS["seed_groups"])
+    if seeds % groups:
+        raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
     if ckpt % chunk:
         raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
 
@@ -326,7 +339,8 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                             if p)
             where = f"{source}" + (f" [{name}]" if name else "")
             runs.append(RunSpec(config=_make_config(d, where), seeds=seeds, tasks=tasks,
-                                chunk=chunk, checkpoint_every=ckpt, keep=keep, name=name,
+                                chunk=chunk, checkpoint_every=ckpt, keep=keep,
+                                seed_groups=groups, name=name,
                                 description=description))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)

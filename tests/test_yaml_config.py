@@ -214,3 +214,15 @@ def test_cli_reports_invalid_config(tmp_path, capsys):
     rc = cli.main(["run", str(p), "--set", "delta=0.1", "lam=7", "--cache-dir", "off",
                    "--out", str(tmp_path / "out")])
     assert rc == 2 and "config lam=7 is invalid" in capsys.readouterr().err
+
+
+def test_seed_groups_setting():
+    base = {"env": "cartpole-goal", "seeds": 4, "tasks": 10}
+    one = yaml_config.parse(dict(base), "t").runs[0]
+    two = yaml_config.parse(dict(base, seed_groups=2), "t").runs[0]
+    assert one.seed_groups == 1 and two.seed_groups == 2
+    # Part of the identity only when used: runs made before the option keep their hash.
+    assert "seed_groups" not in one.identity() and two.identity()["seed_groups"] == 2
+    assert one.identity_hash() != two.identity_hash()
+    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed a divisor"):
+        yaml_config.parse(dict(base, seed_groups=3), "t")

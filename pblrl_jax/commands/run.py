@@ -291,7 +291,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         try:
             driver.run_chunks(trainer, s.state, spec.config, spec.tasks - s.done, spec.chunk,
                               collect=False, on_compile=on_compile, on_chunk=on_chunk,
-                              should_stop=before_chunk)
+                              should_stop=before_chunk, seed_groups=spec.seed_groups)
         finally:
             if bar is not None:
                 bar.close()
