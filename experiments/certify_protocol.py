@@ -20,7 +20,7 @@ import os
 import time
 
 from pblrl_jax import experiment, yaml_config
-from pblrl_jax.certify import certify
+from pblrl_jax.certify import certify, initial_cost
 from pblrl_jax.config import Config
 from pblrl_jax.loop import make_train
 
@@ -69,10 +69,8 @@ def main() -> None:
     t1 = time.perf_counter()
     if a.run_dir:
         experiment.save(res, a.run_dir)
-    m = res.metrics
-    first = m["is_meta"][0].nonzero()[0][0]
     certs = certify(tr, res.state, n_tasks=a.heldout, samples_per_task=a.samples,
-                    initial_cost=m["window_cost"][:, first])
+                    initial_cost=initial_cost(res.metrics))
     t2 = time.perf_counter()
     lo, hi = tr.family.return_bounds
     kw = ", ".join(f"{k}={v}" for k, v in c.env_kwargs)

@@ -61,6 +61,15 @@ FIELDS = (
 )
 
 
+def initial_cost(metrics: dict):
+    """f32[S]: the initial policy's mean cost, its first window's (`window_cost` at the first
+    meta update), from a run's metrics [S, T]; None when they do not reach a meta update."""
+    if "is_meta" not in metrics or not np.asarray(metrics["is_meta"][0]).any():
+        return None
+    v = np.asarray(metrics["window_cost"][:, int(np.nonzero(metrics["is_meta"][0])[0][0])])
+    return v if np.all(np.isfinite(v)) else None
+
+
 def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
     c = trainer.config
     if c.method != "pblrl":

@@ -7,7 +7,6 @@ a run stopped by SIGINT/SIGTERM checkpoints and exits with 128 + the signal numb
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from typing import Optional, Sequence

@@ -117,9 +117,10 @@ def run_chunks(
                                                             axis=seed_axis), tree)
                 for i in range(groups)]
 
-    def join(trees):
-        return jax.tree.map(lambda *xs: np.concatenate(xs, axis=seed_axis) if isinstance(
-            xs[0], np.ndarray) else jax.numpy.concatenate(xs, axis=seed_axis), *trees)
+    def join(trees, concatenate):
+        if groups == 1:
+            return trees[0]
+        return jax.tree.map(lambda *xs: concatenate(xs, axis=seed_axis), *trees)
 
     pool = ThreadPoolExecutor(groups) if groups > 1 else None
     plan = chunk_plan(n_tasks, chunk_size)
@@ -146,20 +147,18 @@ def run_chunks(
 
             outs = list(pool.map(one, parts)) if pool else [one(parts[0])]
             parts = [o[0] for o in outs]
-            state = join(parts) if groups > 1 else parts[0]
-            m = join([o[1] for o in outs]) if groups > 1 else outs[0][1]
+            m = join([o[1] for o in outs], np.concatenate)
             dt = time.perf_counter() - t0
             run_s += dt
             done += k
             if collect:
                 chunks.append(m)
             if on_chunk is not None:
-                on_chunk(state, done, m, dt)
+                on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
     finally:
         if pool is not None:
             pool.shutdown()
-    if groups > 1:
-        state = join(parts)
+    state = join(parts, jax.numpy.concatenate)
     metrics = None
     if collect and chunks:
         metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis)

@@ -106,7 +106,7 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
     if out is None:
         if len(dirs) != 1:
             raise ValueError("several directories: give --out FILE.png")
-        out = os.path.join(dirs[0], rundir.PLOTS_DIR, "returns.png")
+        out = rundir.RunPaths(dirs[0]).returns_plot
     runs, run_dirs = [], []
     for label, r in _labels(dirs):
         m, covered = rundir.load_metrics(r)

@@ -59,28 +59,17 @@ class RunPaths:
         return os.path.join(self.root, CONFIG_FILE)
 
     @property
-    def progress(self) -> str:
-        return os.path.join(self.root, PROGRESS_FILE)
-
-    @property
     def summary(self) -> str:
         return os.path.join(self.root, SUMMARY_FILE)
-
-    @property
-    def metrics(self) -> str:
-        return os.path.join(self.root, METRICS_DIR)
 
     @property
     def checkpoints(self) -> str:
         return os.path.join(self.root, CHECKPOINT_DIR)
 
     @property
-    def plots(self) -> str:
-        return os.path.join(self.root, PLOTS_DIR)
-
-    @property
-    def experiment(self) -> str:
-        return os.path.join(self.root, EXPERIMENT_FILE)
+    def returns_plot(self) -> str:
+        """plots/returns.png (its bounds figure beside it, returns_bounds.png)."""
+        return os.path.join(self.root, PLOTS_DIR, "returns.png")
 
 
 # ----------------------------------------------------------------------------------------------

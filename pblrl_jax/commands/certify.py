@@ -14,10 +14,8 @@ import os
 import time
 from typing import Optional
 
-import numpy as np
-
 from pblrl_jax import rundir
-from pblrl_jax.certify import VACUOUS
+from pblrl_jax.certify import VACUOUS, initial_cost
 from pblrl_jax.commands.run import load_checkpoint
 from pblrl_jax.errors import CheckpointError, ConfigError
 
@@ -44,14 +42,10 @@ TERMS = {
 
 
 def _initial_cost(run_dir: str, n_seeds: int):
-    """f32[S]: the first window's mean cost (the initial policy's), from the metrics; None if
-    the metrics do not cover it."""
+    """The initial policy's cost per seed, from the run's metrics files (None if missing)."""
     m, covered = rundir.load_metrics(run_dir)
-    if not covered or "is_meta" not in m or not m["is_meta"][0].any():
-        return None
-    j = int(np.nonzero(m["is_meta"][0])[0][0])
-    v = m["window_cost"][:, j]
-    return v if v.shape[0] == n_seeds and np.all(np.isfinite(v)) else None
+    v = initial_cost(m) if covered else None
+    return v if v is not None and v.shape[0] == n_seeds else None
 
 
 def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
@@ -108,13 +102,12 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 
 
 def format_certificate(cert: dict) -> str:
-    lo_hi = ""
     rows = [f"{cert['run_dir']}: window ending at task {cert['last_meta_task']} (checkpoint at "
             f"{cert['tasks_done']}); delta {cert['delta']:g} per bound"
             + (f" (= {cert['delta_requested']:g} / {cert['union_windows']} windows)"
                if cert.get("union_windows", 1) > 1 else "")
             + f", L = {cert['posterior_samples_per_task']} thetas per window task, "
-              f"M = {cert['heldout_tasks']} held-out tasks{lo_hi}",
+              f"M = {cert['heldout_tasks']} held-out tasks",
             "",
             "learned P_{k+1}: posterior bound B (PAC-Bayes + sample convergence, prob 1 - 2 delta), "
             "guaranteed return, held-out cost of P_{k+1} (below B?)",

@@ -241,10 +241,8 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             wall = s.totals["run_s"] + s.totals["compile_s"]
             rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
                                  _summary_extra(spec))
-            if plot and not os.path.isfile(os.path.join(rundir.RunPaths(run_dir).plots,
-                                                        "returns.png")):
-                _plot(quiet, label, [run_dir], os.path.join(rundir.RunPaths(run_dir).plots,
-                                                           "returns.png"))
+            if plot and not os.path.isfile(rundir.RunPaths(run_dir).returns_plot):
+                _plot(quiet, label, run_dir)
             return RunOutcome(run_dir, "already_finished", s.done, s.totals["run_s"],
                               s.totals["compile_s"])
 
@@ -314,8 +312,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
                              _summary_extra(spec))
         if plot:
-            _plot(quiet, label, [run_dir], os.path.join(rundir.RunPaths(run_dir).plots,
-                                                       "returns.png"))
+            _plot(quiet, label, run_dir)
         return RunOutcome(run_dir, "finished", s.done, s.totals["run_s"], s.totals["compile_s"])
     except BaseException:
         s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
@@ -363,11 +360,12 @@ def _summary_extra(spec: RunSpec) -> dict:
     return {"tasks_planned": spec.tasks, "identity_hash": spec.identity_hash()}
 
 
-def _plot(quiet: bool, label: str, dirs: list, out: str) -> None:
+def _plot(quiet: bool, label: str, run_or_group: str) -> None:
+    """DIR/plots/returns.png (and _bounds) of a run or a group."""
     try:
         from pblrl_jax import plotting
 
-        plotting.plot_dirs(dirs, out)
+        plotting.plot_dirs([run_or_group])
     except Exception as e:  # plots are a convenience: never fail a finished run on them
         say(quiet, f"{label}: plotting failed: {e}")
 
@@ -469,7 +467,7 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
                     f"stopped by {signal.Signals(stop.signum).name} after run {i + 1}/"
                     f"{len(exp.runs)}; continue with: pblrl resume {out}", stop.signum)
     if exp.grouped and plot and outcomes:
-        _plot(quiet, out, [out], os.path.join(out, rundir.PLOTS_DIR, "returns.png"))
+        _plot(quiet, out, out)
     return outcomes
 
 

@@ -79,7 +79,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     if plot:
         from pblrl_jax import plotting
 
-        plotting.plot_dirs([out], os.path.join(out, rundir.PLOTS_DIR, "returns.png"))
+        plotting.plot_dirs([out])
     info = {"out": out, "points": [s.name for s in specs], "dirs": dirs, "wall_s": wall,
             "compile_s": res.compile_s}
     rundir.write_json(os.path.join(out, "sweep.json"), info)
