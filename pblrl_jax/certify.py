@@ -64,9 +64,13 @@ FIELDS = (
 def initial_cost(metrics: dict):
     """f32[S]: the initial policy's mean cost, its first window's (`window_cost` at the first
     meta update), from a run's metrics [S, T]; None when they do not reach a meta update."""
-    if "is_meta" not in metrics or not np.asarray(metrics["is_meta"][0]).any():
+    if "is_meta" not in metrics:
         return None
-    v = np.asarray(metrics["window_cost"][:, int(np.nonzero(metrics["is_meta"][0])[0][0])])
+    meta = np.asarray(metrics["is_meta"])
+    if not meta.any(axis=1).all():
+        return None
+    first = np.argmax(meta, axis=1)  # each seed's own first meta update
+    v = np.asarray(metrics["window_cost"])[np.arange(meta.shape[0]), first]
     return v if np.all(np.isfinite(v)) else None
 
 
@@ -111,7 +115,18 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if float(np.min(n_win)) < 1:
         raise ValueError("no meta update has happened yet: nothing to certify")
     if len(set(n_win.tolist())) != 1:
-        raise ValueError(f"the seeds' last windows differ in length ({sorted(set(n_win))})")
+        # Adaptive N: seeds whose last windows differ in length are certified in groups of
+        # equal length (one compiled program per length), then put back in seed order.
+        init = None if initial_cost is None else np.asarray(initial_cost)
+        out = [None] * n_seeds
+        for length in sorted(set(n_win.tolist())):
+            idx = np.nonzero(n_win == length)[0]
+            part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
+                           seed_ids[idx], batch, samples_per_task,
+                           None if init is None else init[idx])
+            for i, cert in zip(idx, part):
+                out[i] = cert
+        return out
     n = int(n_win[0])
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n

@@ -69,6 +69,12 @@ class Config:
     baseline: str = _static("normalize")
     maml_order: int = _static(2)
     maml_lr: float = 0.1  # traced: MAML's inner (adaptation) SGD learning rate
+    # PB-LRL options (the paper's Section 6), off by default; see docs/EXTENSIONS.md.
+    # Adaptive meta-update period as sorted (key, value) pairs (ADAPTIVE_N_DEFAULTS); () = off.
+    adaptive_n: tuple = _static(())
+    meta_steps: int = _static(1)  # meta steps per window; > 1: importance-sampled extra steps
+    meta_ess_min: float = _static(0.5)  # guard: least ESS / n of the weights for an extra step
+    meta_buffer: int = _static(0)  # tasks stored for meta_steps > 1 (0: N, or adaptive n_max)
 
     def __post_init__(self):
         # jax rebuilds a Config (with array or tracer leaves) on every unflatten: normalise and
@@ -77,6 +83,14 @@ class Config:
             return
         if isinstance(self.env_kwargs, dict):
             object.__setattr__(self, "env_kwargs", tuple(sorted(self.env_kwargs.items())))
+        # adaptive_n: a mapping (even {}) turns it on, missing keys taking their defaults;
+        # true = all defaults; false / null = off.
+        a = self.adaptive_n
+        if a is True or isinstance(a, dict):
+            a = {**ADAPTIVE_N_DEFAULTS, **(a if isinstance(a, dict) else {})}
+            object.__setattr__(self, "adaptive_n", tuple(sorted(a.items(), key=str)))
+        elif a is False or a is None:
+            object.__setattr__(self, "adaptive_n", ())
         if isinstance(self.hidden, list):
             object.__setattr__(self, "hidden", tuple(self.hidden))
         validate(self)
@@ -89,9 +103,18 @@ class Config:
     def episodes_per_task(self) -> int:
         return self.cost_episodes + self.finetune_episodes
 
+    @property
+    def adaptive_n_dict(self) -> dict:
+        return dict(self.adaptive_n)
+
     def to_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        """Every field, except the options added after the first release (`OPTIONAL`) where
+        they hold their defaults: a run made before them keeps its identity (and resumes)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if not (f.name in OPTIONAL and getattr(self, f.name) == OPTIONAL[f.name])}
         d["env_kwargs"] = dict(self.env_kwargs)
+        if "adaptive_n" in d:
+            d["adaptive_n"] = dict(self.adaptive_n)
         d["hidden"] = list(self.hidden)
         return d
 
@@ -109,6 +132,13 @@ class Config:
 
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 TRACED = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("pytree_node", True))
+# Fields added after the first release, with their defaults (left out of `to_dict` at default).
+OPTIONAL = {"adaptive_n": (), "meta_steps": 1, "meta_ess_min": 0.5, "meta_buffer": 0}
+# adaptive_n's keys: the first window's size is n_init (default n_min); after each window n
+# grows by `grow` where the window cost rose by more than z standard errors over the previous
+# window's (unstable), shrinks by `grow` where it changed by less (stable but slow), and stays
+# where it fell by more (learning); always within [n_min, n_max]. See methods/pblrl.py.
+ADAPTIVE_N_DEFAULTS = {"n_min": 10, "n_max": 100, "n_init": None, "grow": 2.0, "z": 1.0}
 
 
 def traced(config: Config) -> Config:
@@ -211,3 +241,57 @@ def validate(c: Config) -> None:
         _fail("lam", c.lam, "a number with 0 <= lam <= 1")
     if not _is_num(c.gamma) or not 0 < c.gamma <= 1:
         _fail("gamma", c.gamma, "a number with 0 < gamma <= 1")
+    _validate_meta_options(c)
+
+
+def _validate_meta_options(c: Config) -> None:
+    """adaptive_n, meta_steps, meta_ess_min, meta_buffer; completes adaptive_n's defaults and
+    resolves meta_buffer (0 -> the largest window) where meta_steps > 1."""
+    extended = c.adaptive_n != () or c.meta_steps != 1
+    if extended and c.method != "pblrl":
+        key = "adaptive_n" if c.adaptive_n != () else "meta_steps"
+        _fail(key, getattr(c, key) if key == "meta_steps" else dict(c.adaptive_n),
+              f"the default (off) for method {c.method!r}: it is an option of method 'pblrl'")
+    n_max = None
+    if not isinstance(c.adaptive_n, tuple):
+        _fail("adaptive_n", c.adaptive_n, "a mapping {n_min, n_max, n_init, grow, z}, true "
+              "(the defaults) or false (off)")
+    if c.adaptive_n != ():
+        a = dict(c.adaptive_n)
+        unknown = sorted(set(a) - set(ADAPTIVE_N_DEFAULTS))
+        if unknown:
+            _fail(f"adaptive_n.{unknown[0]}", a[unknown[0]],
+                  f"keys {sorted(ADAPTIVE_N_DEFAULTS)}")
+        a = {**ADAPTIVE_N_DEFAULTS, **a}
+        for key in ("n_min", "n_max"):
+            if not _is_int(a[key]) or a[key] < 1:
+                _fail(f"adaptive_n.{key}", a[key], "an integer >= 1")
+        if a["n_max"] < a["n_min"]:
+            _fail("adaptive_n.n_max", a["n_max"], f"an integer >= n_min={a['n_min']}")
+        if a["n_init"] is None:
+            a["n_init"] = a["n_min"]
+        if not _is_int(a["n_init"]) or not a["n_min"] <= a["n_init"] <= a["n_max"]:
+            _fail("adaptive_n.n_init", a["n_init"],
+                  f"an integer in [n_min, n_max] = [{a['n_min']}, {a['n_max']}]")
+        if not _is_num(a["grow"]) or a["grow"] <= 1:
+            _fail("adaptive_n.grow", a["grow"], "a number > 1")
+        if not _is_num(a["z"]) or a["z"] < 0:
+            _fail("adaptive_n.z", a["z"], "a number >= 0")
+        a["grow"], a["z"] = float(a["grow"]), float(a["z"])
+        object.__setattr__(c, "adaptive_n", tuple(sorted(a.items())))
+        n_max = a["n_max"]
+    if not _is_int(c.meta_steps) or c.meta_steps < 1:
+        _fail("meta_steps", c.meta_steps, "an integer >= 1")
+    if not _is_num(c.meta_ess_min) or not 0 < c.meta_ess_min <= 1:
+        _fail("meta_ess_min", c.meta_ess_min, "a number with 0 < meta_ess_min <= 1")
+    if not _is_int(c.meta_buffer) or c.meta_buffer < 0:
+        _fail("meta_buffer", c.meta_buffer, "an integer >= 0 (0: the largest window)")
+    if c.meta_steps > 1:
+        need = n_max if n_max is not None else c.N
+        if c.meta_buffer == 0:
+            object.__setattr__(c, "meta_buffer", need)
+        elif c.meta_buffer < need:
+            what = f"adaptive_n.n_max={n_max}" if n_max is not None else f"N={c.N}"
+            _fail("meta_buffer", c.meta_buffer,
+                  f"an integer >= {what} (the window's tasks stored for meta_steps > 1); "
+                  "for a sweep over N, set it to the largest N")

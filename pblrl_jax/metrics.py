@@ -21,6 +21,15 @@ METRIC_DOCS = {
     "finite": "bool[S, T] whether every float of the method's state is finite after the task "
               "(False: diverged; `pblrl run` stops there)",
 }
+# Only with the PB-LRL options of docs/EXTENSIONS.md (NaN where is_meta is False):
+OPTION_METRIC_DOCS = {
+    "window_n": "f32[S, T] adaptive_n: tasks in the window the meta update closed (its bound's N)",
+    "meta_steps_taken": "f32[S, T] meta_steps > 1: steps taken, the exact one included (1..K)",
+    "meta_ess_first": "f32[S, T] meta_steps > 1: ESS / n of the window's importance weights "
+                      "after the exact step",
+    "meta_ess": "f32[S, T] meta_steps > 1: ESS / n at the distribution the update moved to",
+    "meta_is_cost": "f32[S, T] meta_steps > 1: importance-sampled window cost there",
+}
 META_KEYS = ("window_cost", "kl", "bound_sqrt", "bound_klinv")
 
 
@@ -48,7 +57,7 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
     budget = n_seeds * n_tasks * c.episodes_per_task * c.horizon
     taken = int(np.sum(m["steps"]))
     run_s = max(wall_s - compile_s, 1e-9)
-    meta = m["is_meta"][0]
+    meta = m["is_meta"]
     out = {
         "env": c.env, "env_kwargs": c.env_kwargs_dict, "method": c.method,
         "n_seeds": n_seeds, "n_tasks": n_tasks,
@@ -62,9 +71,14 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
         "env_steps_budget": budget, "env_steps_taken": taken,
         "env_steps_per_s_taken": taken / run_s, "env_steps_per_s_budget": budget / run_s,
     }
-    if meta.any():
-        last = np.nonzero(meta)[0][-1]
-        for k in META_KEYS:
-            out[f"final_{k}_per_seed"] = m[k][:, last].tolist()
-        out["n_meta_updates"] = int(meta.sum())
+    if meta.any(axis=1).all():
+        # Each seed's own last meta update (with adaptive N the seeds' windows differ).
+        last = n_tasks - 1 - np.argmax(meta[:, ::-1], axis=1)
+        rows = np.arange(n_seeds)
+        for k in META_KEYS + (("window_n",) if "window_n" in m else ()):
+            out[f"final_{k}_per_seed"] = m[k][rows, last].tolist()
+        counts = meta.sum(axis=1)
+        out["n_meta_updates"] = int(counts[0]) if (counts == counts[0]).all() else counts.tolist()
+    if "window_n" in m:
+        out["mean_window_n"] = float(np.nanmean(m["window_n"]))
     return out

@@ -5,7 +5,10 @@
     against task index, one curve per run, each seed EMA-smoothed (debiased, weight 0.99 as
     in the paper), the mean over seeds with a band of +-std (or the paper's +-0.1 std);
   - fig_bounds.png: bound_sqrt, bound_klinv, window_cost and KL(P||P0) at each meta update
-    (metrics where is_meta), mean over seeds +- std, against the task index of the update.
+    (metrics where is_meta), mean over seeds +- std, against the task index of the update;
+  - fig_meta.png, for runs with the PB-LRL options (docs/EXTENSIONS.md): the window length N
+    each seed chose (`adaptive_n`) and the effective sample size of the importance weights and
+    the meta steps taken per update (`meta_steps > 1`).
 Runs may be partial (a run in progress plots what its metrics files hold).
 """
 
@@ -162,8 +165,9 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
             for label, m, certs in meta_runs:
                 if key not in m or np.all(np.isnan(m[key])):
                     continue
-                idx = np.nonzero(m["is_meta"][0])[0]
-                v = np.asarray(m[key][:, idx], np.float64)  # [S, M]
+                # Tasks where any seed updated (adaptive N: the seeds' windows end apart).
+                idx = np.nonzero(np.any(m["is_meta"], axis=0))[0]
+                v = np.asarray(m[key][:, idx], np.float64)  # [S, M], NaN where a seed did not
                 mean, std = np.nanmean(v, axis=0), np.nanstd(v, axis=0)
                 (line,) = ax.plot(idx + 1, mean, label=label, lw=1.2, marker="." if
                                   len(idx) < 40 else None)
@@ -204,4 +208,58 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
         fig.savefig(out_b, dpi=dpi)
         plt.close(fig)
         written.append(out_b)
+
+    option_runs = [(_name(lb, c), m) for lb, m, c in runs
+                   if "window_n" in m or "meta_ess" in m]
+    if option_runs:
+        root, ext = os.path.splitext(out)
+        out_m = f"{root}_meta{ext or '.png'}"
+        written.append(_plot_meta_options(option_runs, out_m, head, dpi))
     return written
+
+
+def _forward_fill(v: np.ndarray) -> np.ndarray:
+    """[S, T] with NaN between meta updates -> each task holds the last value seen so far."""
+    out = np.array(v, np.float64)
+    for row in out:
+        last = np.nan
+        for i, x in enumerate(row):
+            if np.isnan(x):
+                row[i] = last
+            else:
+                last = x
+    return out
+
+
+def _plot_meta_options(option_runs: list, out: str, head: str, dpi: int) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    for label, m in option_runs:
+        if "window_n" in m:
+            n = _forward_fill(m["window_n"])  # [S, T]: the N of the last closed window
+            x = np.arange(1, n.shape[1] + 1)
+            (line,) = axes[0].plot(x, np.nanmean(n, axis=0), lw=1.4, label=f"{label}: mean")
+            for row in n:
+                axes[0].plot(x, row, lw=0.4, alpha=0.35, color=line.get_color())
+        if "meta_ess" in m:
+            idx = np.nonzero(np.any(m["is_meta"], axis=0))[0]
+            for key, style in (("meta_ess_first", ":"), ("meta_ess", "-")):
+                axes[1].plot(idx + 1, np.nanmean(m[key][:, idx], axis=0), style, lw=1.2,
+                             label=f"{label}: {key}")
+            steps = np.nanmean(m["meta_steps_taken"][:, idx], axis=0)
+            axes[1].plot(idx + 1, steps / np.nanmax(m["meta_steps_taken"]), "--", lw=0.8,
+                         label=f"{label}: meta steps taken / max")
+    axes[0].set_title("window length N at each meta update (thin: seeds)", fontsize=9)
+    axes[0].set_ylabel("tasks")
+    axes[1].set_title("importance weights: ESS / n (mean over seeds)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("task index")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=6)
+    fig.suptitle(textwrap.fill(f"{head}: PB-LRL options", 110), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out

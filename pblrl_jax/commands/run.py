@@ -389,14 +389,17 @@ def _last_meta(m: dict, offset: int) -> Optional[dict]:
 
     from pblrl_jax.metrics import META_KEYS
 
-    if "is_meta" not in m or not np.any(m["is_meta"][0]):
+    if "is_meta" not in m or not np.all(np.any(m["is_meta"], axis=1)):
         return None
-    j = int(np.nonzero(m["is_meta"][0])[0][-1])
-    out = {"task": offset + j + 1}
-    for k in META_KEYS:
+    meta = np.asarray(m["is_meta"])
+    # Each seed's own last meta update (with adaptive N the seeds' windows end apart).
+    j = meta.shape[1] - 1 - np.argmax(meta[:, ::-1], axis=1)
+    rows = np.arange(meta.shape[0])
+    out = {"task": offset + int(j.max()) + 1}
+    for k in META_KEYS + (("window_n",) if "window_n" in m else ()):
         # Methods without a bound (MAML) record NaN there: leave the key out, not a NaN.
-        if k in m and not np.all(np.isnan(m[k][:, j])):
-            out[k] = float(np.nanmean(m[k][:, j]))
+        if k in m and not np.all(np.isnan(m[k][rows, j])):
+            out[k] = float(np.nanmean(m[k][rows, j]))
     return out
 
 

@@ -7,6 +7,20 @@ PAC-Bayes bound B(P) = mean window cost + sqrt((KL(P||P0) + ln(2 sqrt(N)/delta))
 the recorded cost gradients (mean or sum over the window) plus the exact gradient of the
 regulariser; then the prior EMA P0 <- (1 - lambda) P0 + lambda P. The bound reported for the
 window uses the P that generated its costs and the prior fixed before its tasks were seen.
+
+Two options from the paper's Section 6 (docs/EXTENSIONS.md), off by default (then the state and
+the arithmetic are exactly the above):
+- `adaptive_n`: the window length n is state, chosen at each meta update (so before the next
+  window's first task) from the last two windows' mean costs and their standard errors; the
+  window's bound uses its own n.
+- `meta_steps: K > 1`: after the exact step, K - 1 more steps on the importance-sampled bound.
+  The window's thetas, cost gradients and costs are kept (`TaskBuffer`); at a candidate P' the
+  window cost is estimated with self-normalised weights w_i ~ p'(theta_i) / p_k(theta_i) and its
+  gradient by the reparameterisation under the change of measure,
+    d/d mu' = sum_i w_i g_i,   d/d log_var' = sum_i w_i g_i (theta_i - mu') / 2,
+  (g_i = d cost_i / d theta at theta_i), which at P' = P_k is the recorded gradient. The KL term
+  stays exact. Guard: a step is taken only where the weights' effective sample size
+  (1 / sum w_i^2) is at least `meta_ess_min` * n both where it starts and where it ends.
 """
 
 from __future__ import annotations
@@ -48,12 +62,37 @@ class LastWindow:
 
 
 @struct.dataclass
+class AdaptiveN:
+    """The adaptive window length and what its rule reads (only with `adaptive_n`)."""
+
+    n: jax.Array  # f32[] length of the current window, fixed before its first task
+    cost_sq_sum: jax.Array  # f32[] sum of the current window's squared task costs
+    prev_cost: jax.Array  # f32[] mean cost of the previous window
+    prev_var: jax.Array  # f32[] variance of that mean (sample variance / n)
+    have_prev: jax.Array  # bool[] whether a window has closed yet
+
+
+@struct.dataclass
+class TaskBuffer:
+    """The current window's tasks, kept for importance-sampled meta steps (meta_steps > 1).
+
+    Rows at and past the window's task count are stale and masked out."""
+
+    theta: jax.Array  # f32[B, d] theta_i ~ P_k
+    grad: jax.Array  # f32[B, d] d cost_i / d theta at theta_i
+    cost: jax.Array  # f32[B]
+
+
+@struct.dataclass
 class PBLRLState:
     dist: DiagGaussian  # default policy P
     prior: DiagGaussian  # prior P0
     opt_state: object
     window: Window
     last_window: LastWindow
+    # None unless the option is on, so a default run's state (and checkpoint) is unchanged.
+    adaptive: object = None
+    buffer: object = None
 
 
 def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
@@ -63,10 +102,20 @@ def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
 def init(ctx: MethodContext, cfg, key: jax.Array) -> PBLRLState:
     dist = init_distribution(ctx, cfg, key)
     opt = make_optimizer(cfg.meta_optimizer)
+    adaptive = buffer = None
+    if cfg.adaptive_n:
+        zero = jnp.float32(0.0)
+        adaptive = AdaptiveN(n=jnp.float32(cfg.adaptive_n_dict["n_init"]), cost_sq_sum=zero,
+                             prev_cost=zero, prev_var=zero, have_prev=jnp.bool_(False))
+    if cfg.meta_steps > 1:
+        b, d = cfg.meta_buffer, dist.mu.shape[0]
+        buffer = TaskBuffer(theta=jnp.zeros((b, d), jnp.float32),
+                            grad=jnp.zeros((b, d), jnp.float32), cost=jnp.zeros((b,), jnp.float32))
     return PBLRLState(
         dist=dist, prior=dist, opt_state=opt.init(dist),
         window=Window(grad=_zeros_like_dist(dist), cost_sum=jnp.float32(0.0), count=jnp.float32(0.0)),
         last_window=LastWindow(dist=dist, prior=dist, cost=jnp.float32(0.0), n=jnp.float32(0.0)),
+        adaptive=adaptive, buffer=buffer,
     )
 
 
@@ -91,6 +140,15 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
         cost_sum=state.window.cost_sum + cost,
         count=state.window.count + 1.0,
     )
+    if state.adaptive is not None:
+        state = state.replace(adaptive=state.adaptive.replace(
+            cost_sq_sum=state.adaptive.cost_sq_sum + cost ** 2))
+    if state.buffer is not None:
+        i = state.window.count.astype(jnp.int32)
+        b = state.buffer
+        state = state.replace(buffer=TaskBuffer(
+            theta=b.theta.at[i].set(theta), grad=b.grad.at[i].set(g_theta),
+            cost=b.cost.at[i].set(cost)))
     new_state, meta = _maybe_meta_update(state, window, task_index, c)
     metrics = dict(
         cost_returns=traj.returns,
@@ -103,22 +161,30 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
 
 
 def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
-    """The meta step, applied where task_index + 1 is a multiple of N (a select, not a branch:
-    N is traced, and the step costs O(d))."""
-    is_meta = meta_period_done(task_index, c.N)
+    """The meta step, applied where task_index + 1 is a multiple of N, or where the window
+    reaches its adaptive length (a select, not a branch: N is traced, and the step is cheap)."""
+    if state.adaptive is None:
+        is_meta = meta_period_done(task_index, c.N)
+        n_bound = c.N
+    else:
+        is_meta = window.count >= state.adaptive.n
+        n_bound = state.adaptive.n
     n = window.count
     mean_cost = window.cost_sum / jnp.maximum(n, 1.0)
     scale = 1.0 / jnp.maximum(n, 1.0) if c.grad_reduction == "mean" else 1.0
     g_cost = jax.tree.map(lambda x: x * scale, window.grad)
 
     def regulariser(d):
-        return bounds.sqrt_regularizer(kl(d, state.prior), c.N, c.delta)
+        return bounds.sqrt_regularizer(kl(d, state.prior), n_bound, c.delta)
 
     g_reg = jax.grad(regulariser)(state.dist)
     grad = jax.tree.map(jnp.add, g_cost, g_reg)
     opt = make_optimizer(c.meta_optimizer)
     direction, opt_state = opt.update(grad, state.opt_state, state.dist)
     dist = jax.tree.map(lambda p, u: p - c.beta * u, state.dist, direction)
+    extra = {}
+    if state.buffer is not None:
+        dist, opt_state, extra = _importance_steps(state, dist, opt_state, n, regulariser, c)
     prior = ema(state.prior, dist, c.lam)
 
     kl_div = kl(state.dist, state.prior)
@@ -126,16 +192,99 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
         is_meta=is_meta,
         window_cost=mean_cost,
         kl=kl_div,
-        bound_sqrt=bounds.sqrt_bound(mean_cost, kl_div, c.N, c.delta),
-        bound_klinv=bounds.kl_inverse_bound(mean_cost, kl_div, c.N, c.delta),
+        bound_sqrt=bounds.sqrt_bound(mean_cost, kl_div, n_bound, c.delta),
+        bound_klinv=bounds.kl_inverse_bound(mean_cost, kl_div, n_bound, c.delta),
+        **extra,
     )
+    adaptive = state.adaptive
+    if adaptive is not None:
+        meta["window_n"] = n
+        adaptive = _next_window_length(adaptive, mean_cost, n, c.adaptive_n_dict)
     meta = {k: (v if k == "is_meta" else jnp.where(is_meta, v, jnp.nan)) for k, v in meta.items()}
 
     empty = Window(grad=_zeros_like_dist(state.dist), cost_sum=jnp.float32(0.0),
                    count=jnp.float32(0.0))
     last = LastWindow(dist=state.dist, prior=state.prior, cost=mean_cost, n=n)
     updated = PBLRLState(dist=dist, prior=prior, opt_state=opt_state, window=empty,
-                         last_window=last)
+                         last_window=last, adaptive=adaptive, buffer=state.buffer)
     kept = state.replace(window=window)
     new_state = select(is_meta, updated, kept)
     return new_state, meta
+
+
+def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict) -> AdaptiveN:
+    """The adaptive rule, at the close of a window of n tasks with mean cost `mean_cost`.
+
+    d = mean cost - previous window's mean cost, se = sqrt(var_mean + previous var_mean)
+    (var_mean: the window's sample variance of task costs / n). d > z se: the cost rose beyond
+    its noise (unstable): n <- ceil(grow n). |d| <= z se: no significant change (stable but
+    slow): n <- floor(n / grow). d < -z se: learning: n stays. Clipped to [n_min, n_max]; the
+    first window keeps n_init. Uses only closed windows, so the next window's length is fixed
+    before its first task.
+    """
+    var_tasks = jnp.maximum(a.cost_sq_sum / n - mean_cost ** 2, 0.0) * n / jnp.maximum(n - 1.0, 1.0)
+    var_mean = var_tasks / n
+    d = mean_cost - a.prev_cost
+    tol = spec["z"] * jnp.sqrt(var_mean + a.prev_var)
+    grown = jnp.minimum(jnp.ceil(a.n * spec["grow"]), spec["n_max"])
+    shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"]), spec["n_min"])
+    n_next = jnp.where(d > tol, grown, jnp.where(jnp.abs(d) <= tol, shrunk, a.n))
+    n_next = jnp.where(a.have_prev, n_next, a.n)
+    return AdaptiveN(n=n_next.astype(jnp.float32), cost_sq_sum=jnp.float32(0.0),
+                     prev_cost=mean_cost, prev_var=var_mean, have_prev=jnp.bool_(True))
+
+
+def importance_weights(dist: DiagGaussian, behaviour: DiagGaussian, theta: jax.Array,
+                       n: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Self-normalised weights of the window's thetas for `dist` against `behaviour` (P_k).
+
+    Args:
+      dist, behaviour: diagonal Gaussians over f32[d].
+      theta: f32[B, d] the buffer; rows >= n are masked out.
+      n: f32[] tasks in the window (>= 1).
+    Returns:
+      (w: f32[B] summing to 1, zero on masked rows; ess: f32[] = 1 / sum w^2, in [1, n]).
+    """
+    def log_density(d):
+        z = (theta - d.mu) ** 2 / d.var
+        return -0.5 * jnp.sum(d.log_var + z, axis=-1)
+
+    log_w = log_density(dist) - log_density(behaviour)
+    valid = jnp.arange(theta.shape[0]) < n
+    w = jax.nn.softmax(jnp.where(valid, log_w, -jnp.inf))
+    return w, 1.0 / jnp.sum(w ** 2)
+
+
+def importance_cost_grad(dist: DiagGaussian, buffer: TaskBuffer, w: jax.Array) -> DiagGaussian:
+    """The window cost's gradient at `dist` under the change of measure (weights `w`)."""
+    g_mu = w @ buffer.grad
+    g_lv = w @ (buffer.grad * (buffer.theta - dist.mu)) * 0.5
+    return DiagGaussian(mu=g_mu, log_var=g_lv)
+
+
+def _importance_steps(state: PBLRLState, dist, opt_state, n, regulariser, c):
+    """meta_steps - 1 steps on the importance-sampled bound from `dist` (after the exact step),
+    each taken only where the ESS / n of the weights is >= meta_ess_min at both its ends."""
+    opt = make_optimizer(c.meta_optimizer)
+    buf, behaviour = state.buffer, state.dist
+    scale = 1.0 if c.grad_reduction == "mean" else n  # "sum": n times the mean gradient
+    threshold = c.meta_ess_min * n
+    _, ess_first = importance_weights(dist, behaviour, buf.theta, n)
+
+    def step(carry, _):
+        d, o, taken = carry
+        w, ess = importance_weights(d, behaviour, buf.theta, n)
+        g_cost = jax.tree.map(lambda x: x * scale, importance_cost_grad(d, buf, w))
+        grad = jax.tree.map(jnp.add, g_cost, jax.grad(regulariser)(d))
+        direction, o_new = opt.update(grad, o, d)
+        d_new = jax.tree.map(lambda p, u: p - c.beta * u, d, direction)
+        _, ess_new = importance_weights(d_new, behaviour, buf.theta, n)
+        ok = (ess >= threshold) & (ess_new >= threshold)
+        return (select(ok, d_new, d), select(ok, o_new, o), taken + ok), None
+
+    (dist, opt_state, taken), _ = jax.lax.scan(
+        step, (dist, opt_state, jnp.float32(0.0)), None, length=c.meta_steps - 1)
+    w, ess = importance_weights(dist, behaviour, buf.theta, n)
+    extra = dict(meta_steps_taken=1.0 + taken, meta_ess_first=ess_first / n, meta_ess=ess / n,
+                 meta_is_cost=w @ buf.cost)
+    return dist, opt_state, extra
