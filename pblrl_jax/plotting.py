@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import textwrap
+import warnings
 from typing import Optional
 
 import numpy as np
@@ -63,6 +64,9 @@ def _labels(dirs: list[str]) -> list[tuple[str, str]]:
 
 
 def _name(label: str, cfg: dict) -> str:
+    if cfg.get("adaptive_n"):
+        a = cfg["adaptive_n"]
+        return f"{label} (adaptive N in [{a.get('n_min')}, {a.get('n_max')}])"
     return label if "N=" in label else f"{label} (N={cfg.get('N')})"
 
 
@@ -234,12 +238,19 @@ def _forward_fill(v: np.ndarray) -> np.ndarray:
 def _plot_meta_options(option_runs: list, out: str, head: str, dpi: int) -> str:
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    panels = [any("window_n" in m for _, m in option_runs),
+              any("meta_ess" in m for _, m in option_runs)]
+    fig, axs = plt.subplots(1, sum(panels), figsize=(5.5 * sum(panels), 3.8), squeeze=False)
+    it = iter(axs[0])
+    axes = [next(it) if p else None for p in panels]
     for label, m in option_runs:
         if "window_n" in m:
             n = _forward_fill(m["window_n"])  # [S, T]: the N of the last closed window
             x = np.arange(1, n.shape[1] + 1)
-            (line,) = axes[0].plot(x, np.nanmean(n, axis=0), lw=1.4, label=f"{label}: mean")
+            with warnings.catch_warnings():  # before the first meta update: all NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean_n = np.nanmean(n, axis=0)
+            (line,) = axes[0].plot(x, mean_n, lw=1.4, label=f"{label}: mean")
             for row in n:
                 axes[0].plot(x, row, lw=0.4, alpha=0.35, color=line.get_color())
         if "meta_ess" in m:
@@ -250,10 +261,12 @@ def _plot_meta_options(option_runs: list, out: str, head: str, dpi: int) -> str:
             steps = np.nanmean(m["meta_steps_taken"][:, idx], axis=0)
             axes[1].plot(idx + 1, steps / np.nanmax(m["meta_steps_taken"]), "--", lw=0.8,
                          label=f"{label}: meta steps taken / max")
-    axes[0].set_title("window length N at each meta update (thin: seeds)", fontsize=9)
-    axes[0].set_ylabel("tasks")
-    axes[1].set_title("importance weights: ESS / n (mean over seeds)", fontsize=9)
-    for ax in axes:
+    if axes[0] is not None:
+        axes[0].set_title("window length N at each meta update (thin: seeds)", fontsize=9)
+        axes[0].set_ylabel("tasks")
+    if axes[1] is not None:
+        axes[1].set_title("importance weights: ESS / n (mean over seeds)", fontsize=9)
+    for ax in axs[0]:
         ax.set_xlabel("task index")
         ax.grid(alpha=0.3)
         if ax.lines:
