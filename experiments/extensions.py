@@ -66,7 +66,7 @@ def run_row(cfg: str, sets: list, out: str, seeds: int, tasks: int, groups: int)
     return time.perf_counter() - t0
 
 
-def summarise(out: str, heldout: int) -> dict:
+def summarise(out: str, heldout: int, samples: int) -> dict:
     from pblrl_jax import rundir
     from pblrl_jax.metrics import task_returns
 
@@ -82,7 +82,14 @@ def summarise(out: str, heldout: int) -> dict:
     if "meta_ess_first" in m:
         row["mean_ess_first"] = float(np.nanmean(m["meta_ess_first"]))
         row["mean_steps_taken"] = float(np.nanmean(m["meta_steps_taken"]))
-    certs = json.loads(pblrl("certify", out, "--json", "--tasks", str(heldout)))
+    cached = os.path.join(out, "certificate.json")
+    prev = json.load(open(cached)) if os.path.isfile(cached) else None
+    if (prev and prev.get("tasks_done") == done and prev.get("heldout_tasks") == heldout
+            and prev.get("posterior_samples_per_task") == samples):
+        certs = prev["seeds"]  # certified already (an interrupted table run again)
+    else:
+        certs = json.loads(pblrl("certify", out, "--json", "--tasks", str(heldout),
+                                 "--samples", str(samples)))
     b = np.array([c["posterior_bound"] for c in certs])
     row["posterior_bound"] = [float(b.mean()), float(b.std())]
     row["vacuous_seeds"] = int(sum(c["vacuous"] for c in certs))
@@ -122,6 +129,7 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=2000)
     ap.add_argument("--lunar-tasks", type=int, default=500)
     ap.add_argument("--heldout", type=int, default=200, help="certify's held-out tasks")
+    ap.add_argument("--samples", type=int, default=10, help="certify's thetas per window task")
     ap.add_argument("--seed-groups", type=int, default=2)
     ap.add_argument("--small-step", nargs="*", default=["goal-0.1"],
                     help=f"settings that also get rows at beta = {SMALL_BETA} (meta_steps 1, 10)")
@@ -137,7 +145,7 @@ def main() -> None:
             out = os.path.join(a.out, name, label)
             wall = run_row(cfg, base + sets, out, a.seeds, tasks,
                            a.seed_groups)
-            row = dict(setting=name, row=label, wall_s=wall, dir=out, **summarise(out, a.heldout))
+            row = dict(setting=name, row=label, wall_s=wall, dir=out, **summarise(out, a.heldout, a.samples))
             if label.startswith("N="):
                 row["N"] = float(label.split("=")[1].split(",")[0])
             rows.append(row)

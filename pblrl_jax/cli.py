@@ -154,6 +154,16 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--overwrite", action="store_true", help="replace an existing DIR")
     _common(w)
 
+    e = sub.add_parser("export", help="write runs' metrics as one table (CSV or parquet)",
+                       description="Write the metrics of every run at or below DIR as one tidy "
+                                   "table: a row per (run, seed, task), a column per metric "
+                                   "(episode returns as name[0], name[1], ...). Needs pandas.",
+                       epilog=EXPORT_EPILOG, formatter_class=fmt)
+    e.add_argument("dir", metavar="DIR", help="run or group directory")
+    dest = e.add_mutually_exclusive_group()
+    dest.add_argument("--csv", metavar="FILE", help="CSV file ('-' or nothing: stdout)")
+    dest.add_argument("--parquet", metavar="FILE", help="parquet file (needs pyarrow)")
+
     i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
                        description="Show config, progress, checkpoints and latest metrics of "
                                    "each run at or below DIR.",
@@ -161,6 +171,15 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
     return p
+
+
+EXPORT_EPILOG = """\
+examples:
+  pblrl export runs/default --csv default.csv
+  pblrl export runs/fig6a --parquet fig6a.parquet     # a sweep: the `run` column is N=25, ...
+  pblrl export runs/default | head                      # CSV on stdout
+In Python: pblrl_jax.export.metrics_frame("runs/fig6a") returns the same table as a DataFrame.
+"""
 
 
 CERTIFY_EPILOG = """\
@@ -280,6 +299,16 @@ def _certify(a) -> int:
     return 0
 
 
+def _export(a) -> int:
+    from pblrl_jax import export
+
+    fmt, out = ("parquet", a.parquet) if a.parquet else ("csv", a.csv or "-")
+    rows = export.write(a.dir, out, fmt)
+    if out != "-":
+        print(f"{rows} rows written to {out}")
+    return 0
+
+
 def _sweep(a) -> int:
     from pblrl_jax import compilation_cache
     from pblrl_jax.commands import sweep
@@ -302,7 +331,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     a = _parser().parse_args(argv)
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
-                "certify": _certify, "sweep": _sweep}[a.command](a)
+                "certify": _certify, "sweep": _sweep, "export": _export}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)

@@ -1,0 +1,119 @@
+"""Run metrics as one tidy table: a row per (run, seed, task), a column per metric.
+
+    from pblrl_jax.export import metrics_frame
+    df = metrics_frame("runs/fig6a")          # a run, or a group / sweep directory
+    df.groupby("run").task_return.mean()
+
+Columns: `run` (the run's path relative to the directory given; "." for a single run), `seed`
+(the seed id), `task` (0-based), then every metric of `metrics.METRIC_DOCS` /
+`OPTION_METRIC_DOCS` the run recorded, in its own dtype: an [S, T] metric is one column, an
+[S, T, E] one (the episodes' returns) is E columns `name[0]` .. `name[E-1]`; and `task_return`
+(`metrics.task_returns`). Runs of one group that record different metrics (an option on in one of them) share the
+columns; a run's missing ones are empty (NaN). `frame_to_metrics` inverts it (dropping, per run,
+option metrics that are all empty), so a CSV written by `write` and read
+back with pandas gives every metric array exactly (floats are written with enough digits).
+
+pandas is an optional dependency (`pip install "pblrl-jax[pandas]"`); parquet also needs pyarrow.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from pblrl_jax import rundir
+from pblrl_jax.errors import RunDirError
+from pblrl_jax.metrics import OPTION_METRIC_DOCS, task_returns
+
+FORMATS = ("csv", "parquet")
+_EPISODE_COLUMN = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+def _pandas():
+    try:
+        import pandas
+    except ImportError:
+        raise RunDirError("export needs pandas: pip install 'pblrl-jax[pandas]' "
+                          "(or pip install pandas)") from None
+    return pandas
+
+
+def metrics_frame(path: str):
+    """A pandas DataFrame of every run at or below `path` (see the module doc)."""
+    pd = _pandas()
+    runs = rundir.find_runs(path)
+    if not runs:
+        raise RunDirError(f"{path}: no pblrl run directories found")
+    frames = []
+    for run in runs:
+        m, done = rundir.load_metrics(run)
+        if not done:
+            continue
+        n_seeds = next(iter(m.values())).shape[0]
+        cols = {"run": np.full(n_seeds * done, os.path.relpath(run, path), dtype=object),
+                "seed": np.repeat(np.arange(n_seeds), done),
+                "task": np.tile(np.arange(done), n_seeds)}
+        for k in sorted(m):
+            v = m[k]
+            if v.ndim == 2:
+                cols[k] = v.reshape(-1)
+            else:
+                for j in range(v.shape[2]):
+                    cols[f"{k}[{j}]"] = v[:, :, j].reshape(-1)
+        cols["task_return"] = task_returns(m).reshape(-1)
+        frames.append(pd.DataFrame(cols))
+    if not frames:
+        raise RunDirError(f"{path}: no metrics recorded yet")
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
+
+
+def frame_to_metrics(df) -> dict:
+    """{run: {metric: array [S, T, ...]}} from a `metrics_frame` (or its CSV read back)."""
+    out = {}
+    skip = {"run", "seed", "task", "task_return"}
+    for run, part in df.groupby("run", sort=False):
+        part = part.sort_values(["seed", "task"])
+        n_seeds, n_tasks = part["seed"].nunique(), part["task"].nunique()
+        m, episodes = {}, {}
+        for col in part.columns:
+            if col in skip:
+                continue
+            hit = _EPISODE_COLUMN.match(col)
+            v = part[col].to_numpy().reshape(n_seeds, n_tasks)
+            if col in OPTION_METRIC_DOCS and np.isnan(v.astype(np.float64)).all():
+                continue  # a group's table: another run's option, absent from this one
+            if hit:
+                episodes.setdefault(hit.group(1), {})[int(hit.group(2))] = v
+            else:
+                m[col] = v
+        for k, parts in episodes.items():
+            m[k] = np.stack([parts[j] for j in sorted(parts)], axis=-1)
+        out[run] = m
+    return out
+
+
+def write(path: str, out: str, fmt: str = "csv") -> int:
+    """Writes `metrics_frame(path)` to `out` ("-": stdout, CSV only); returns the rows."""
+    if fmt not in FORMATS:
+        raise RunDirError(f"export format {fmt!r} is invalid: allowed one of {list(FORMATS)}")
+    df = metrics_frame(path)
+    if fmt == "parquet":
+        if out == "-":
+            raise RunDirError("--parquet needs a file name, not '-'")
+        try:
+            df.to_parquet(out, index=False)
+        except ImportError as e:
+            raise RunDirError(f"--parquet needs pyarrow (pip install pyarrow): {e}") from None
+    else:
+        # pandas prints float32 values in their shortest exact form and float64 ones exactly.
+        text = df.to_csv(index=False)
+        if out == "-":
+            print(text, end="")
+        else:
+            tmp = f"{out}.tmp{os.getpid()}"
+            with open(tmp, "w") as f:
+                f.write(text)
+            os.replace(tmp, out)
+    return len(df)
