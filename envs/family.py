@@ -66,6 +66,31 @@ class TaskFamily:
         return bool(self.env.never_terminates)
 
 
+class FrozenMap(tuple):
+    """A mapping frozen into sorted (key, value) pairs: hashable, so a nested task argument (a
+    gymnax family's `task` spec) can sit in a `Config`'s static `env_kwargs`."""
+
+    __slots__ = ()
+
+
+def freeze(v: Any) -> Any:
+    """dicts -> FrozenMap, lists -> tuples, recursively (hashable, order-independent)."""
+    if isinstance(v, dict):
+        return FrozenMap(sorted(((str(k), freeze(x)) for k, x in v.items()), key=lambda kv: kv[0]))
+    if isinstance(v, (list, tuple)) and not isinstance(v, FrozenMap):
+        return tuple(freeze(x) for x in v)
+    return v
+
+
+def thaw(v: Any) -> Any:
+    """The inverse of `freeze`: FrozenMap -> dict, tuples -> lists (YAML- and JSON-friendly)."""
+    if isinstance(v, FrozenMap):
+        return {k: thaw(x) for k, x in v}
+    if isinstance(v, (list, tuple)):
+        return [thaw(x) for x in v]
+    return v
+
+
 def clipped_return_bounds(max_steps: int, reward_range: tuple[float, float],
                           final_reward_range: Optional[tuple[float, float]] = None
                           ) -> tuple[float, float]:

@@ -3,17 +3,20 @@ use, so MuJoCo loads only for Swimmer-Vel).
 
 A factory is `f(max_steps=300, **task_kwargs) -> TaskFamily`; its signature holds the task
 arguments' defaults (the only place they are written) and its body checks their values.
+`gymnax/<id>` names any gymnax environment as a family drawn from the config
+(`envs/gymnax_family.py`); `register_family(name, factory)` adds a user's own (docs/EXTENDING.md).
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
-from typing import Any, Callable
+from typing import Any, Callable, Union
 
 from envs.family import TaskFamily
 
-FAMILIES: dict[str, str] = {
+FAMILIES: dict[str, Union[str, Callable[..., TaskFamily]]] = {
     "cartpole-goal": "envs.cartpole:cartpole_goal",
     "cartpole-mass": "envs.cartpole:cartpole_mass",
     "lunarlander": "envs.lunarlander:lunarlander",
@@ -22,15 +25,46 @@ FAMILIES: dict[str, str] = {
 }
 
 
+GYMNAX_PREFIX = "gymnax/"
+
+
 def names() -> list[str]:
-    """The registered task-family names."""
+    """The registered task-family names (plus any `gymnax/<id>`, see `is_known`)."""
     return sorted(FAMILIES)
 
 
+def is_known(name: str) -> bool:
+    return name in FAMILIES or (isinstance(name, str) and name.startswith(GYMNAX_PREFIX))
+
+
+def register_family(name: str, factory: Callable[..., TaskFamily],
+                    overwrite: bool = False) -> None:
+    """Adds a task family: `factory(max_steps=300, **task_kwargs) -> TaskFamily`, its
+    signature holding the task arguments' defaults. Refuses a taken name unless `overwrite`."""
+    if not isinstance(name, str) or not name or name.startswith(GYMNAX_PREFIX):
+        raise ValueError(f"family name {name!r} is invalid: allowed a non-empty string not "
+                         f"starting with {GYMNAX_PREFIX!r}")
+    if not callable(factory):
+        raise ValueError(f"family {name!r}: factory {factory!r} is not callable")
+    if "max_steps" not in inspect.signature(factory).parameters:
+        raise ValueError(f"family {name!r}: its factory must take max_steps")
+    if name in FAMILIES and not overwrite:
+        raise ValueError(f"family {name!r} is registered already (overwrite=True replaces it)")
+    FAMILIES[name] = factory
+
+
 def factory(name: str) -> Callable[..., TaskFamily]:
+    if isinstance(name, str) and name.startswith(GYMNAX_PREFIX):
+        from envs.gymnax_family import gymnax_family
+
+        return functools.partial(gymnax_family, name[len(GYMNAX_PREFIX):])
     if name not in FAMILIES:
-        raise ValueError(f"env={name!r} is invalid: allowed one of {names()}")
-    module, fn = FAMILIES[name].split(":")
+        raise ValueError(f"env={name!r} is invalid: allowed one of {names()}, or "
+                         f"{GYMNAX_PREFIX}<id> for a gymnax environment")
+    target = FAMILIES[name]
+    if callable(target):
+        return target
+    module, fn = target.split(":")
     return getattr(importlib.import_module(module), fn)
 
 

@@ -82,7 +82,10 @@ class Config:
         if not all(isinstance(getattr(self, k), _USER_TYPES) for k in TRACED):
             return
         if isinstance(self.env_kwargs, dict):
-            object.__setattr__(self, "env_kwargs", tuple(sorted(self.env_kwargs.items())))
+            from envs.family import freeze  # nested task arguments made hashable
+
+            object.__setattr__(self, "env_kwargs", tuple(sorted(
+                (k, freeze(v)) for k, v in self.env_kwargs.items())))
         # adaptive_n: a mapping (even {}) turns it on, missing keys taking their defaults;
         # true = all defaults; false / null = off.
         a = self.adaptive_n
@@ -97,7 +100,10 @@ class Config:
 
     @property
     def env_kwargs_dict(self) -> dict:
-        return dict(self.env_kwargs)
+        """The task arguments as plain values (nested mappings as dicts)."""
+        from envs.family import thaw
+
+        return {k: thaw(v) for k, v in self.env_kwargs}
 
     @property
     def episodes_per_task(self) -> int:
@@ -112,7 +118,9 @@ class Config:
         they hold their defaults: a run made before them keeps its identity (and resumes)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
              if not (f.name in OPTIONAL and getattr(self, f.name) == OPTIONAL[f.name])}
-        d["env_kwargs"] = dict(self.env_kwargs)
+        from envs.family import thaw
+
+        d["env_kwargs"] = {k: thaw(v) for k, v in self.env_kwargs}
         if "adaptive_n" in d:
             d["adaptive_n"] = dict(self.adaptive_n)
         d["hidden"] = list(self.hidden)
@@ -197,8 +205,11 @@ def validate(c: Config) -> None:
     from envs import registry
 
     for key, allowed in choices().items():
+        if key == "env" and registry.is_known(c.env):
+            continue  # a registered family, or gymnax/<id> (checked by its factory)
         if getattr(c, key) not in allowed:
-            _fail(key, getattr(c, key), f"one of {list(allowed)}")
+            more = ", or gymnax/<id> for a gymnax environment" if key == "env" else ""
+            _fail(key, getattr(c, key), f"one of {list(allowed)}{more}")
     allowed_kw = registry.task_kwargs(c.env)
     for k, v in c.env_kwargs:
         if k not in allowed_kw:
@@ -212,7 +223,10 @@ def validate(c: Config) -> None:
         family = registry.make(c.env, max_steps=c.horizon, **c.env_kwargs_dict)
     except ValueError as e:
         raise ValueError(f"config env_kwargs: {e}") from None
-    object.__setattr__(c, "env_kwargs", tuple(sorted(family.kwargs.items())))
+    from envs.family import freeze
+
+    object.__setattr__(c, "env_kwargs", tuple(sorted(
+        (k, freeze(v)) for k, v in family.kwargs.items())))
     if c.method == "pblrl" and c.cost_episodes < 1:
         _fail("cost_episodes", c.cost_episodes, "an integer >= 1 for method 'pblrl'")
     if c.finetune_episodes % c.episodes_per_update:

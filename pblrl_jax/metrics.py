@@ -55,9 +55,9 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
     w = min(200, max(1, n_tasks // 2))
     c = config
     budget = n_seeds * n_tasks * c.episodes_per_task * c.horizon
-    taken = int(np.sum(m["steps"]))
+    taken = int(np.sum(m["steps"])) if "steps" in m else 0
     run_s = max(wall_s - compile_s, 1e-9)
-    meta = m["is_meta"]
+    meta = m["is_meta"] if "is_meta" in m else np.zeros(ret.shape, bool)
     out = {
         "env": c.env, "env_kwargs": c.env_kwargs_dict, "method": c.method,
         "n_seeds": n_seeds, "n_tasks": n_tasks,

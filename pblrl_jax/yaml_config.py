@@ -18,6 +18,9 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
   preset            "default" (Config's defaults) or "paper" (config.PAPER: the paper's SGD,
                     lr 1e-4, sum reduction, standard-normal init); explicit keys win
   description       free text, kept in the run's config.yaml
+  plugins           [module, ./file.py, ...]: a user's modules imported first, so the methods
+                    and families they register can be named (docs/EXTENDING.md)
+  task, reward_range  short for env_kwargs.task / env_kwargs.reward_range (gymnax/<id> envs)
 
 `load(path, overrides)` returns an `Experiment` holding one `RunSpec` per grid point; every
 point is validated by `Config`'s own checks before anything runs. Errors are `ConfigError`s
@@ -45,7 +48,8 @@ from pblrl_jax.errors import ConfigError
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
 RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
                 "seed_groups": 1}
-EXTRA_KEYS = ("episodes", "sweep", "preset", "description")
+EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range")
+ENV_KWARG_KEYS = ("task", "reward_range")  # top-level shorthands for env_kwargs.<key>
 ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
 EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
                 "per_update": "episodes_per_update"}
@@ -107,10 +111,13 @@ class RunSpec:
     seed_groups: int = 1
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
+    plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
 
     def to_dict(self) -> dict:
         """The resolved, flat mapping written to a run's config.yaml."""
         d = {"description": self.description} if self.description else {}
+        if self.plugins:
+            d["plugins"] = list(self.plugins)
         d.update(self.config.to_dict())
         d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
@@ -267,6 +274,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     method x sweep point. Values are checked by `Config`'s own validator."""
     _check_known(source, spec, ALLOWED_KEYS)
     base: dict = {}
+    plugins = _load_plugins(source, spec.get("plugins"))
 
     preset = spec.get("preset", "default")
     if preset not in PRESETS:
@@ -299,6 +307,13 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
         if not isinstance(base["env_kwargs"], dict):
             raise _bad(source, "env_kwargs", base["env_kwargs"],
                        "a mapping of task arguments, e.g. {s: 0.1}")
+
+    for key in ENV_KWARG_KEYS:
+        if key in spec:
+            if key in (spec.get("env_kwargs") or {}):
+                raise _err(source, f"{key} and env_kwargs.{key} both given; keep one")
+            base.setdefault("env_kwargs", {})
+            base["env_kwargs"] = dict(base["env_kwargs"] or {}, **{key: spec[key]})
 
     methods = spec.get("method", Config.method)
     method_list = isinstance(methods, list)
@@ -341,9 +356,30 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
             runs.append(RunSpec(config=_make_config(d, where), seeds=seeds, tasks=tasks,
                                 chunk=chunk, checkpoint_every=ckpt, keep=keep,
                                 seed_groups=groups, name=name,
-                                description=description))
+                                description=description, plugins=plugins))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)
+
+
+def _load_plugins(source: str, specs: Any) -> tuple:
+    """Imports the experiment's plugins; returns them resolved (see pblrl_jax.plugins)."""
+    from pblrl_jax import plugins
+
+    if specs is None:
+        return ()
+    if not isinstance(specs, list) or not all(isinstance(p, str) and p for p in specs):
+        raise _bad(source, "plugins", specs, "a list of module names or .py paths")
+    base_dir = os.path.dirname(os.path.abspath(source)) if os.path.isfile(source) else os.getcwd()
+    out = []
+    for p in specs:
+        resolved = plugins.resolve(p, base_dir)
+        try:
+            plugins.load(resolved)
+        except Exception as e:  # an import error in the user's module: name it, one line
+            raise _err(source, f"plugin {p!r} could not be imported: "
+                               f"{type(e).__name__}: {e}") from None
+        out.append(resolved)
+    return tuple(out)
 
 
 def _make_config(d: dict, where: str) -> Config:

@@ -3,11 +3,18 @@
 `init(ctx, cfg, key) -> state`; `task_step(ctx, state, key, env_params, task_index, cfg)
 -> (state, metrics)`, metrics a dict of arrays for one task. `cfg` is the run's `Config` pytree
 (traced hyper-parameters as tracers, static fields as Python values).
+
+`register_method(name, init, task_step)` adds a user's own method (docs/EXTENDING.md): it then
+runs through the same loop, CLI, checkpoints and plots. Metrics it must return per task:
+`finetune_returns` and/or `cost_returns` (f32[E], the task's episode returns) and `steps`
+(i32[], env steps taken); `is_meta` (bool[]) and the bound keys of `metrics.META_KEYS` are
+optional (no meta update, no bounds).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import types
 from functools import partial
 from typing import Callable
 
@@ -23,8 +30,26 @@ class Method:
     task_step: Callable
 
 
+BUILTIN = tuple(REGISTRY)
+
+
 def names() -> list[str]:
     return list(REGISTRY)
+
+
+def register_method(name: str, init: Callable, task_step: Callable,
+                    overwrite: bool = False) -> None:
+    """Adds method `name` as an (init, task_step) pair with the signatures of the module doc.
+
+    Refuses a taken name (a built-in one always) unless `overwrite` for a user's own."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"method name {name!r} is invalid: allowed a non-empty string")
+    if not callable(init) or not callable(task_step):
+        raise ValueError(f"method {name!r}: init and task_step must be callables")
+    if name in BUILTIN or (name in REGISTRY and not overwrite):
+        raise ValueError(f"method {name!r} is registered already"
+                         + ("" if name in BUILTIN else " (overwrite=True replaces it)"))
+    REGISTRY[name] = types.SimpleNamespace(init=init, task_step=task_step)
 
 
 def make(name: str, ctx: MethodContext) -> Method:

@@ -1,0 +1,228 @@
+"""Any gymnax environment as a lifelong task family, from a config alone.
+
+    env: gymnax/Pendulum-v1
+    env_kwargs:
+      task: {g: {normal: [10.0, 1.0], min: 5.0}, m: {uniform: [0.5, 1.5]}}
+      reward_range: [-16.3, 0.0]      # optional where the env's range is known (below)
+
+Each task draws the named `EnvParams` fields of the environment, independently; every other
+field keeps gymnax's default (`max_steps_in_episode` is the run's horizon). A field's
+distribution is one of
+
+    {normal: [mean, std]}   {uniform: [low, high]}   {choice: [v1, v2, ...]}  (equal odds)
+
+with optional `min` / `max` that clip the draw. Integer fields (e.g. MinAtar's intervals) round
+the draw to the nearest integer. The recorded task parameter (`task_param`) is the first
+sampled field in sorted order.
+
+Costs: the cost of an episode is exact in [0, 1] by construction, as for every family: each
+step's reward is clipped into the per-step `reward_range` (pblrl_jax.costs), and the return
+bounds follow from it. Where `reward_range` is not given it is taken from the environment where
+it is known (`KNOWN_RANGES`: then nothing is ever clipped), and is required otherwise.
+Observations are flattened to a vector (MinAtar's 10 x 10 x C images become 100 C inputs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+
+from envs.family import TaskFamily, clipped_return_bounds, thaw
+
+PREFIX = "gymnax/"
+DISTRIBUTIONS = ("normal", "uniform", "choice")
+CLIPS = ("min", "max")
+# Environments whose step_env ignores its key (no step keys drawn then).
+DETERMINISTIC = ("Pendulum-v1", "CartPole-v1", "MountainCar-v0", "MountainCarContinuous-v0")
+
+
+def _pendulum_range(params, spec) -> tuple[float, float]:
+    """Pendulum's reward -(theta^2 + 0.1 theta_dot^2 + 0.001 u^2) with |theta| <= pi,
+    |theta_dot| <= max_speed, |u| <= max_torque: the largest values the task can draw."""
+    speed = max(_largest(params, spec, "max_speed"), 1.0)  # reset draws |theta_dot| <= 1
+    torque = _largest(params, spec, "max_torque")
+    return (-(math.pi ** 2 + 0.1 * speed ** 2 + 0.001 * torque ** 2), 0.0)
+
+
+def _acrobot_range(params, spec):
+    # Acrobot-v1 in gymnax: -1 per step until the goal, 0 at it.
+    return (-1.0, 0.0)
+
+
+KNOWN_RANGES = {
+    "Pendulum-v1": _pendulum_range,
+    "Acrobot-v1": _acrobot_range,
+    "MountainCar-v0": lambda p, s: (-1.0, 0.0),
+    "CartPole-v1": lambda p, s: (0.0, 1.0),
+}
+
+
+def _largest(params, spec, field: str) -> float:
+    """The largest value `field` takes over the task distribution (its default if not drawn)."""
+    if field not in spec:
+        return float(getattr(params, field))
+    d = spec[field]
+    if "max" in d:
+        return float(d["max"])
+    if "uniform" in d:
+        return float(d["uniform"][1])
+    if "choice" in d:
+        return float(max(d["choice"]))
+    raise ValueError(f"{field}: a normal draw without `max` is unbounded, so the reward range "
+                     f"is unknown: give {field} a `max`, or declare reward_range")
+
+
+class FlatObsEnv:
+    """A gymnax env seen through `reset_env` / `step_env` with flat float observations, plus
+    the static traits `pblrl_jax.rollout` reads."""
+
+    def __init__(self, env, stochastic: bool):
+        self._env = env
+        self.stochastic_step = stochastic
+        self.never_terminates = False
+
+    def reset_env(self, key, params):
+        obs, state = self._env.reset_env(key, params)
+        return jnp.ravel(obs).astype(jnp.float32), state
+
+    def step_env(self, key, state, action, params):
+        obs, state, reward, done, info = self._env.step_env(key, state, action, params)
+        return jnp.ravel(obs).astype(jnp.float32), state, jnp.asarray(reward, jnp.float32), done, info
+
+    @property
+    def name(self) -> str:
+        return self._env.name
+
+
+def env_ids() -> list[str]:
+    import gymnax
+
+    return list(gymnax.registered_envs)
+
+
+def _fail(name: str, key: str, value: Any, allowed: str):
+    raise ValueError(f"env {name!r}: {key}={value!r} is invalid: allowed {allowed}")
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_task(name: str, params, task: Optional[dict]) -> dict:
+    """The task spec checked against the env's `EnvParams` fields; returns it normalised
+    ({field: {dist: [floats], min?: float, max?: float}})."""
+    if task is None:
+        return {}
+    if not isinstance(task, dict):
+        _fail(name, "task", task, "a mapping {field: {normal|uniform|choice: [...], min, max}}")
+    fields = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+    sampleable = sorted(k for k, v in fields.items()
+                        if k != "max_steps_in_episode" and jnp.ndim(v) == 0
+                        and not isinstance(v, bool))
+    out = {}
+    for field, d in task.items():
+        if field not in sampleable:
+            _fail(name, f"task.{field}", d, f"a field of its EnvParams: {sampleable}"
+                  + (" (max_steps_in_episode is the run's horizon)"
+                     if field == "max_steps_in_episode" else ""))
+        where = f"task.{field}"
+        if not isinstance(d, dict):
+            _fail(name, where, d, "a mapping like {normal: [mean, std], min: 0.0}")
+        dists = [k for k in d if k in DISTRIBUTIONS]
+        extra = sorted(set(d) - set(DISTRIBUTIONS) - set(CLIPS))
+        if len(dists) != 1 or extra:
+            _fail(name, where, d, f"exactly one of {list(DISTRIBUTIONS)}, plus optional "
+                                  f"{list(CLIPS)}")
+        kind, args = dists[0], d[dists[0]]
+        if not isinstance(args, (list, tuple)) or not args or not all(map(_is_num, args)):
+            _fail(name, f"{where}.{kind}", args, "a list of finite numbers")
+        if kind in ("normal", "uniform") and len(args) != 2:
+            _fail(name, f"{where}.{kind}", args, "[mean, std]" if kind == "normal"
+                  else "[low, high]")
+        if kind == "normal" and args[1] < 0:
+            _fail(name, f"{where}.normal", args, "a std >= 0")
+        if kind == "uniform" and args[1] < args[0]:
+            _fail(name, f"{where}.uniform", args, "low <= high")
+        norm = {kind: [float(a) for a in args]}
+        for c in CLIPS:
+            if c in d:
+                if not _is_num(d[c]):
+                    _fail(name, f"{where}.{c}", d[c], "a finite number")
+                norm[c] = float(d[c])
+        if "min" in norm and "max" in norm and norm["max"] < norm["min"]:
+            _fail(name, f"{where}.max", norm["max"], f"a number >= min={norm['min']}")
+        out[str(field)] = norm
+    return dict(sorted(out.items()))
+
+
+def _draw(key, d: dict, like) -> jax.Array:
+    if "normal" in d:
+        m, s = d["normal"]
+        v = m + s * jax.random.normal(key, ())
+    elif "uniform" in d:
+        v = jax.random.uniform(key, (), minval=d["uniform"][0], maxval=d["uniform"][1])
+    else:
+        v = jax.random.choice(key, jnp.asarray(d["choice"], jnp.float32))
+    v = jnp.clip(v, d.get("min", -jnp.inf), d.get("max", jnp.inf))
+    if jnp.issubdtype(jnp.asarray(like).dtype, jnp.integer) or isinstance(like, int):
+        return jnp.round(v).astype(jnp.int32)
+    return v.astype(jnp.float32)
+
+
+def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None,
+                  reward_range: Optional[list] = None) -> TaskFamily:
+    """The task family `gymnax/<env_id>`: `task` draws EnvParams fields per task (see the
+    module doc); `reward_range` is the per-step reward range the cost clips into (default: the
+    env's known range, `KNOWN_RANGES`)."""
+    import gymnax
+
+    name = PREFIX + env_id
+    task, reward_range = thaw(task), thaw(reward_range)
+    if env_id not in gymnax.registered_envs:
+        raise ValueError(f"env={name!r} is invalid: allowed gymnax/<id> with id one of "
+                         f"{sorted(gymnax.registered_envs)}")
+    env, params = gymnax.make(env_id)
+    spec = check_task(name, params, task)
+    if reward_range is None:
+        if env_id not in KNOWN_RANGES:
+            _fail(name, "reward_range", None, "[low, high], the per-step reward range (needed: "
+                  f"{env_id}'s is not known here; known: {sorted(KNOWN_RANGES)})")
+        try:
+            rr = KNOWN_RANGES[env_id](params, spec)
+        except ValueError as e:
+            raise ValueError(f"env {name!r}: task.{e}") from None
+    else:
+        if (not isinstance(reward_range, (list, tuple)) or len(reward_range) != 2
+                or not all(map(_is_num, reward_range)) or reward_range[1] <= reward_range[0]):
+            _fail(name, "reward_range", reward_range, "[low, high] with low < high")
+        rr = (float(reward_range[0]), float(reward_range[1]))
+    base = params.replace(max_steps_in_episode=max_steps)
+    fields = list(spec)
+
+    def sample_params(key: jax.Array):
+        if not fields:
+            return base
+        keys = jax.random.split(key, len(fields))
+        return base.replace(**{f: _draw(k, spec[f], getattr(params, f))
+                               for f, k in zip(fields, keys)})
+
+    def task_param(p):
+        return jnp.asarray(getattr(p, fields[0]) if fields else 0.0, jnp.float32)
+
+    space = env.action_space(params)
+    discrete = hasattr(space, "n")
+    obs_dim = int(math.prod(env.observation_space(params).shape))
+    return TaskFamily(
+        name=name, env=FlatObsEnv(env, stochastic=env_id not in DETERMINISTIC),
+        sample_params=sample_params, task_param=task_param,
+        return_bounds=clipped_return_bounds(max_steps, rr), obs_dim=obs_dim,
+        action_kind="discrete" if discrete else "continuous",
+        action_dim=int(space.n) if discrete else int(math.prod(space.shape)),
+        max_steps=max_steps,
+        kwargs={"task": spec, "reward_range": None if reward_range is None else list(rr)},
+        reward_range=rr,
+    )

@@ -1,0 +1,84 @@
+"""gymnax environments as lifelong task families from a config alone: the worked examples.
+
+Runs experiments/gymnax_{pendulum,acrobot,spaceinvaders}.yaml (all three methods each, the
+files' small budget unless --seeds / --tasks say otherwise) with `pblrl run` into
+OUT/<example>/<method> (checkpointed; a finished run is read, not rerun), and writes
+OUT/gymnax_examples.md / .json: per example and method, the mean per-task training return
+over all tasks and over the last 20% (mean +- std over seeds), and the run's wall seconds.
+
+    python experiments/gymnax_examples.py --out runs/gymnax
+    python experiments/gymnax_examples.py --out /tmp/gx --seeds 1 --tasks 10   # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+EXAMPLES = ("pendulum", "acrobot", "spaceinvaders")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/gymnax")
+    ap.add_argument("--examples", nargs="+", default=list(EXAMPLES), choices=EXAMPLES)
+    ap.add_argument("--seeds", type=int)
+    ap.add_argument("--tasks", type=int)
+    ap.add_argument("--seed-groups", type=int, default=1)
+    a = ap.parse_args()
+
+    from pblrl_jax import rundir
+    from pblrl_jax.metrics import task_returns
+
+    rows = []
+    for ex in a.examples:
+        out = os.path.join(a.out, ex)
+        cfg = os.path.join(HERE, f"gymnax_{ex}.yaml")
+        if not all(os.path.isfile(os.path.join(out, m, "summary.json"))
+                   for m in ("pblrl", "single_task", "maml")):
+            cmd = [sys.executable, "-m", "pblrl_jax.cli", "run", cfg, "--out", out, "--quiet",
+                   "--no-plot", "--seed-groups", str(a.seed_groups)]
+            if os.path.isdir(out):
+                cmd = [sys.executable, "-m", "pblrl_jax.cli", "resume", out, "--quiet"]
+            for flag, v in (("--seeds", a.seeds), ("--tasks", a.tasks)):
+                if v is not None and "run" in cmd:
+                    cmd += [flag, str(v)]
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode:
+                raise SystemExit(f"{' '.join(cmd)} failed:\n{res.stderr[-3000:]}")
+        for method in ("pblrl", "single_task", "maml"):
+            run = os.path.join(out, method)
+            m, done = rundir.load_metrics(run)
+            r = task_returns(m)
+            tail = max(1, done // 5)
+            s = json.load(open(os.path.join(run, "summary.json")))
+            cfg_map = rundir.read_config_mapping(run)
+            rows.append(dict(
+                example=ex, env=cfg_map["env"], method=method, seeds=r.shape[0], tasks=done,
+                return_all=[float(r.mean(1).mean()), float(r.mean(1).std())],
+                return_last_20pct=[float(r[:, -tail:].mean(1).mean()),
+                                   float(r[:, -tail:].mean(1).std())],
+                wall_s=s["wall_s"], compile_s=s["compile_s"]))
+    lines = ["| example | env | method | seeds x tasks | return, all tasks | return, last 20% "
+             "| wall s (compile) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['example']} | {r['env']} | {r['method']} | {r['seeds']} x "
+                     f"{r['tasks']} | {r['return_all'][0]:.1f} +- {r['return_all'][1]:.1f} | "
+                     f"{r['return_last_20pct'][0]:.1f} +- {r['return_last_20pct'][1]:.1f} | "
+                     f"{r['wall_s']:.0f} ({r['compile_s']:.0f}) |")
+    md = "\n".join(lines)
+    os.makedirs(a.out, exist_ok=True)
+    with open(os.path.join(a.out, "gymnax_examples.md"), "w") as f:
+        f.write(md + "\n")
+    with open(os.path.join(a.out, "gymnax_examples.json"), "w") as f:
+        json.dump(rows, f, indent=1)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
