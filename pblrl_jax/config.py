@@ -75,6 +75,7 @@ class Config:
     meta_steps: int = _static(1)  # meta steps per window; > 1: importance-sampled extra steps
     meta_ess_min: float = _static(0.5)  # guard: least ESS / n of the weights for an extra step
     meta_buffer: int = _static(0)  # tasks stored for meta_steps > 1 (0: N, or adaptive n_max)
+    maml_estimator: str = _static("fixed_adaptation")  # MAML's meta-gradient (methods/maml.py)
 
     def __post_init__(self):
         # jax rebuilds a Config (with array or tracer leaves) on every unflatten: normalise and
@@ -141,7 +142,8 @@ class Config:
 FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 TRACED = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("pytree_node", True))
 # Fields added after the first release, with their defaults (left out of `to_dict` at default).
-OPTIONAL = {"adaptive_n": (), "meta_steps": 1, "meta_ess_min": 0.5, "meta_buffer": 0}
+OPTIONAL = {"adaptive_n": (), "meta_steps": 1, "meta_ess_min": 0.5, "meta_buffer": 0,
+            "maml_estimator": "fixed_adaptation"}
 # adaptive_n's keys: the first window's size is n_init (default n_min); after each window n
 # grows by `grow` where the window cost rose by more than z standard errors over the previous
 # window's (unstable), shrinks by `grow` where it changed by less (stable but slow), and stays
@@ -194,7 +196,8 @@ def choices() -> dict:
     return {"env": tuple(registry.names()), "method": tuple(methods.names()),
             "meta_optimizer": tuple(vpg.OPTIMIZERS), "inner_optimizer": tuple(vpg.OPTIMIZERS),
             "grad_reduction": REDUCTIONS, "init": tuple(common.INITS),
-            "baseline": vpg.BASELINES, "maml_order": maml.ORDERS}
+            "baseline": vpg.BASELINES, "maml_order": maml.ORDERS,
+            "maml_estimator": maml.ESTIMATORS}
 
 
 def validate(c: Config) -> None:
@@ -255,6 +258,9 @@ def validate(c: Config) -> None:
         _fail("lam", c.lam, "a number with 0 <= lam <= 1")
     if not _is_num(c.gamma) or not 0 < c.gamma <= 1:
         _fail("gamma", c.gamma, "a number with 0 < gamma <= 1")
+    if c.maml_estimator == "dice" and c.maml_order != 2:
+        _fail("maml_estimator", c.maml_estimator,
+              f"'fixed_adaptation' with maml_order={c.maml_order} ('dice' needs order 2)")
     _validate_meta_options(c)
 
 

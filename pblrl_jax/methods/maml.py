@@ -12,6 +12,23 @@ E_a = ceil(E_c / 2) adaptation and E_e = E_c - E_a evaluation episodes:
 Every N tasks, one optimiser step (meta_optimizer, lr beta) on phi with the window's mean (or
 summed) meta-gradient. The per-task budget is E_a + E_e + finetune_episodes, the same as
 PB-LRL's cost_episodes + finetune_episodes.
+
+The meta-gradient estimator (`maml_estimator`):
+  - "fixed_adaptation" (the default, and what every earlier run used): the gradient of
+    -J(phi'(phi)) with the adaptation episodes held fixed. It leaves out the dependence of the
+    adaptation episodes' distribution on phi, the known bias of MAML on RL (Foerster et al.
+    2018, DiCE; Rothfuss et al. 2019, ProMP): its mean is not the gradient of the expected
+    post-adaptation return.
+  - "dice": adds that term, the score of the adaptation batch times the post-adaptation value,
+      -(G_e - b) * grad_phi sum_{adaptation steps} log pi_phi(a_t | s_t),
+    with G_e the evaluation episodes' mean discounted return and b a baseline that does not
+    depend on this task's episodes (an EMA of earlier tasks' G_e, `DICE_BASELINE_RATE`), which
+    is what DiCE's magic-box objective differentiates to at this order. With the "normalize"
+    advantage baseline, (G_e - b) is divided by the same spread that normalises the evaluation
+    advantages, so both terms estimate the gradient of one objective on one scale. Order 2 only
+    (order 1 drops phi' 's dependence on phi, and with it the point of the correction).
+`meta_gradient` is the estimator alone (tests/methods/test_maml.py checks both against the exact
+gradient of a bandit's expected post-adaptation return, enumerated).
 """
 
 from __future__ import annotations
@@ -24,9 +41,11 @@ from pblrl_jax.costs import trajectory_costs
 from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
                                       meta_period_done, no_meta_metrics, select)
 from pblrl_jax.rollout import Trajectory, rollout
-from pblrl_jax.vpg import advantages, make_optimizer, surrogate
+from pblrl_jax.vpg import advantages, make_optimizer, reward_to_go, surrogate
 
 ORDERS = (1, 2)
+ESTIMATORS = ("fixed_adaptation", "dice")
+DICE_BASELINE_RATE = 0.1  # EMA rate of the DiCE term's baseline b over earlier tasks' G_e
 
 
 @struct.dataclass
@@ -35,6 +54,9 @@ class MAMLState:
     opt_state: object
     grad_sum: jax.Array  # f32[d]
     count: jax.Array  # f32[]
+    # "dice" only (None otherwise, so earlier runs' state and checkpoints are unchanged):
+    # f32[2] = (EMA of earlier tasks' evaluation return G_e, tasks seen).
+    value_baseline: object = None
 
 
 def split_episodes(cost_episodes: int) -> tuple[int, int]:
@@ -46,8 +68,9 @@ def split_episodes(cost_episodes: int) -> tuple[int, int]:
 def init(ctx: MethodContext, cfg, key: jax.Array) -> MAMLState:
     phi = init_distribution(ctx, cfg, key).mu
     opt = make_optimizer(cfg.meta_optimizer)
+    vb = jnp.zeros((2,), jnp.float32) if cfg.maml_estimator == "dice" else None
     return MAMLState(phi=phi, opt_state=opt.init(phi), grad_sum=jnp.zeros_like(phi),
-                     count=jnp.float32(0.0))
+                     count=jnp.float32(0.0), value_baseline=vb)
 
 
 def adapt(phi, traj: Trajectory, weights, lr, policy, order: int):
@@ -63,6 +86,42 @@ def post_adaptation_loss(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int):
     return -surrogate(adapt(phi, traj_a, w_a, lr, policy, order), traj_e, w_e, policy)
 
 
+def evaluation_value(traj_e: Trajectory, gamma) -> jax.Array:
+    """G_e: f32[], the evaluation episodes' mean discounted return (reward-to-go at t = 0)."""
+    return jnp.mean(reward_to_go(traj_e.rewards * traj_e.mask, gamma)[0])
+
+
+def meta_gradient(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int, estimator: str,
+                  value=None, baseline=0.0, scale=1.0):
+    """One task's meta-gradient of MAML's outer loss -J(phi'(phi)).
+
+    Args:
+      phi: f32[d] meta-parameters; traj_a / traj_e: adaptation / evaluation episodes (traj_e of
+        phi'); w_a / w_e: their per-step weights f32[H, E] (advantages).
+      estimator: "fixed_adaptation" or "dice" (see the module doc).
+      value, baseline, scale: "dice" only: G_e (f32[]), its baseline b, and the divisor of
+        (G_e - b) (the evaluation advantages' normalising spread, or 1).
+    Returns:
+      f32[d].
+    """
+    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, lr, policy, order)
+    if estimator == "dice":
+        n_a = traj_a.mask.shape[1]
+        ones = traj_a.mask.astype(jnp.float32) * n_a  # surrogate divides by the episodes
+        score = jax.grad(surrogate)(phi, traj_a, ones, policy)  # grad sum log pi_phi(tau_a)
+        g = g - jax.lax.stop_gradient((value - baseline) / scale) * score
+    return g
+
+
+def _normalising_spread(traj: Trajectory, gamma) -> jax.Array:
+    """The std over valid steps of the reward-to-go, as `advantages(..., "normalize")` uses."""
+    m = traj.mask.astype(jnp.float32)
+    rtg = reward_to_go(traj.rewards, gamma)
+    n = jnp.maximum(jnp.sum(m), 1.0)
+    mean = jnp.sum(rtg * m) / n
+    return jnp.sqrt(jnp.sum(((rtg - mean) * m) ** 2) / n) + 1e-8
+
+
 def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
     c, fam, policy = cfg, ctx.family, ctx.policy
     n_a, n_e = split_episodes(c.cost_episodes)
@@ -74,8 +133,19 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
     phi_adapted = adapt(phi, traj_a, w_a, c.maml_lr, policy, c.maml_order)
     traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon)
     w_e = advantages(traj_e, c.gamma, c.baseline)
-    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy,
-                                       c.maml_order)
+    extra = {}
+    if c.maml_estimator == "dice":
+        value = evaluation_value(traj_e, c.gamma)
+        b_mean, b_n = state.value_baseline[0], state.value_baseline[1]
+        baseline = jnp.where(b_n > 0, b_mean, 0.0)  # b from earlier tasks only
+        spread = _normalising_spread(traj_e, c.gamma) if c.baseline == "normalize" else 1.0
+        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
+                          "dice", value, baseline, spread)
+        rate = jnp.maximum(DICE_BASELINE_RATE, 1.0 / (b_n + 1.0))  # the mean until 1/rate tasks
+        extra["value_baseline"] = jnp.stack([b_mean + rate * (value - b_mean), b_n + 1.0])
+    else:
+        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
+                          "fixed_adaptation")
 
     _, ft_returns, ft_steps = finetune(ctx, c, k_ft, phi_adapted, env_params,
                                        c.finetune_episodes)
@@ -87,9 +157,12 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
     opt = make_optimizer(c.meta_optimizer)
     direction, opt_state = opt.update(grad_sum * scale, state.opt_state, phi)
     updated = MAMLState(phi=phi - c.beta * direction, opt_state=opt_state,
-                        grad_sum=jnp.zeros_like(phi), count=jnp.float32(0.0))
+                        grad_sum=jnp.zeros_like(phi), count=jnp.float32(0.0),
+                        value_baseline=state.value_baseline)
     kept = state.replace(grad_sum=grad_sum, count=count)
     new_state = select(is_meta, updated, kept)
+    if extra:
+        new_state = new_state.replace(value_baseline=extra["value_baseline"])
 
     metrics = dict(
         cost_returns=jnp.concatenate([traj_a.returns, traj_e.returns]),

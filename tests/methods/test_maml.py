@@ -45,3 +45,82 @@ def test_split_episodes_keeps_budget():
     for e in range(2, 12):
         a, b = split_episodes(e)
         assert a + b == e and a >= 1 and b >= 1
+
+
+# --- The meta-gradient estimators against the exact gradient of a bandit ---------------------
+# A one-step, three-armed bandit (obs = 1, rewards R), E_a = 2 adaptation and E_e = 2 evaluation
+# pulls, plain reward weights ("none" baseline). The expected post-adaptation return
+# J(phi) = sum_{a1, a2} pi(a1) pi(a2) sum_a pi_{phi'(a1, a2)}(a) R(a) is enumerated exactly.
+R = jnp.array([1.0, 0.0, 0.5])
+LR = 2.0
+
+
+def _bandit_policy():
+    return make_policy(1, "discrete", 3, hidden=(3,))
+
+
+def _traj(actions):
+    e = actions.shape[0]
+    return Trajectory(obs=jnp.ones((1, e, 1)), actions=actions[None].astype(jnp.int32),
+                      rewards=R[actions][None], mask=jnp.ones((1, e), bool))
+
+
+def _exact_loss(phi, policy):
+    probs = lambda p: jax.nn.softmax(policy.head(p, jnp.ones((1,))))
+    pi = probs(phi)
+    total = 0.0
+    for a1 in range(3):
+        for a2 in range(3):
+            ta = _traj(jnp.array([a1, a2]))
+            phi_a = adapt(phi, ta, ta.rewards, LR, policy, 2)
+            total = total + pi[a1] * pi[a2] * jnp.dot(probs(phi_a), R)
+    return -total
+
+
+def _sample_grads(phi, policy, estimator, n):
+    from pblrl_jax.methods.maml import evaluation_value, meta_gradient
+
+    def one(key):
+        k_a, k_e = jax.random.split(key)
+        logits = policy.head(phi, jnp.ones((1,)))
+        ta = _traj(jax.random.categorical(k_a, logits, shape=(2,)))
+        phi_a = adapt(phi, ta, ta.rewards, LR, policy, 2)
+        te = _traj(jax.random.categorical(k_e, policy.head(phi_a, jnp.ones((1,))), shape=(2,)))
+        return meta_gradient(phi, ta, ta.rewards, te, te.rewards, LR, policy, 2, estimator,
+                             evaluation_value(te, 1.0), 0.4, 1.0)
+
+    return jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(3), n))
+
+
+def test_dice_estimator_is_unbiased_and_fixed_adaptation_is_not():
+    policy = _bandit_policy()
+    phi = jax.random.normal(jax.random.PRNGKey(0), (policy.n_params,)) * 0.8
+    true = np.asarray(jax.grad(_exact_loss)(phi, policy))
+    n = 40_000
+    for estimator, unbiased in (("dice", True), ("fixed_adaptation", False)):
+        g = np.asarray(_sample_grads(phi, policy, estimator, n), np.float64)
+        mean, se = g.mean(0), g.std(0) / np.sqrt(n)
+        z = (mean - true) / np.maximum(se, 1e-12)
+        if unbiased:
+            assert np.abs(z).max() < 4.5, (estimator, z)  # within its standard error
+        else:
+            assert np.abs(z).max() > 10, (estimator, z)  # the known bias, far outside it
+
+
+def test_dice_runs_in_the_loop_and_needs_order_2():
+    import pytest
+
+    from pblrl_jax import experiment
+    from pblrl_jax.config import Config
+
+    c = Config(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
+               finetune_episodes=2, episodes_per_update=1, N=2)
+    res = experiment.run(c, n_seeds=2, n_tasks=4, chunk_size=4)
+    vb = np.asarray(res.state.method.value_baseline)
+    assert vb.shape == (2, 2) and (vb[:, 1] == 4).all() and np.isfinite(vb).all()
+    assert res.metrics["finite"].all() and res.metrics["is_meta"][0].tolist() == [False, True] * 2
+    assert "maml_estimator" not in Config(method="maml").to_dict()  # old runs keep identity
+    with pytest.raises(ValueError, match="'dice' needs order 2"):
+        Config(method="maml", maml_estimator="dice", maml_order=1)
+    with pytest.raises(ValueError, match="maml_estimator='lvc' is invalid: allowed one of"):
+        Config(method="maml", maml_estimator="lvc")
