@@ -1,0 +1,133 @@
+"""An even-handed comparison: every method tuned with the same budget, then reported on fresh seeds.
+
+Protocol (docs/RESULTS.md, "Tuned with equal budgets"):
+  1. For each setting and method, a grid of 9 points over the method's own step sizes:
+       pblrl        alpha in {0.001, 0.003, 0.01} x beta in {0.01, 0.03, 0.1}
+       single_task  alpha in {0.0003, 0.001, 0.002, 0.003, 0.005, 0.01, 0.02, 0.03, 0.1}
+       maml, maml (DiCE)  beta in {0.003, 0.01, 0.03} x maml_lr in {0.03, 0.1, 0.3}
+     (MAML's fine-tuning alpha stays at the default 0.003, as PB-LRL's centre point: a third
+     MAML axis would give it 27 points against the others' 9.)
+  2. Each grid runs with `pblrl sweep` on TUNING seeds: root seed 1000, ids 0..S-1, whose streams
+     are disjoint from the reporting seeds' (root 0), for the full task budget.
+  3. The best point by mean return over all tasks is run with `pblrl run` on 10 fresh seeds
+     (root 0, ids 0..9) and reported: return over all tasks and the last 200, mean +- std.
+Settings: CartPole-Goal s = 0.1 (N = 25, Fig 2a) and s = 0.5 (N = 50, Fig 2b). Every step
+writes its own directory under OUT and is skipped when finished, so an interrupted table
+continues where it stopped. Two settings run side by side (one process each: one per core).
+
+    python experiments/tune_baselines.py --out runs/tuned                 # the full protocol
+    python experiments/tune_baselines.py --out /tmp/t --tasks 100 --tune-seeds 1 --report-seeds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CONFIG = os.path.join(HERE, "tuning.yaml")
+SETTINGS = {"goal-0.1": ["env_kwargs.s=0.1", "N=25"], "goal-0.5": ["env_kwargs.s=0.5", "N=50"]}
+METHODS = {
+    "pblrl": (["method=pblrl"], ["alpha=0.001,0.003,0.01", "beta=0.01,0.03,0.1"]),
+    "single_task": (["method=single_task"],
+                    ["alpha=0.0003,0.001,0.002,0.003,0.005,0.01,0.02,0.03,0.1"]),
+    "maml": (["method=maml"], ["beta=0.003,0.01,0.03", "maml_lr=0.03,0.1,0.3"]),
+    "maml_dice": (["method=maml", "maml_estimator=dice"],
+                  ["beta=0.003,0.01,0.03", "maml_lr=0.03,0.1,0.3"]),
+}
+TUNING_ROOT_SEED = 1000
+
+
+def pblrl(*args: str) -> None:
+    cmd = [sys.executable, "-m", "pblrl_jax.cli", *args]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode:
+        raise SystemExit(f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stderr[-3000:]}")
+
+
+def returns(run_dir: str) -> np.ndarray:
+    from pblrl_jax import rundir
+    from pblrl_jax.metrics import task_returns
+
+    m, _ = rundir.load_metrics(run_dir)
+    return task_returns(m)
+
+
+def tune_and_report(setting: str, method: str, a) -> dict:
+    sets, grid = METHODS[method]
+    base = SETTINGS[setting] + sets
+    tune_dir = os.path.join(a.out, setting, method, "tuning")
+    if not os.path.isfile(os.path.join(tune_dir, "sweep_done")):
+        args = ["sweep", CONFIG, "--out", tune_dir, "--seeds", str(a.tune_seeds), "--tasks",
+                str(a.tasks), "--quiet", "--no-plot", "--overwrite",
+                "--set", f"seed={TUNING_ROOT_SEED}"]
+        for s in base:
+            args += ["--set", s]
+        for g in grid:
+            args += ["--grid", g]
+        pblrl(*args)
+        open(os.path.join(tune_dir, "sweep_done"), "w").write("ok\n")
+    points = {}
+    for name in sorted(os.listdir(tune_dir)):
+        d = os.path.join(tune_dir, name)
+        if os.path.isfile(os.path.join(d, "summary.json")):
+            points[name] = float(returns(d).mean())
+    best = max(points, key=points.get)
+    report = os.path.join(a.out, setting, method, "report")
+    if not os.path.isfile(os.path.join(report, "summary.json")):
+        if os.path.isdir(os.path.join(report, "checkpoints")):
+            pblrl("resume", report, "--quiet", "--no-plot")
+        else:
+            args = ["run", CONFIG, "--out", report, "--seeds", str(a.report_seeds), "--tasks",
+                    str(a.tasks), "--quiet", "--no-plot", "--overwrite"]
+            for s in base + best.split(","):
+                args += ["--set", s]
+            pblrl(*args)
+    r = returns(report)
+    w = min(200, r.shape[1])
+    s = json.load(open(os.path.join(report, "summary.json")))
+    return dict(setting=setting, method=method, best=best, grid=points,
+                tuning_return_best=points[best],
+                return_all=[float(r.mean(1).mean()), float(r.mean(1).std())],
+                return_last_200=[float(r[:, -w:].mean(1).mean()), float(r[:, -w:].mean(1).std())],
+                report_seeds=r.shape[0], tasks=r.shape[1], report_wall_s=s["wall_s"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="runs/tuned")
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    ap.add_argument("--tasks", type=int, default=2000)
+    ap.add_argument("--tune-seeds", type=int, default=2)
+    ap.add_argument("--report-seeds", type=int, default=10)
+    a = ap.parse_args()
+
+    def one_setting(setting):
+        return [tune_and_report(setting, m, a) for m in a.methods]
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        rows = [r for part in pool.map(one_setting, a.settings) for r in part]
+    lines = ["| setting | method | chosen point (of 9) | tuning return (seeds 1000+) | "
+             "return, all tasks | return, last 200 |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['setting']} | {r['method']} | {r['best']} | "
+                     f"{r['tuning_return_best']:.1f} | {r['return_all'][0]:.1f} +- "
+                     f"{r['return_all'][1]:.1f} | {r['return_last_200'][0]:.1f} +- "
+                     f"{r['return_last_200'][1]:.1f} |")
+    md = "\n".join(lines)
+    os.makedirs(a.out, exist_ok=True)
+    open(os.path.join(a.out, "tuned.md"), "w").write(md + "\n")
+    json.dump(rows, open(os.path.join(a.out, "tuned.json"), "w"), indent=1)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
