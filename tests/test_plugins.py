@@ -19,6 +19,19 @@ DOC = open(os.path.join(ROOT, "docs", "EXTENDING.md")).read()
 PLUGIN = os.path.join(ROOT, "experiments", "plugins", "reptile_and_uniform_goals.py")
 
 
+@pytest.fixture(autouse=True)
+def _restore_registries():
+    """Registrations are process-global: each test here leaves the tables as it found them (so
+    later modules see only the built-in methods and families)."""
+    from pblrl_jax import plugins
+
+    saved = dict(methods.REGISTRY), dict(registry.FAMILIES), dict(plugins._LOADED)
+    yield
+    for table, old in zip((methods.REGISTRY, registry.FAMILIES, plugins._LOADED), saved):
+        table.clear()
+        table.update(old)
+
+
 def _block(name: str) -> str:
     m = re.search(rf"<!-- {name}:begin -->\n```python\n(.*?)```\n<!-- {name}:end -->", DOC, re.S)
     assert m, name
