@@ -168,7 +168,7 @@ def _draw(key, d: dict, like) -> jax.Array:
     else:
         v = jax.random.choice(key, jnp.asarray(d["choice"], jnp.float32))
     v = jnp.clip(v, d.get("min", -jnp.inf), d.get("max", jnp.inf))
-    if jnp.issubdtype(jnp.asarray(like).dtype, jnp.integer) or isinstance(like, int):
+    if jnp.issubdtype(jnp.asarray(like).dtype, jnp.integer):
         return jnp.round(v).astype(jnp.int32)
     return v.astype(jnp.float32)
 

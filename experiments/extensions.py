@@ -20,11 +20,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 
 import numpy as np
+
+from pblrl_command import pblrl, write_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ADAPTIVE = ["adaptive_n.n_min=10", "adaptive_n.n_max=100"]
@@ -40,14 +40,6 @@ SETTINGS = {
 FIXED = (25, 50, 100)
 META_STEPS = (3, 10)
 SMALL_BETA = 0.003
-
-
-def pblrl(*args: str) -> str:
-    cmd = [sys.executable, "-m", "pblrl_jax.cli", *args]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode:
-        raise SystemExit(f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stderr[-3000:]}")
-    return res.stdout
 
 
 def run_row(cfg: str, sets: list, out: str, seeds: int, tasks: int, groups: int) -> float:
@@ -165,13 +157,7 @@ def main() -> None:
                 for k in (1, 10):
                     do(f"N={n},beta={SMALL_BETA:g},meta_steps={k}",
                        [f"N={n}", f"beta={SMALL_BETA}", f"meta_steps={k}"])
-    os.makedirs(a.out, exist_ok=True)
-    md = table(rows)
-    with open(os.path.join(a.out, "extensions.md"), "w") as f:
-        f.write(md + "\n")
-    with open(os.path.join(a.out, "extensions.json"), "w") as f:
-        json.dump(rows, f, indent=1)
-    print(md)
+    write_table(a.out, "extensions", table(rows), rows)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
+
+from pblrl_command import pblrl, write_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 EXAMPLES = ("pendulum", "acrobot", "spaceinvaders")
@@ -41,16 +41,15 @@ def main() -> None:
         cfg = os.path.join(HERE, f"gymnax_{ex}.yaml")
         if not all(os.path.isfile(os.path.join(out, m, "summary.json"))
                    for m in ("pblrl", "single_task", "maml")):
-            cmd = [sys.executable, "-m", "pblrl_jax.cli", "run", cfg, "--out", out, "--quiet",
-                   "--no-plot", "--seed-groups", str(a.seed_groups)]
             if os.path.isdir(out):
-                cmd = [sys.executable, "-m", "pblrl_jax.cli", "resume", out, "--quiet"]
-            for flag, v in (("--seeds", a.seeds), ("--tasks", a.tasks)):
-                if v is not None and "run" in cmd:
-                    cmd += [flag, str(v)]
-            res = subprocess.run(cmd, capture_output=True, text=True)
-            if res.returncode:
-                raise SystemExit(f"{' '.join(cmd)} failed:\n{res.stderr[-3000:]}")
+                pblrl("resume", out, "--quiet")
+            else:
+                args = ["run", cfg, "--out", out, "--quiet", "--no-plot", "--seed-groups",
+                        str(a.seed_groups)]
+                for flag, v in (("--seeds", a.seeds), ("--tasks", a.tasks)):
+                    if v is not None:
+                        args += [flag, str(v)]
+                pblrl(*args)
         for method in ("pblrl", "single_task", "maml"):
             run = os.path.join(out, method)
             m, done = rundir.load_metrics(run)
@@ -71,13 +70,7 @@ def main() -> None:
                      f"{r['tasks']} | {r['return_all'][0]:.1f} +- {r['return_all'][1]:.1f} | "
                      f"{r['return_last_20pct'][0]:.1f} +- {r['return_last_20pct'][1]:.1f} | "
                      f"{r['wall_s']:.0f} ({r['compile_s']:.0f}) |")
-    md = "\n".join(lines)
-    os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "gymnax_examples.md"), "w") as f:
-        f.write(md + "\n")
-    with open(os.path.join(a.out, "gymnax_examples.json"), "w") as f:
-        json.dump(rows, f, indent=1)
-    print(md)
+    write_table(a.out, "gymnax_examples", "\n".join(lines), rows)
 
 
 if __name__ == "__main__":

@@ -24,11 +24,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from pblrl_command import pblrl, write_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, "tuning.yaml")
@@ -42,13 +42,6 @@ METHODS = {
                   ["beta=0.003,0.01,0.03", "maml_lr=0.03,0.1,0.3"]),
 }
 TUNING_ROOT_SEED = 1000
-
-
-def pblrl(*args: str) -> None:
-    cmd = [sys.executable, "-m", "pblrl_jax.cli", *args]
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    if res.returncode:
-        raise SystemExit(f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stderr[-3000:]}")
 
 
 def returns(run_dir: str) -> np.ndarray:
@@ -122,11 +115,7 @@ def main() -> None:
                      f"{r['tuning_return_best']:.1f} | {r['return_all'][0]:.1f} +- "
                      f"{r['return_all'][1]:.1f} | {r['return_last_200'][0]:.1f} +- "
                      f"{r['return_last_200'][1]:.1f} |")
-    md = "\n".join(lines)
-    os.makedirs(a.out, exist_ok=True)
-    open(os.path.join(a.out, "tuned.md"), "w").write(md + "\n")
-    json.dump(rows, open(os.path.join(a.out, "tuned.json"), "w"), indent=1)
-    print(md)
+    write_table(a.out, "tuned", "\n".join(lines), rows)
 
 
 if __name__ == "__main__":

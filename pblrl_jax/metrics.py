@@ -33,6 +33,13 @@ OPTION_METRIC_DOCS = {
 META_KEYS = ("window_cost", "kl", "bound_sqrt", "bound_klinv")
 
 
+def last_meta_index(is_meta: np.ndarray) -> np.ndarray:
+    """i64[S]: each seed's last task with a meta update, from bool[S, T] (every row needs one);
+    with adaptive N the seeds' windows end on different tasks."""
+    is_meta = np.asarray(is_meta)
+    return is_meta.shape[1] - 1 - np.argmax(is_meta[:, ::-1], axis=1)
+
+
 def task_returns(metrics: dict) -> np.ndarray:
     """f32[S, T]: the mean return over all of a task's episodes (the training return)."""
     parts = [metrics[k] for k in ("cost_returns", "finetune_returns")
@@ -72,8 +79,7 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
         "env_steps_per_s_taken": taken / run_s, "env_steps_per_s_budget": budget / run_s,
     }
     if meta.any(axis=1).all():
-        # Each seed's own last meta update (with adaptive N the seeds' windows differ).
-        last = n_tasks - 1 - np.argmax(meta[:, ::-1], axis=1)
+        last = last_meta_index(meta)
         rows = np.arange(n_seeds)
         for k in META_KEYS + (("window_n",) if "window_n" in m else ()):
             out[f"final_{k}_per_seed"] = m[k][rows, last].tolist()

@@ -223,16 +223,11 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
 
 
 def _forward_fill(v: np.ndarray) -> np.ndarray:
-    """[S, T] with NaN between meta updates -> each task holds the last value seen so far."""
-    out = np.array(v, np.float64)
-    for row in out:
-        last = np.nan
-        for i, x in enumerate(row):
-            if np.isnan(x):
-                row[i] = last
-            else:
-                last = x
-    return out
+    """[S, T] with NaN between meta updates -> each task holds the last value seen so far
+    (NaN before the first)."""
+    v = np.asarray(v, np.float64)
+    idx = np.where(np.isnan(v), 0, np.arange(v.shape[1]))
+    return v[np.arange(v.shape[0])[:, None], np.maximum.accumulate(idx, axis=1)]
 
 
 def _plot_meta_options(option_runs: list, out: str, head: str, dpi: int) -> str:

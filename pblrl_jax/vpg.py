@@ -40,9 +40,7 @@ def advantages(traj: Trajectory, gamma: jax.Array, baseline: str) -> jax.Array:
     m = traj.mask.astype(jnp.float32)
     rtg = reward_to_go(traj.rewards, gamma)
     if baseline == "normalize":
-        n = jnp.maximum(jnp.sum(m), 1.0)
-        mean = jnp.sum(rtg * m) / n
-        std = jnp.sqrt(jnp.sum(((rtg - mean) * m) ** 2) / n)
+        mean, std = reward_to_go_moments(rtg, m)
         adv = (rtg - mean) / (std + 1e-8)
     elif baseline == "time":
         adv = rtg - leave_one_out_mean(rtg)
@@ -51,6 +49,14 @@ def advantages(traj: Trajectory, gamma: jax.Array, baseline: str) -> jax.Array:
     else:
         raise ValueError(f"baseline={baseline!r}; allowed: {BASELINES}")
     return adv * m
+
+
+def reward_to_go_moments(rtg: jax.Array, mask: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(mean, std) of f32[H, E] reward-to-go over the valid steps (f32 `mask`): what the
+    "normalize" baseline standardises with."""
+    n = jnp.maximum(jnp.sum(mask), 1.0)
+    mean = jnp.sum(rtg * mask) / n
+    return mean, jnp.sqrt(jnp.sum(((rtg - mean) * mask) ** 2) / n)
 
 
 def leave_one_out_mean(x: jax.Array) -> jax.Array:

@@ -387,14 +387,12 @@ def _chunk_stats(m: dict, dt: float) -> dict:
 def _last_meta(m: dict, offset: int) -> Optional[dict]:
     import numpy as np
 
-    from pblrl_jax.metrics import META_KEYS
+    from pblrl_jax.metrics import META_KEYS, last_meta_index
 
     if "is_meta" not in m or not np.all(np.any(m["is_meta"], axis=1)):
         return None
-    meta = np.asarray(m["is_meta"])
-    # Each seed's own last meta update (with adaptive N the seeds' windows end apart).
-    j = meta.shape[1] - 1 - np.argmax(meta[:, ::-1], axis=1)
-    rows = np.arange(meta.shape[0])
+    j = last_meta_index(m["is_meta"])
+    rows = np.arange(j.shape[0])
     out = {"task": offset + int(j.max()) + 1}
     for k in META_KEYS + (("window_n",) if "window_n" in m else ()):
         # Methods without a bound (MAML) record NaN there: leave the key out, not a NaN.

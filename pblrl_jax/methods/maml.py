@@ -41,7 +41,8 @@ from pblrl_jax.costs import trajectory_costs
 from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
                                       meta_period_done, no_meta_metrics, select)
 from pblrl_jax.rollout import Trajectory, rollout
-from pblrl_jax.vpg import advantages, make_optimizer, reward_to_go, surrogate
+from pblrl_jax.vpg import (advantages, make_optimizer, reward_to_go, reward_to_go_moments,
+                           surrogate)
 
 ORDERS = (1, 2)
 ESTIMATORS = ("fixed_adaptation", "dice")
@@ -87,8 +88,9 @@ def post_adaptation_loss(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int):
 
 
 def evaluation_value(traj_e: Trajectory, gamma) -> jax.Array:
-    """G_e: f32[], the evaluation episodes' mean discounted return (reward-to-go at t = 0)."""
-    return jnp.mean(reward_to_go(traj_e.rewards * traj_e.mask, gamma)[0])
+    """G_e: f32[], the evaluation episodes' mean discounted return (reward-to-go at t = 0;
+    rewards are 0 past an episode's end)."""
+    return jnp.mean(reward_to_go(traj_e.rewards, gamma)[0])
 
 
 def meta_gradient(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int, estimator: str,
@@ -113,15 +115,6 @@ def meta_gradient(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int, estimat
     return g
 
 
-def _normalising_spread(traj: Trajectory, gamma) -> jax.Array:
-    """The std over valid steps of the reward-to-go, as `advantages(..., "normalize")` uses."""
-    m = traj.mask.astype(jnp.float32)
-    rtg = reward_to_go(traj.rewards, gamma)
-    n = jnp.maximum(jnp.sum(m), 1.0)
-    mean = jnp.sum(rtg * m) / n
-    return jnp.sqrt(jnp.sum(((rtg - mean) * m) ** 2) / n) + 1e-8
-
-
 def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
     c, fam, policy = cfg, ctx.family, ctx.policy
     n_a, n_e = split_episodes(c.cost_episodes)
@@ -138,7 +131,10 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
         value = evaluation_value(traj_e, c.gamma)
         b_mean, b_n = state.value_baseline[0], state.value_baseline[1]
         baseline = jnp.where(b_n > 0, b_mean, 0.0)  # b from earlier tasks only
-        spread = _normalising_spread(traj_e, c.gamma) if c.baseline == "normalize" else 1.0
+        spread = 1.0
+        if c.baseline == "normalize":  # the divisor of the evaluation advantages
+            rtg = reward_to_go(traj_e.rewards, c.gamma)
+            spread = reward_to_go_moments(rtg, traj_e.mask.astype(jnp.float32))[1] + 1e-8
         g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
                           "dice", value, baseline, spread)
         rate = jnp.maximum(DICE_BASELINE_RATE, 1.0 / (b_n + 1.0))  # the mean until 1/rate tasks

@@ -269,22 +269,23 @@ def _importance_steps(state: PBLRLState, dist, opt_state, n, regulariser, c):
     buf, behaviour = state.buffer, state.dist
     scale = 1.0 if c.grad_reduction == "mean" else n  # "sum": n times the mean gradient
     threshold = c.meta_ess_min * n
-    _, ess_first = importance_weights(dist, behaviour, buf.theta, n)
+    w_first, ess_first = importance_weights(dist, behaviour, buf.theta, n)
 
     def step(carry, _):
-        d, o, taken = carry
-        w, ess = importance_weights(d, behaviour, buf.theta, n)
+        # (w, ess) are the weights at d, carried so each step computes them once, at its end.
+        d, o, taken, w, ess = carry
         g_cost = jax.tree.map(lambda x: x * scale, importance_cost_grad(d, buf, w))
         grad = jax.tree.map(jnp.add, g_cost, jax.grad(regulariser)(d))
         direction, o_new = opt.update(grad, o, d)
         d_new = jax.tree.map(lambda p, u: p - c.beta * u, d, direction)
-        _, ess_new = importance_weights(d_new, behaviour, buf.theta, n)
+        w_new, ess_new = importance_weights(d_new, behaviour, buf.theta, n)
         ok = (ess >= threshold) & (ess_new >= threshold)
-        return (select(ok, d_new, d), select(ok, o_new, o), taken + ok), None
+        return (select(ok, d_new, d), select(ok, o_new, o), taken + ok,
+                select(ok, w_new, w), select(ok, ess_new, ess)), None
 
-    (dist, opt_state, taken), _ = jax.lax.scan(
-        step, (dist, opt_state, jnp.float32(0.0)), None, length=c.meta_steps - 1)
-    w, ess = importance_weights(dist, behaviour, buf.theta, n)
+    (dist, opt_state, taken, w, ess), _ = jax.lax.scan(
+        step, (dist, opt_state, jnp.float32(0.0), w_first, ess_first), None,
+        length=c.meta_steps - 1)
     extra = dict(meta_steps_taken=1.0 + taken, meta_ess_first=ess_first / n, meta_ess=ess / n,
                  meta_is_cost=w @ buf.cost)
     return dist, opt_state, extra
