@@ -11,6 +11,8 @@ protocol's unit; env steps/s counts all seeds.
 
     python benchmarks/lifelong_throughput.py                 # 1, 10, 100 seeds, 200 tasks
     python benchmarks/lifelong_throughput.py --seeds 10 --tasks 2000   # the paper protocol
+    python benchmarks/lifelong_throughput.py --seeds 10 --tasks 2000 --skip-env --seed-groups 2 \
+        --set kernels=reference                 # with the kernels of runs before `kernels`
 """
 
 from __future__ import annotations
@@ -23,14 +25,18 @@ import sys
 import time
 
 
-def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 1) -> dict:
+def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 1,
+               config: str = "") -> dict:
     import jax
     import numpy as np
 
     from pblrl_jax import experiment
     from pblrl_jax.config import Config
 
-    c = Config(env=env)
+    from pblrl_jax.yaml_config import parse_value
+
+    sets = dict(kv.split("=", 1) for kv in config.split(",") if kv)
+    c = Config(env=env, **{k: parse_value(v) for k, v in sets.items()})
     t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
     res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=min(chunk, tasks),
                          seed_groups=seed_groups)
@@ -41,7 +47,7 @@ def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 
     w = min(200, tasks)
     return {
         "bench": "loop", "env": env, "seeds": seeds, "tasks": tasks, "chunk": chunk,
-        "seed_groups": seed_groups, "wall_s": round(wall, 2), "cpu_percent": round(100 * cpu),
+        "seed_groups": seed_groups, "config": sets, "wall_s": round(wall, 2), "cpu_percent": round(100 * cpu),
         f"return_first_{w}": round(float(ret[:, :w].mean()), 2),
         f"return_last_{w}": round(float(ret[:, -w:].mean()), 2),
         "compile_s": round(s["compile_s"], 2), "run_s": round(s["run_s"], 2),
@@ -110,15 +116,19 @@ def main() -> None:
     ap.add_argument("--skip-env", action="store_true")
     ap.add_argument("--seed-groups", type=int, default=1,
                     help="seed groups run side by side from threads (driver.run_chunks)")
+    ap.add_argument("--set", default="", metavar="K=V,K=V",
+                    help="Config fields, e.g. kernels=reference,parallel_tasks=5")
     ap.add_argument("--_one", type=int, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a._one is not None:
-        print(json.dumps(bench_loop(a._one, a.tasks, a.chunk, a.env, a.seed_groups)), flush=True)
+        print(json.dumps(bench_loop(a._one, a.tasks, a.chunk, a.env, a.seed_groups, a.set)),
+              flush=True)
         return
     for s in a.seeds:
         cmd = [sys.executable, __file__, "--_one", str(s), "--tasks", str(a.tasks),
                "--chunk", str(a.chunk), "--env", a.env,
-               "--seed-groups", str(a.seed_groups if s % a.seed_groups == 0 else 1)]
+               "--seed-groups", str(a.seed_groups if s % a.seed_groups == 0 else 1),
+               "--set", a.set]
         subprocess.run(cmd, check=True)
     if not a.skip_env:
         for line in bench_env(a.env_batch, a.env_steps):

@@ -76,6 +76,13 @@ class Config:
     meta_ess_min: float = _static(0.5)  # guard: least ESS / n of the weights for an extra step
     meta_buffer: int = _static(0)  # tasks stored for meta_steps > 1 (0: N, or adaptive n_max)
     maml_estimator: str = _static("fixed_adaptation")  # MAML's meta-gradient (methods/maml.py)
+    # How the policy is computed (policy.KERNELS): "fast" (logistic tanh, inverse-CDF sampling)
+    # or "reference" (jnp.tanh, Gumbel-max; every run before the option). Same policy, another
+    # random stream.
+    kernels: str = _static("fast")
+    # Tasks per parallel block (1: one task at a time). B > 1 runs each block's tasks vmapped
+    # from the state at its start (P is fixed within a window); N must be a multiple of B.
+    parallel_tasks: int = _static(1)
 
     def __post_init__(self):
         # jax rebuilds a Config (with array or tracer leaves) on every unflatten: normalise and
@@ -116,9 +123,11 @@ class Config:
 
     def to_dict(self) -> dict:
         """Every field, except the options added after the first release (`OPTIONAL`) where
-        they hold their defaults: a run made before them keeps its identity (and resumes)."""
+        they hold the value that matches a run made before them (their default, or `LEGACY`'s
+        value): such a run keeps its identity (and resumes)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-             if not (f.name in OPTIONAL and getattr(self, f.name) == OPTIONAL[f.name])}
+             if not (f.name in OPTIONAL and getattr(self, f.name) == OPTIONAL[f.name])
+             and not (f.name in LEGACY and getattr(self, f.name) == LEGACY[f.name])}
         from envs.family import thaw
 
         d["env_kwargs"] = {k: thaw(v) for k, v in self.env_kwargs}
@@ -143,7 +152,16 @@ FIELDS = tuple(f.name for f in dataclasses.fields(Config))
 TRACED = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("pytree_node", True))
 # Fields added after the first release, with their defaults (left out of `to_dict` at default).
 OPTIONAL = {"adaptive_n": (), "meta_steps": 1, "meta_ess_min": 0.5, "meta_buffer": 0,
-            "maml_estimator": "fixed_adaptation"}
+            "maml_estimator": "fixed_adaptation", "parallel_tasks": 1}
+# Fields whose default changed after runs were made: the value a stored config (a run
+# directory's config.yaml, `with_legacy`) means when it lacks the key. Left out of `to_dict` at
+# that value, so those runs keep their identity.
+LEGACY = {"kernels": "reference"}
+
+
+def with_legacy(stored: dict) -> dict:
+    """A stored run config mapping with `LEGACY` values for the keys it lacks."""
+    return {**LEGACY, **stored}
 # adaptive_n's keys: the first window's size is n_init (default n_min); after each window n
 # grows by `grow` where the window cost rose by more than z standard errors over the previous
 # window's (unstable), shrinks by `grow` where it changed by less (stable but slow), and stays
@@ -190,14 +208,14 @@ def _is_num(v) -> bool:
 def choices() -> dict:
     """{field: allowed values} for every field with a fixed set of values."""
     from envs import registry
-    from pblrl_jax import methods, vpg
+    from pblrl_jax import methods, policy, vpg
     from pblrl_jax.methods import common, maml
 
     return {"env": tuple(registry.names()), "method": tuple(methods.names()),
             "meta_optimizer": tuple(vpg.OPTIMIZERS), "inner_optimizer": tuple(vpg.OPTIMIZERS),
             "grad_reduction": REDUCTIONS, "init": tuple(common.INITS),
             "baseline": vpg.BASELINES, "maml_order": maml.ORDERS,
-            "maml_estimator": maml.ESTIMATORS}
+            "maml_estimator": maml.ESTIMATORS, "kernels": policy.KERNELS}
 
 
 def validate(c: Config) -> None:
@@ -262,6 +280,33 @@ def validate(c: Config) -> None:
         _fail("maml_estimator", c.maml_estimator,
               f"'fixed_adaptation' with maml_order={c.maml_order} ('dice' needs order 2)")
     _validate_meta_options(c)
+    _validate_parallel_tasks(c)
+
+
+def _validate_parallel_tasks(c: Config) -> None:
+    """parallel_tasks B: an integer >= 1; for B > 1 the method has the (task_work, task_fold)
+    split, every window is a whole number of blocks (N, and adaptive_n's n_min, n_max, n_init,
+    multiples of B), and nothing inside a block depends on an earlier task of the block."""
+    from pblrl_jax import methods
+
+    b = c.parallel_tasks
+    if not _is_int(b) or b < 1:
+        _fail("parallel_tasks", b, "an integer >= 1 (tasks per parallel block)")
+    if b == 1:
+        return
+    if not methods.supports_parallel_tasks(c.method):
+        _fail("parallel_tasks", b, f"1 for method {c.method!r} (it has no task_work/task_fold "
+              "split, docs/EXTENDING.md)")
+    if c.maml_estimator == "dice" and c.method == "maml":
+        _fail("parallel_tasks", b, "1 with maml_estimator 'dice' (its baseline is updated by "
+              "every task, so a block's tasks are not independent)")
+    if c.method != "single_task" and c.adaptive_n == () and c.N % b:
+        _fail("parallel_tasks", b, f"a divisor of N={c.N} (a window is a whole number of "
+              "blocks)")
+    for key, v in c.adaptive_n:
+        if key in ("n_min", "n_max", "n_init") and v % b:
+            _fail("parallel_tasks", b, f"a divisor of adaptive_n.{key}={v} (windows are whole "
+                  "blocks)")
 
 
 def _validate_meta_options(c: Config) -> None:

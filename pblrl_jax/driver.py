@@ -32,6 +32,13 @@ class DriveResult:
     run_s: float
 
 
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def default_seed_groups(n_seeds: int) -> int:
     """How many seed groups to run side by side: on one CPU device, one per core the process may
     use (the largest divisor of S that does not exceed it); elsewhere 1 (devices shard instead).
@@ -42,11 +49,7 @@ def default_seed_groups(n_seeds: int) -> int:
     """
     if len(jax.devices()) > 1 or jax.default_backend() != "cpu":
         return 1
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        cores = os.cpu_count() or 1
-    return max(g for g in range(1, min(cores, n_seeds) + 1) if n_seeds % g == 0)
+    return max(g for g in range(1, min(_cores(), n_seeds) + 1) if n_seeds % g == 0)
 
 
 def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
@@ -86,7 +89,9 @@ def run_chunks(
       on_chunk: called as on_chunk(state, tasks_done_by_this_call, chunk_metrics, seconds).
       should_stop: checked before each chunk; True stops the loop (the state so far returned).
       seed_groups: split the seeds into this many equal groups, each chunk's groups run side by
-        side from threads ("auto": `default_seed_groups`). 1 (the default) is one call, the
+        side from threads, at most one per core ("auto": `default_seed_groups`). More groups
+        than cores still pays: each group's while-loops stop when its own episodes end, so
+        smaller groups pad less (docs/RESULTS.md, "Scaling in seeds"). 1 (the default) is one call, the
         reference. Seeds are independent, but XLA vectorises float functions differently at
         different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
         `bound_sqrt`; tests/test_driver.py), not bit for bit.
@@ -94,6 +99,10 @@ def run_chunks(
     for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"{name}={v!r} must be an integer >= 1")
+    b = trainer.config.parallel_tasks
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if v % b:
+            raise ValueError(f"{name}={v} must be a multiple of parallel_tasks={b}")
     trainer.check_config(cfg)
     cfg = traced(cfg)
     fn = trainer.run_chunk_grid if grid else trainer.run_chunk
@@ -122,7 +131,7 @@ def run_chunks(
             return trees[0]
         return jax.tree.map(lambda *xs: concatenate(xs, axis=seed_axis), *trees)
 
-    pool = ThreadPoolExecutor(groups) if groups > 1 else None
+    pool = ThreadPoolExecutor(min(groups, _cores())) if groups > 1 else None
     plan = chunk_plan(n_tasks, chunk_size)
     compiled, compile_s = {}, 0.0
     for k in sorted(set(plan), reverse=True):

@@ -12,6 +12,14 @@ A config's static fields are the structure of the pytree, so `cfg` must have the
 static fields (`check_config`). Task t's randomness is `fold_in(seed key, t)`, and the whole
 per-task computation sits inside the scan body, so T tasks in chunks of K give bit-identical
 metrics to one chunk of T.
+
+With `config.parallel_tasks` B > 1 the scan is over blocks of B tasks: each block's tasks get
+the same keys and env params as in the sequential loop, their `task_work` runs vmapped from the
+state at the block's start, and their `task_fold`s then run in task order (a scan of B). A
+window of N tasks is a whole number of blocks (config validation), so the state that the work
+reads (P, or MAML's phi) is the one the sequential loop would read: the metrics equal the
+sequential loop's up to float rounding (vmapped over B, XLA vectorises differently). Chunks
+must then be multiples of B.
 """
 
 from __future__ import annotations
@@ -72,7 +80,8 @@ class Trainer:
 
 def make_train(config: Config) -> Trainer:
     family = envs.make(config.env, max_steps=config.horizon, **config.env_kwargs_dict)
-    policy = make_policy(family.obs_dim, family.action_kind, family.action_dim, config.hidden)
+    policy = make_policy(family.obs_dim, family.action_kind, family.action_dim, config.hidden,
+                         config.kernels)
     ctx = MethodContext(family=family, policy=policy)
     method = methods.make(config.method, ctx)
 
@@ -80,18 +89,46 @@ def make_train(config: Config) -> Trainer:
         k_loop, k_method = jax.random.split(seed_key(cfg.seed, seed_id))
         return LoopState(key=k_loop, task_index=jnp.int32(0), method=method.init(cfg, k_method))
 
+    def task_metrics(metrics, mstate, env_params):
+        # A divergence flag computed in the loop (no host round trip): `pblrl run` stops on it.
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(mstate)
+                                    if jnp.issubdtype(x.dtype, jnp.floating)]))
+        return dict(metrics, task_param=family.task_param(env_params), finite=finite)
+
     def task(state: LoopState, cfg: Config):
         k_task, k_step = task_keys(state.key, state.task_index)
         env_params = family.sample_params(k_task)
         mstate, metrics = method.task_step(state.method, k_step, env_params, state.task_index, cfg)
-        # A divergence flag computed in the loop (no host round trip): `pblrl run` stops on it.
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(mstate)
-                                    if jnp.issubdtype(x.dtype, jnp.floating)]))
-        metrics = dict(metrics, task_param=family.task_param(env_params), finite=finite)
+        metrics = task_metrics(metrics, mstate, env_params)
         return state.replace(task_index=state.task_index + 1, method=mstate), metrics
 
+    block = config.parallel_tasks
+
+    def task_block(state: LoopState, cfg: Config):
+        """B tasks: their work vmapped from the block's starting state, then folded in order."""
+        index = state.task_index + jnp.arange(block, dtype=jnp.int32)
+        k_task, k_step = jax.vmap(task_keys, in_axes=(None, 0))(state.key, index)
+        env_params = jax.vmap(family.sample_params)(k_task)
+        work = jax.vmap(method.task_work, in_axes=(None, 0, 0, 0, None))(
+            state.method, k_step, env_params, index, cfg)
+
+        def fold(mstate, xs):
+            w, p, i = xs
+            mstate, metrics = method.task_fold(mstate, w, i, cfg)
+            return mstate, task_metrics(metrics, mstate, p)
+
+        mstate, metrics = jax.lax.scan(fold, state.method, (work, env_params, index))
+        return state.replace(task_index=state.task_index + block, method=mstate), metrics
+
     def run_one(state: LoopState, cfg: Config, n_tasks: int):
-        return jax.lax.scan(lambda s, _: task(s, cfg), state, None, length=n_tasks)
+        if block == 1:
+            return jax.lax.scan(lambda s, _: task(s, cfg), state, None, length=n_tasks)
+        if n_tasks % block:
+            raise ValueError(f"a chunk of {n_tasks} tasks is not a multiple of "
+                             f"parallel_tasks={block}")
+        state, metrics = jax.lax.scan(lambda s, _: task_block(s, cfg), state, None,
+                                      length=n_tasks // block)
+        return state, jax.tree.map(lambda x: x.reshape((n_tasks,) + x.shape[2:]), metrics)
 
     per_seed = jax.vmap(run_one, in_axes=(0, None, None))
     run_chunk = jax.jit(per_seed, static_argnums=2)

@@ -4,6 +4,18 @@ PB-LRL puts a distribution over the *flat* weight vector theta: f32[d], so the p
 exposed as pure functions of theta (`jax.flatten_util.ravel_pytree` over a flax module).
 Action noise is drawn outside the policy (one batched draw per rollout) and passed in, which
 keeps the per-step body of a rollout free of PRNG work.
+
+Two implementations of the same policy (`KERNELS`, the config's static `kernels` field):
+- "fast" (the default): tanh computed as 2 logistic(2x) - 1, and a categorical action drawn by
+  inverse CDF from one uniform per step. Measured on 2 CPU cores (docs/RESULTS.md, "Cheaper
+  steps"): XLA's CPU `tanh` costs ~2.7 ns per element against ~0.7 ns for the logistic form (the
+  2x32 MLP's two tanh layers were about half of a CartPole rollout step), and Gumbel-max needs a
+  uniform and two logs per action where inverse CDF needs one uniform per step.
+- "reference": `jnp.tanh` and Gumbel-max, what every run before the option used (a run
+  directory whose config has no `kernels` key is read as "reference", so it resumes exactly).
+The two give the same distribution over actions and the same function up to float rounding
+(tests/test_policy.py), but not the same random stream: learning agrees within seed noise, not
+bit for bit.
 """
 
 from __future__ import annotations
@@ -14,7 +26,18 @@ from typing import Callable, Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
+
+
+KERNELS = ("fast", "reference")
+
+
+def logistic_tanh(x: jax.Array) -> jax.Array:
+    """tanh(x) as 2 logistic(2x) - 1: the same function (absolute error ~1e-7), ~4x cheaper
+    than `jnp.tanh` on XLA's CPU backend. Autodiff goes through `lax.logistic`, whose derivative
+    s (1 - s) is finite everywhere."""
+    return 2.0 * jax.nn.sigmoid(2.0 * x) - 1.0
 
 
 class MLP(nn.Module):
@@ -24,12 +47,14 @@ class MLP(nn.Module):
     out_dim: int
     gaussian: bool = False
     init_log_std: float = -0.5
+    fast_tanh: bool = False  # `logistic_tanh` instead of jnp.tanh (the parameters are the same)
 
     @nn.compact
     def __call__(self, obs: jax.Array):
+        act = logistic_tanh if self.fast_tanh else jnp.tanh
         x = obs
         for width in self.hidden:
-            x = jnp.tanh(nn.Dense(width)(x))
+            x = act(nn.Dense(width)(x))
         out = nn.Dense(self.out_dim)(x)
         if self.gaussian:
             log_std = self.param(
@@ -50,8 +75,9 @@ class Policy:
       init_theta: `key -> f32[d]`, flax's default initialisation, flattened.
       head: `(theta: f32[d], obs: f32[..., o]) -> head output` (logits, or (mean, log_std)).
       noise_shape: shape of the per-step noise for one action.
-      noise: `(key, shape) -> noise` (Gumbel for discrete, standard normal for continuous).
-      act: `(head output, noise) -> action` (Gumbel-max, or mean + std * noise).
+      noise: `(key, shape) -> f32[*shape, *noise_shape]` (discrete: one uniform per action
+        ("fast") or a Gumbel per action ("reference"); continuous: standard normal per dim).
+      act: `(head output, noise) -> action` (inverse CDF or Gumbel-max; mean + std * noise).
       log_prob: `(head output, action) -> f32[...]`.
     """
 
@@ -67,16 +93,23 @@ class Policy:
 
 
 def make_policy(
-    obs_dim: int, action_kind: str, action_dim: int, hidden: Sequence[int] = (32, 32)
+    obs_dim: int, action_kind: str, action_dim: int, hidden: Sequence[int] = (32, 32),
+    kernels: str = "fast",
 ) -> Policy:
-    """Builds the 2x32 tanh MLP policy (or any `hidden`) for one action space."""
+    """Builds the 2x32 tanh MLP policy (or any `hidden`) for one action space, computed with
+    `kernels` ("fast" or "reference", see the module doc)."""
     if action_kind not in ("discrete", "continuous"):
         raise ValueError(f"action_kind={action_kind!r}; allowed: 'discrete', 'continuous'")
+    if kernels not in KERNELS:
+        raise ValueError(f"kernels={kernels!r}; allowed: {KERNELS}")
     gaussian = action_kind == "continuous"
-    module = MLP(hidden=tuple(hidden), out_dim=action_dim, gaussian=gaussian)
+    fast = kernels == "fast"
+    module = MLP(hidden=tuple(hidden), out_dim=action_dim, gaussian=gaussian, fast_tanh=fast)
     dummy = jnp.zeros((obs_dim,), jnp.float32)
-    variables = module.init(jax.random.PRNGKey(0), dummy)
-    flat, unravel = ravel_pytree(variables["params"])
+    # The parameter structure from shapes alone: an eager `module.init` would compile ~30 small
+    # programs before the first task (seconds of a warm start).
+    shapes = jax.eval_shape(module.init, jax.random.PRNGKey(0), dummy)["params"]
+    flat, unravel = ravel_pytree(jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), shapes))
 
     def init_theta(key: jax.Array) -> jax.Array:
         return ravel_pytree(module.init(key, dummy)["params"])[0]
@@ -99,19 +132,29 @@ def make_policy(
                 axis=-1,
             )
         noise_shape = (action_dim,)
+    elif fast:
+        def noise(key, shape):
+            return jax.random.uniform(key, shape + (1,))
+
+        def act(logits, u):
+            # Inverse CDF: the action is the number of cumulative probabilities <= u.
+            cdf = jnp.cumsum(jax.nn.softmax(logits, axis=-1), axis=-1)[..., :-1]
+            return jnp.sum(cdf <= u, axis=-1, dtype=jnp.int32)
+        noise_shape = (1,)
     else:
         def noise(key, shape):
             return jax.random.gumbel(key, shape + (action_dim,))
 
         def act(logits, g):
             return jnp.argmax(logits + g, axis=-1).astype(jnp.int32)
+        noise_shape = (action_dim,)
 
+    if not gaussian:
         def log_prob(logits, a):
             # A one-hot product, not take_along_axis: the latter's gradient is a scatter, which
             # is slow on CPU.
             logp = jax.nn.log_softmax(logits, axis=-1)
             return jnp.sum(logp * jax.nn.one_hot(a, action_dim, dtype=logp.dtype), axis=-1)
-        noise_shape = (action_dim,)
 
     return Policy(
         n_params=int(flat.shape[0]), kind=action_kind, action_dim=action_dim,

@@ -34,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 
+from pblrl_jax import config as config_mod
 from pblrl_jax import yaml_config
 from pblrl_jax.errors import CheckpointError, RunDirError
 
@@ -248,7 +249,7 @@ def write_config(run_dir: str, spec: "yaml_config.RunSpec", header: str) -> None
 
 
 def read_spec(run_dir: str) -> "yaml_config.RunSpec":
-    return yaml_config.load_run_spec(os.path.join(run_dir, CONFIG_FILE))
+    return yaml_config.load_run_spec(os.path.join(run_dir, CONFIG_FILE), stored=True)
 
 
 def read_config_mapping(run_dir: str) -> dict:
@@ -256,12 +257,15 @@ def read_config_mapping(run_dir: str) -> dict:
 
 
 def write_experiment(group_dir: str, spec: dict, header: str) -> None:
+    # Fields whose default changed (config.LEGACY) are written out, so the stored file keeps
+    # meaning what it meant when written: on reading, an absent one means the legacy value.
+    spec = {**{k: getattr(config_mod.Config(), k) for k in config_mod.LEGACY if k not in spec}, **spec}
     yaml_config.dump_yaml(spec, os.path.join(group_dir, EXPERIMENT_FILE), header=header)
 
 
 def read_experiment(group_dir: str) -> "yaml_config.Experiment":
     path = os.path.join(group_dir, EXPERIMENT_FILE)
-    return yaml_config.parse(yaml_config.read_yaml(path), source=path)
+    return yaml_config.parse(config_mod.with_legacy(yaml_config.read_yaml(path)), source=path)
 
 
 def read_progress(run_dir: str) -> dict:

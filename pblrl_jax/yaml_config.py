@@ -353,7 +353,12 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
             name = "/".join(p for p in ([str(m)] if method_list else []) + [point_name(point)]
                             if p)
             where = f"{source}" + (f" [{name}]" if name else "")
-            runs.append(RunSpec(config=_make_config(d, where), seeds=seeds, tasks=tasks,
+            config = _make_config(d, where)
+            b = config.parallel_tasks
+            for key, v in (("tasks", tasks), ("chunk", chunk)):
+                if v % b:
+                    raise _bad(where, key, v, f"a multiple of parallel_tasks={b}")
+            runs.append(RunSpec(config=config, seeds=seeds, tasks=tasks,
                                 chunk=chunk, checkpoint_every=ckpt, keep=keep,
                                 seed_groups=groups, name=name,
                                 description=description, plugins=plugins))
@@ -389,9 +394,12 @@ def _make_config(d: dict, where: str) -> Config:
         raise ConfigError(f"{where}: {e}") from None
 
 
-def load_run_spec(path: str) -> RunSpec:
-    """Reads a run directory's resolved config.yaml (one run, no method list, no sweep)."""
-    exp = parse(read_yaml(path), source=path)
+def load_run_spec(path: str, stored: bool = False) -> RunSpec:
+    """Reads a resolved config.yaml (one run, no method list, no sweep). `stored`: the file was
+    written by a run (a run directory's), so a key it lacks means its value at the time
+    (`config.with_legacy`), not today's default."""
+    d = read_yaml(path)
+    exp = parse(config_mod.with_legacy(d) if stored else d, source=path)
     if exp.grouped or len(exp.runs) != 1:
         raise ConfigError(f"{path}: a run's config.yaml must describe one run "
                           "(no method list, no sweep)")

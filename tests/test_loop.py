@@ -74,3 +74,51 @@ def test_bad_run_arguments():
         experiment.run(TINY, n_seeds=0, n_tasks=3)
     with pytest.raises(ValueError, match="chunk_size=0"):
         experiment.run(TINY, n_seeds=1, n_tasks=3, chunk_size=0)
+
+
+# Window-parallel tasks (`parallel_tasks`): the same tasks, keys and learning as one at a time.
+PARALLEL_CASES = [
+    ("pblrl", dict(N=4), 2),
+    ("pblrl", dict(N=4, grad_reduction="sum", meta_optimizer="sgd", beta=1e-3), 4),
+    ("pblrl", dict(N=4, adaptive_n={"n_min": 2, "n_max": 8, "n_init": 4, "z": 0.5}), 2),
+    ("pblrl", dict(N=4, meta_steps=3, beta=3e-4), 2),
+    ("single_task", dict(N=4), 3),
+    ("maml", dict(N=4), 2),
+]
+
+
+@pytest.mark.parametrize("method,kw,block", PARALLEL_CASES)
+def test_parallel_tasks_equal_the_sequential_loop(method, kw, block):
+    """Blocks of B tasks run vmapped give every task the env params of the sequential loop (bit
+    for bit: the same keys) and the same metrics up to float rounding; for the adaptive rule,
+    windows stay whole blocks."""
+    seq = TINY.replace(method=method, **kw)
+    par = seq.replace(parallel_tasks=block)
+    n = 12
+    a = experiment.run(seq, n_seeds=2, n_tasks=n, chunk_size=n).metrics
+    b = experiment.run(par, n_seeds=2, n_tasks=n, chunk_size=6 if block != 4 else 4).metrics
+    assert a.keys() == b.keys()
+    np.testing.assert_array_equal(a["task_param"], b["task_param"])
+    np.testing.assert_array_equal(a["is_meta"], b["is_meta"])
+    for k in a:
+        np.testing.assert_allclose(np.asarray(a[k], np.float64), np.asarray(b[k], np.float64),
+                                   rtol=2e-4, atol=2e-5, err_msg=k)
+    if "window_n" in b:
+        assert np.all(b["window_n"][b["is_meta"]] % block == 0)
+
+
+@pytest.mark.parametrize("kw,needle", [
+    (dict(parallel_tasks=0), "parallel_tasks=0 is invalid: allowed an integer >= 1"),
+    (dict(parallel_tasks=3), "parallel_tasks=3 is invalid: allowed a divisor of N=2"),
+    (dict(parallel_tasks=2, method="maml", maml_estimator="dice"), "with maml_estimator 'dice'"),
+    (dict(parallel_tasks=2, adaptive_n={"n_min": 2, "n_max": 9}), "adaptive_n.n_max=9"),
+])
+def test_bad_parallel_tasks_are_named(kw, needle):
+    with pytest.raises(ValueError) as e:
+        TINY.replace(**kw)
+    assert needle in str(e.value)
+
+
+def test_parallel_chunks_must_be_whole_blocks():
+    with pytest.raises(ValueError, match="chunk_size=3 must be a multiple of parallel_tasks=2"):
+        experiment.run(TINY.replace(parallel_tasks=2), n_seeds=1, n_tasks=6, chunk_size=3)

@@ -51,6 +51,27 @@ def test_resolved_round_trip(tmp_path):
     assert back.to_dict() == r.to_dict()
 
 
+def test_stored_configs_without_kernels_mean_the_reference_kernels(tmp_path):
+    """A run directory written before `kernels` existed has no such key: it is read as the
+    kernels it ran with ("reference"), keeps its identity hash, and is written back without the
+    key; a new run's config.yaml records "fast" explicitly; an experiment file a user writes
+    gets today's default."""
+    r = yaml_config.parse(_with(kernels="reference"), "t").runs[0]
+    assert "kernels" not in r.to_dict()
+    path = str(tmp_path / "config.yaml")
+    yaml_config.dump_yaml(r.to_dict(), path)
+    old = yaml_config.load_run_spec(path, stored=True)
+    assert old.config.kernels == "reference" and old.identity_hash() == r.identity_hash()
+    assert yaml_config.load_run_spec(path).config.kernels == "fast"  # not a stored file
+    new = yaml_config.parse(_with(), "t").runs[0]
+    assert new.config.kernels == "fast" and new.to_dict()["kernels"] == "fast"
+    yaml_config.dump_yaml(new.to_dict(), path)
+    assert yaml_config.load_run_spec(path, stored=True).identity_hash() == new.identity_hash()
+    with pytest.raises(ConfigError, match="kernels='slow' is invalid: allowed one of "
+                                          r"\['fast', 'reference'\]"):
+        yaml_config.parse(_with(kernels="slow"), "t")
+
+
 def test_scientific_floats_are_floats(tmp_path):
     p = tmp_path / "e.yaml"
     p.write_text("alpha: 1e-4\nbeta: 3E-3\nN: 5\n")

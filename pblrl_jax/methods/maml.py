@@ -115,7 +115,21 @@ def meta_gradient(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int, estimat
     return g
 
 
-def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
+@struct.dataclass
+class TaskWork:
+    """One task's meta-gradient and episodes, computed from phi (fixed within a window)."""
+
+    grad: jax.Array  # f32[d]
+    value: object  # f32[] G_e ("dice"), or None
+    cost: jax.Array  # f32[]
+    cost_returns: jax.Array  # f32[cost_episodes]
+    finetune_returns: jax.Array  # f32[finetune_episodes]
+    steps: jax.Array  # i32[]
+
+
+def task_work(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg) -> TaskWork:
+    """Adaptation and evaluation episodes, the meta-gradient, the fine-tuning. Reads phi and,
+    for "dice", the value baseline (updated every task: `parallel_tasks` refuses "dice")."""
     c, fam, policy = cfg, ctx.family, ctx.policy
     n_a, n_e = split_episodes(c.cost_episodes)
     k_a, k_e, k_ft = jax.random.split(key, 3)
@@ -126,7 +140,7 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
     phi_adapted = adapt(phi, traj_a, w_a, c.maml_lr, policy, c.maml_order)
     traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon)
     w_e = advantages(traj_e, c.gamma, c.baseline)
-    extra = {}
+    value = None
     if c.maml_estimator == "dice":
         value = evaluation_value(traj_e, c.gamma)
         b_mean, b_n = state.value_baseline[0], state.value_baseline[1]
@@ -137,16 +151,23 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
             spread = reward_to_go_moments(rtg, traj_e.mask.astype(jnp.float32))[1] + 1e-8
         g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
                           "dice", value, baseline, spread)
-        rate = jnp.maximum(DICE_BASELINE_RATE, 1.0 / (b_n + 1.0))  # the mean until 1/rate tasks
-        extra["value_baseline"] = jnp.stack([b_mean + rate * (value - b_mean), b_n + 1.0])
     else:
         g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
                           "fixed_adaptation")
 
     _, ft_returns, ft_steps = finetune(ctx, c, k_ft, phi_adapted, env_params,
                                        c.finetune_episodes)
+    return TaskWork(
+        grad=g, value=value, cost=jnp.mean(trajectory_costs(traj_a, fam)),
+        cost_returns=jnp.concatenate([traj_a.returns, traj_e.returns]),
+        finetune_returns=ft_returns,
+        steps=jnp.sum(traj_a.lengths) + jnp.sum(traj_e.lengths) + ft_steps)
 
-    grad_sum = state.grad_sum + g
+
+def task_fold(ctx: MethodContext, state: MAMLState, work: TaskWork, task_index, cfg):
+    """Accumulates the meta-gradient; the meta step every N tasks."""
+    c, phi = cfg, state.phi
+    grad_sum = state.grad_sum + work.grad
     count = state.count + 1.0
     is_meta = meta_period_done(task_index, c.N)
     scale = 1.0 / count if c.grad_reduction == "mean" else 1.0
@@ -157,15 +178,23 @@ def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
                         value_baseline=state.value_baseline)
     kept = state.replace(grad_sum=grad_sum, count=count)
     new_state = select(is_meta, updated, kept)
-    if extra:
-        new_state = new_state.replace(value_baseline=extra["value_baseline"])
+    if work.value is not None:
+        b_mean, b_n = state.value_baseline[0], state.value_baseline[1]
+        rate = jnp.maximum(DICE_BASELINE_RATE, 1.0 / (b_n + 1.0))  # the mean until 1/rate tasks
+        new_state = new_state.replace(
+            value_baseline=jnp.stack([b_mean + rate * (work.value - b_mean), b_n + 1.0]))
 
     metrics = dict(
-        cost_returns=jnp.concatenate([traj_a.returns, traj_e.returns]),
-        finetune_returns=ft_returns,
-        cost=jnp.mean(trajectory_costs(traj_a, fam)),
-        steps=jnp.sum(traj_a.lengths) + jnp.sum(traj_e.lengths) + ft_steps,
+        cost_returns=work.cost_returns,
+        finetune_returns=work.finetune_returns,
+        cost=work.cost,
+        steps=work.steps,
         **no_meta_metrics(),
     )
     metrics["is_meta"] = is_meta
     return new_state, metrics
+
+
+def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
+    work = task_work(ctx, state, key, env_params, task_index, cfg)
+    return task_fold(ctx, state, work, task_index, cfg)

@@ -119,7 +119,23 @@ def init(ctx: MethodContext, cfg, key: jax.Array) -> PBLRLState:
     )
 
 
-def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index, cfg):
+@struct.dataclass
+class TaskWork:
+    """What one task contributes, computed from P alone (so a window's tasks can run in
+    parallel, `parallel_tasks`)."""
+
+    theta: jax.Array  # f32[d] theta ~ P
+    g_theta: jax.Array  # f32[d] d cost / d theta
+    grad: DiagGaussian  # d cost / d (mu, log_var)
+    cost: jax.Array  # f32[]
+    cost_returns: jax.Array  # f32[cost_episodes]
+    finetune_returns: jax.Array  # f32[finetune_episodes]
+    steps: jax.Array  # i32[]
+
+
+def task_work(ctx: MethodContext, state: PBLRLState, key, env_params, task_index, cfg) -> TaskWork:
+    """Sample theta ~ P, roll it out for the cost and its gradient, fine-tune a copy. Reads only
+    `state.dist`, which is fixed within a window."""
     c = cfg
     fam, policy = ctx.family, ctx.policy
     k_eps, k_cost, k_ft = jax.random.split(key, 3)
@@ -134,9 +150,15 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
     g = DiagGaussian(mu=g_theta, log_var=g_theta * eps * state.dist.std * 0.5)
 
     _, ft_returns, ft_steps = finetune(ctx, c, k_ft, theta, env_params, c.finetune_episodes)
+    return TaskWork(theta=theta, g_theta=g_theta, grad=g, cost=cost, cost_returns=traj.returns,
+                    finetune_returns=ft_returns, steps=jnp.sum(traj.lengths) + ft_steps)
 
+
+def task_fold(ctx: MethodContext, state: PBLRLState, work: TaskWork, task_index, cfg):
+    """Adds a task's work to the window; closes the window with the meta update where due."""
+    cost = work.cost
     window = Window(
-        grad=jax.tree.map(jnp.add, state.window.grad, g),
+        grad=jax.tree.map(jnp.add, state.window.grad, work.grad),
         cost_sum=state.window.cost_sum + cost,
         count=state.window.count + 1.0,
     )
@@ -147,17 +169,22 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
         i = state.window.count.astype(jnp.int32)
         b = state.buffer
         state = state.replace(buffer=TaskBuffer(
-            theta=b.theta.at[i].set(theta), grad=b.grad.at[i].set(g_theta),
+            theta=b.theta.at[i].set(work.theta), grad=b.grad.at[i].set(work.g_theta),
             cost=b.cost.at[i].set(cost)))
-    new_state, meta = _maybe_meta_update(state, window, task_index, c)
+    new_state, meta = _maybe_meta_update(state, window, task_index, cfg)
     metrics = dict(
-        cost_returns=traj.returns,
-        finetune_returns=ft_returns,
+        cost_returns=work.cost_returns,
+        finetune_returns=work.finetune_returns,
         cost=cost,
-        steps=jnp.sum(traj.lengths) + ft_steps,
+        steps=work.steps,
         **meta,
     )
     return new_state, metrics
+
+
+def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index, cfg):
+    work = task_work(ctx, state, key, env_params, task_index, cfg)
+    return task_fold(ctx, state, work, task_index, cfg)
 
 
 def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
@@ -199,7 +226,8 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     adaptive = state.adaptive
     if adaptive is not None:
         meta["window_n"] = n
-        adaptive = _next_window_length(adaptive, mean_cost, n, c.adaptive_n_dict)
+        adaptive = _next_window_length(adaptive, mean_cost, n, c.adaptive_n_dict,
+                                       c.parallel_tasks)
     meta = {k: (v if k == "is_meta" else jnp.where(is_meta, v, jnp.nan)) for k, v in meta.items()}
 
     empty = Window(grad=_zeros_like_dist(state.dist), cost_sum=jnp.float32(0.0),
@@ -212,7 +240,7 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     return new_state, meta
 
 
-def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict) -> AdaptiveN:
+def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict, block: int = 1) -> AdaptiveN:
     """The adaptive rule, at the close of a window of n tasks with mean cost `mean_cost`.
 
     d = mean cost - previous window's mean cost, se = sqrt(var_mean + previous var_mean)
@@ -220,14 +248,19 @@ def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict) -> AdaptiveN:
     its noise (unstable): n <- ceil(grow n). |d| <= z se: no significant change (stable but
     slow): n <- floor(n / grow). d < -z se: learning: n stays. Clipped to [n_min, n_max]; the
     first window keeps n_init. Uses only closed windows, so the next window's length is fixed
-    before its first task.
+    before its first task. With `parallel_tasks` B > 1 the grown and shrunk lengths are rounded
+    (up and down) to multiples of B, so windows stay whole blocks.
     """
     var_tasks = jnp.maximum(a.cost_sq_sum / n - mean_cost ** 2, 0.0) * n / jnp.maximum(n - 1.0, 1.0)
     var_mean = var_tasks / n
     d = mean_cost - a.prev_cost
     tol = spec["z"] * jnp.sqrt(var_mean + a.prev_var)
-    grown = jnp.minimum(jnp.ceil(a.n * spec["grow"]), spec["n_max"])
-    shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"]), spec["n_min"])
+    if block == 1:
+        grown = jnp.minimum(jnp.ceil(a.n * spec["grow"]), spec["n_max"])
+        shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"]), spec["n_min"])
+    else:
+        grown = jnp.minimum(jnp.ceil(a.n * spec["grow"] / block) * block, spec["n_max"])
+        shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"] / block) * block, spec["n_min"])
     n_next = jnp.where(d > tol, grown, jnp.where(jnp.abs(d) <= tol, shrunk, a.n))
     n_next = jnp.where(a.have_prev, n_next, a.n)
     return AdaptiveN(n=n_next.astype(jnp.float32), cost_sq_sum=jnp.float32(0.0),

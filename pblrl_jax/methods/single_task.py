@@ -28,7 +28,8 @@ def init(ctx: MethodContext, cfg, key: jax.Array) -> SingleTaskState:
     return SingleTaskState(dist=init_distribution(ctx, cfg, key))
 
 
-def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, cfg):
+def task_work(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, cfg):
+    """The whole task (the state never changes): its metrics."""
     c, fam = cfg, ctx.family
     k_theta, k_ft = jax.random.split(key)
     theta, _ = sample(k_theta, state.dist)
@@ -41,4 +42,12 @@ def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_
         steps=steps,
         **no_meta_metrics(),
     )
-    return state, metrics
+    return metrics
+
+
+def task_fold(ctx: MethodContext, state: SingleTaskState, work, task_index, cfg):
+    return state, work
+
+
+def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, cfg):
+    return state, task_work(ctx, state, key, env_params, task_index, cfg)
