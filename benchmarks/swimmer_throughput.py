@@ -1,12 +1,16 @@
-"""Swimmer-Vel throughput: raw MJX stepping, the env's step, the loop's rollout, gymnasium.
+"""Swimmer-Vel throughput: raw stepping, the env's step, the loop's rollout, gymnasium.
 
 Prints one JSON line per measurement (steps are env steps of dt = 0.04 s, 4 physics substeps):
-  {"bench": "raw_mjx" | "env_step" | "rollout", "integrator": ..., "batch": B, "horizon": H,
-   "compile_s": ..., "steps_per_s": ...}
+  {"bench": "raw_mjx" | "raw_mujoco" | "env_step" | "rollout", "integrator": ...,
+   "env_backend": "mjx" | "mujoco", "batch": B, "horizon": H, "compile_s": ..., "steps_per_s": ...}
   {"bench": "overhead", "integrator": ..., "batch": B, "rollout_over_raw": ..., "env_over_raw": ...}
   {"bench": "gymnasium", "env": "Swimmer-v5", "batch": 1, "steps_per_s": ...}
+("backend" is JAX's device backend, "env_backend" the env's physics backend, --backends.)
 
-- raw_mjx: `mjx.step` in a `lax.scan` of 4 * H substeps on a full `mjx.Data`, vmapped over B.
+- raw_mjx (env backend "mjx"): `mjx.step` in a `lax.scan` of 4 * H substeps on a full
+  `mjx.Data`, vmapped over B.
+- raw_mujoco (env backend "mujoco"): the C backend's host stepper (`env.stepper`, one
+  `mujoco.rollout` call of B states x 4 substeps) called H times from Python, no JAX.
 - env_step: `env.step_env` in a `lax.scan` of H steps, vmapped over B (B tasks).
 - rollout: `pblrl_jax.rollout.rollout` with B episodes of the Gaussian policy of
   `make_policy(8, "continuous", 2)`, horizon H (policy forward, noise, buffers included), as the
@@ -14,8 +18,8 @@ Prints one JSON line per measurement (steps are env steps of dt = 0.04 s, 4 phys
 - rollout_masked (with --masked): the same with `never_terminates=False`, the masked
   while_loop over blocks that terminating envs use.
 - --loop: instead, the lifelong loop (PB-LRL defaults, horizon --horizon, 10 + 10 episodes per
-  task, --seeds seeds vmapped, --tasks tasks in chunks of --chunk): s per task, projected 1000-task
-  time (1000 x s/task + compile).
+  task, --seeds seeds vmapped, --tasks tasks in chunks of --chunk, --seed-groups groups of seeds
+  from threads): s per task, projected 1000-task time (1000 x s/task + compile).
 steps/s counts all B environments; the time is the best of `--repeats` runs after compiling
 all of them, the functions timed in turns (round robin) so that load changes hit all alike.
 
@@ -23,6 +27,9 @@ all of them, the functions timed in turns (round robin) so that load changes hit
     python benchmarks/swimmer_throughput.py --integrators rk4 --batches 1 --horizon 50
     python benchmarks/swimmer_throughput.py --horizon 50 --batches 10 64 --masked
     python benchmarks/swimmer_throughput.py --loop --horizon 300 --seeds 10 --tasks 6 --chunk 2
+    python benchmarks/swimmer_throughput.py --integrators rk4 --batches 100 --backends mujoco
+    python benchmarks/swimmer_throughput.py --loop --horizon 300 --seeds 10 --tasks 4 --chunk 2 \
+        --integrators rk4 --backends mjx mujoco
 """
 
 from __future__ import annotations
@@ -54,9 +61,10 @@ def _time_round_robin(fns: dict, repeats: int) -> dict:
 
 
 def bench(integrator: str, batch: int, horizon: int, repeats: int,
-          masked: bool = False) -> list[dict]:
+          masked: bool = False, backend: str = "mjx") -> list[dict]:
     import jax
     import jax.numpy as jnp
+    import numpy as np
     from mujoco import mjx
 
     import envs
@@ -64,32 +72,43 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int,
     from pblrl_jax.policy import make_policy
     from pblrl_jax.rollout import rollout
 
-    fam = envs.make("swimmer-vel", max_steps=horizon, integrator=integrator)
+    fam = envs.make("swimmer-vel", max_steps=horizon, integrator=integrator, backend=backend)
     env = fam.env
     key = jax.random.PRNGKey(0)
     params = jax.vmap(fam.sample_params)(jax.random.split(key, batch))
     _, state0 = jax.vmap(env.reset_env)(jax.random.split(key, batch), params)
     actions = jax.random.uniform(key, (horizon, batch, 2), jnp.float32, -1.0, 1.0)
-    base = {"integrator": integrator, "batch": batch, "horizon": horizon}
+    base = {"integrator": integrator, "env_backend": backend, "batch": batch, "horizon": horizon}
     fns = {}
+    raw_name = "raw_" + backend
 
-    # Raw MJX: full mjx.Data carried through 4 * H substeps.
-    m = env.mjx_model
+    if backend == "mjx":
+        # Raw MJX: full mjx.Data carried through 4 * H substeps.
+        m = env.mjx_model
 
-    @jax.jit
-    def raw(state0, actions):
-        d = jax.vmap(lambda q, v: mjx.make_data(m).replace(qpos=q, qvel=v))(
-            state0.qpos, state0.qvel
-        )
-        ctrl = jnp.repeat(actions, swimmer.FRAME_SKIP, axis=0)
+        @jax.jit
+        def raw(state0, actions):
+            d = jax.vmap(lambda q, v: mjx.make_data(m).replace(qpos=q, qvel=v))(
+                state0.qpos, state0.qvel
+            )
+            ctrl = jnp.repeat(actions, swimmer.FRAME_SKIP, axis=0)
 
-        def sub(d, u):
-            return jax.vmap(mjx.step, in_axes=(None, 0))(m, d.replace(ctrl=u)), None
+            def sub(d, u):
+                return jax.vmap(mjx.step, in_axes=(None, 0))(m, d.replace(ctrl=u)), None
 
-        d, _ = jax.lax.scan(sub, d, ctrl)
-        return d.qpos
+            d, _ = jax.lax.scan(sub, d, ctrl)
+            return d.qpos
 
-    fns["raw_mjx"] = (raw, (state0, actions))
+        fns[raw_name] = (raw, (state0, actions))
+    else:
+        # Raw C: the host stepper on numpy arrays, H calls of B states (what one callback does).
+        def raw(qpos, qvel, actions):
+            for a in actions:
+                qpos, qvel = env.stepper(qpos, qvel, a)
+            return qpos
+
+        fns[raw_name] = (raw, tuple(np.asarray(x) for x in
+                                    (state0.qpos, state0.qvel, jnp.clip(actions, -1, 1))))
 
     @jax.jit
     def env_scan(state0, actions, params):
@@ -127,28 +146,32 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int,
         if name in variants:
             line["never_terminates"] = variants[name]
         out.append(line)
-    over = {f"{n}_over_raw": round(res[n] / res["raw_mjx"], 3) for n in variants}
+    over = {f"{n}_over_raw": round(res[n] / res[raw_name], 3) for n in variants}
     over.update({f"{n}_over_env": round(res[n] / res["env_step"], 3) for n in variants})
     out.append({"bench": "overhead", **base, **over,
-                "env_over_raw": round(res["env_step"] / res["raw_mjx"], 3)})
+                "env_over_raw": round(res["env_step"] / res[raw_name], 3)})
     return out
 
 
-def bench_loop(integrator: str, seeds: int, tasks: int, chunk: int, horizon: int) -> dict:
+def bench_loop(integrator: str, seeds: int, tasks: int, chunk: int, horizon: int,
+               backend: str = "mjx", seed_groups: int = 1) -> dict:
     """The lifelong loop (PB-LRL defaults, 10 + 10 episodes per task) on Swimmer-Vel."""
     import jax
 
     from pblrl_jax import experiment
     from pblrl_jax.config import Config
 
-    c = Config(env="swimmer-vel", env_kwargs={"integrator": integrator}, horizon=horizon)
+    c = Config(env="swimmer-vel", env_kwargs={"integrator": integrator, "backend": backend},
+               horizon=horizon)
     chunk_s = []
     res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=chunk,
-                         on_chunk=lambda done, m, dt: chunk_s.append(round(dt, 2)))
+                         on_chunk=lambda done, m, dt: chunk_s.append(round(dt, 2)),
+                         seed_groups=seed_groups)
     s = experiment.summarize(res)
     per_task = sum(chunk_s) / tasks
-    return {"bench": "loop", "integrator": integrator, "seeds": seeds, "tasks": tasks,
-            "chunk": chunk, "horizon": horizon, "compile_s": round(s["compile_s"], 2),
+    return {"bench": "loop", "integrator": integrator, "env_backend": backend, "seeds": seeds,
+            "tasks": tasks, "chunk": chunk, "seed_groups": seed_groups, "horizon": horizon,
+            "compile_s": round(s["compile_s"], 2),
             "chunk_s": chunk_s, "s_per_task": round(per_task, 2),
             "env_steps_per_s": round(s["env_steps_per_s_taken"]),
             "projected_1000_tasks_h": round((1000 * per_task + s["compile_s"]) / 3600, 2),
@@ -174,6 +197,8 @@ def bench_gymnasium(steps: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--integrators", nargs="+", default=["rk4", "euler"])
+    ap.add_argument("--backends", nargs="+", default=["mjx"], choices=["mjx", "mujoco"],
+                    help="the env's physics backends to measure (env_kwargs.backend)")
     ap.add_argument("--batches", nargs="+", type=int, default=[1, 10, 64])
     ap.add_argument("--horizon", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=2)
@@ -185,19 +210,25 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--tasks", type=int, default=6)
     ap.add_argument("--chunk", type=int, default=2)
+    ap.add_argument("--seed-groups", type=int, default=1,
+                    help="--loop: seed groups run side by side from threads (driver.run_chunks)")
     a = ap.parse_args()
     import jax
 
     if a.loop:
         for integ in a.integrators:
-            print(json.dumps(bench_loop(integ, a.seeds, a.tasks, a.chunk, a.horizon)), flush=True)
+            for backend in a.backends:
+                line = bench_loop(integ, a.seeds, a.tasks, a.chunk, a.horizon, backend,
+                                  a.seed_groups)
+                print(json.dumps(line), flush=True)
         return
     print(json.dumps(bench_gymnasium(a.gym_steps)), flush=True)
     for integ in a.integrators:
-        for b in a.batches:
-            for line in bench(integ, b, a.horizon, a.repeats, a.masked):
-                line["backend"] = jax.default_backend()
-                print(json.dumps(line), flush=True)
+        for backend in a.backends:
+            for b in a.batches:
+                for line in bench(integ, b, a.horizon, a.repeats, a.masked, backend):
+                    line["backend"] = jax.default_backend()
+                    print(json.dumps(line), flush=True)
 
 
 if __name__ == "__main__":

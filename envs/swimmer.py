@@ -1,4 +1,4 @@
-"""Swimmer-Vel: gymnasium's Swimmer-v5 physics on MuJoCo MJX, with a target-velocity reward.
+"""Swimmer-Vel: gymnasium's Swimmer-v5 physics on MuJoCo (MJX or C), with a target-velocity reward.
 
 The model is brax's `envs/assets/swimmer.xml` (read from the installed brax package, not
 copied), loaded with `mujoco.MjModel` and brought to gymnasium's Swimmer-v5 settings before
@@ -32,17 +32,30 @@ truncated by the horizon only.
 The env state keeps only (qpos, qvel, time); each step rebuilds an `mjx.Data` from them. This
 drops MuJoCo's solver warm start (`qacc_warmstart`), which changes nothing while no joint limit
 is active and only within the solver's tolerance otherwise.
+
+Backends (`backend=`, static like the integrator; only `physics_step` differs):
+- "mjx" (default): the substeps in MJX, float32, traced into the caller's XLA program; the path
+  for accelerators.
+- "mujoco": the substeps in MuJoCo C, float64, on the host, through `jax.pure_callback`
+  (`MuJoCoStepper`): under any nesting of `vmap` the whole batch reaches one host call, which
+  steps it with `mujoco.rollout`. It runs on the host CPU (under a GPU backend every env step
+  would copy the batch to the host and back) and is not differentiable (no JVP rule); the
+  learners never differentiate through the env (their gradients are of the log-probabilities of
+  stored trajectories). As with MJX, each env step starts from qacc_warmstart = 0 (`rollout`
+  zeroes it when no `initial_warmstart` is given) and carries it across its 4 substeps; time is 0.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import threading
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import mujoco.rollout
 import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
@@ -58,6 +71,7 @@ RESET_NOISE_SCALE = 0.1
 VEL_WEIGHT = 1.5
 CTRL_COST_WEIGHT = 1e-4
 INTEGRATORS = {"rk4": mujoco.mjtIntegrator.mjINT_RK4, "euler": mujoco.mjtIntegrator.mjINT_EULER}
+BACKENDS = ("mjx", "mujoco")
 
 
 def brax_swimmer_xml() -> str:
@@ -87,6 +101,87 @@ def swimmer_model(integrator: str = "rk4") -> mujoco.MjModel:
     return m
 
 
+def full_physics_state(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """f64[B, 1 + nq + nv] mjSTATE_FULLPHYSICS rows (time 0, qpos, qvel) for qpos f[B, nq] and
+    qvel f[B, nv]. Needs a model whose full physics state is only those (no act, history,
+    mocap or plugin state), which `MuJoCoStepper` checks."""
+    b = qpos.shape[0]
+    state = np.zeros((b, 1 + m.nq + m.nv), np.float64)
+    state[:, 1:1 + m.nq] = qpos
+    state[:, 1 + m.nq:] = qvel
+    return state
+
+
+class MuJoCoStepper:
+    """The host side of the "mujoco" backend: FRAME_SKIP MuJoCo C steps of a batch of states.
+
+    `stepper(qpos, qvel, ctrl)` takes f32[..., nq], f32[..., nv], f32[..., nu] with the same
+    leading dims (any number, including none), steps each row from time 0 with its control held
+    for FRAME_SKIP substeps in float64, and returns (qpos, qvel) as float32 with the input's
+    shapes. One `mujoco.rollout` call steps the whole batch.
+
+    The Rollout and MjData it steps with are kept in a free list: a call takes one (or makes one
+    when all are in use), returns it when done, so nothing is allocated per call once warm and
+    no MjData is stepped by two calls at once (the loop's seed groups,
+    `driver.run_chunks(seed_groups=G)`, call in from G threads at once). Not thread-local:
+    XLA runs the callback on its own worker threads, whose Python thread state (a
+    `_DummyThread`'s) is cleared when each call releases the GIL; that frees the thread's
+    `threading.local` values, and freeing an MjData there segfaulted (seen in
+    `PyThreadState_Clear`, flaky). The free list keeps them alive on the stepper instead.
+
+    Args:
+      m: the model (its options are the physics; `swimmer_model`).
+      threads: worker threads per call (`Rollout(nthread=threads)`); 0 (default) steps the batch
+        on the calling thread.
+    """
+
+    def __init__(self, m: mujoco.MjModel, threads: int = 0):
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
+            raise ValueError(f"threads={threads!r} is invalid: allowed an integer >= 0")
+        full = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        if full != 1 + m.nq + m.nv:
+            raise ValueError(f"model's full physics state has {full} numbers: allowed only "
+                             f"time, qpos, qvel ({1 + m.nq + m.nv})")
+        self.model = m
+        self.threads = threads
+        self._free: list = []  # idle (Rollout, MjData or [MjData] * threads)
+        self._lock = threading.Lock()
+
+    def _make_pool(self):
+        runner = mujoco.rollout.Rollout(nthread=self.threads)
+        if self.threads:
+            return runner, [mujoco.MjData(self.model) for _ in range(self.threads)]
+        return runner, mujoco.MjData(self.model)
+
+    def _take(self):
+        with self._lock:
+            if self._free:
+                return self._free.pop()
+        return self._make_pool()
+
+    def _give_back(self, pool) -> None:
+        with self._lock:
+            self._free.append(pool)
+
+    def __call__(self, qpos, qvel, ctrl):
+        m = self.model
+        lead = np.shape(qpos)[:-1]
+        qpos = np.asarray(qpos, np.float64).reshape(-1, m.nq)
+        qvel = np.asarray(qvel, np.float64).reshape(-1, m.nv)
+        # [B, 1, nu]: rollout tiles the singleton step axis, so the control is held.
+        ctrl = np.asarray(ctrl, np.float64).reshape(-1, 1, m.nu)
+        pool = self._take()
+        try:
+            # No initial_warmstart: rollout starts each row from qacc_warmstart = 0, as MJX does.
+            state, _ = pool[0].rollout(m, pool[1], full_physics_state(m, qpos, qvel), ctrl,
+                                       nstep=FRAME_SKIP)
+        finally:
+            self._give_back(pool)
+        last = state[:, -1]
+        return (last[:, 1:1 + m.nq].astype(np.float32).reshape(lead + (m.nq,)),
+                last[:, 1 + m.nq:].astype(np.float32).reshape(lead + (m.nv,)))
+
+
 @struct.dataclass
 class EnvParams(environment.EnvParams):
     """Swimmer-Vel task: the target forward velocity (m/s)."""
@@ -105,10 +200,12 @@ class EnvState(environment.EnvState):
 
 
 class SwimmerVel(environment.Environment[EnvState, EnvParams]):
-    """Swimmer-v5 on MJX with reward -1.5 |v_x - v_goal| - 1e-4 ||a||^2 (see the module doc).
+    """Swimmer-v5 (MJX or C) with reward -1.5 |v_x - v_goal| - 1e-4 ||a||^2 (see the module doc).
 
     Args:
       integrator: "rk4" (gymnasium's, default) or "euler" (faster). Static: it picks the model.
+      backend: "mjx" (default) or "mujoco" (MuJoCo C on the host through a callback; see the
+        module doc). Static: it picks `physics_step`; everything else is shared.
     """
 
     # Static traits read by `pblrl_jax.rollout.rollout`: step_env ignores its key, and
@@ -116,12 +213,18 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
     stochastic_step = False
     never_terminates = True
 
-    def __init__(self, integrator: str = "rk4"):
+    def __init__(self, integrator: str = "rk4", backend: str = "mjx"):
         super().__init__()
+        if backend not in BACKENDS:
+            raise ValueError(f"backend={backend!r}; allowed: {sorted(BACKENDS)}")
         self.integrator = integrator
+        self.backend = backend
         self.mj_model = swimmer_model(integrator)
-        self.mjx_model = mjx.put_model(self.mj_model)
-        self._data0 = mjx.make_data(self.mjx_model)
+        if backend == "mjx":
+            self.mjx_model = mjx.put_model(self.mj_model)
+            self._data0 = mjx.make_data(self.mjx_model)
+        else:
+            self.stepper = MuJoCoStepper(self.mj_model)
         self._init_qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
         self._init_qvel = jnp.zeros((self.mj_model.nv,), jnp.float32)
 
@@ -130,7 +233,13 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
         return EnvParams()
 
     def physics_step(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array):
-        """FRAME_SKIP MuJoCo steps (a `lax.scan`) from (qpos, qvel) with control `ctrl`."""
+        """FRAME_SKIP MuJoCo steps from (qpos f32[5], qvel f32[5]) with control f32[2] held.
+
+        Returns (qpos, qvel), f32[5] each. "mjx": a `lax.scan` of `mjx.step`; "mujoco": one
+        `jax.pure_callback` into `self.stepper`.
+        """
+        if self.backend == "mujoco":
+            return self._mujoco_physics_step(qpos, qvel, ctrl)
         d = self._data0.replace(qpos=qpos, qvel=qvel, ctrl=ctrl)
 
         def sub(d, _):
@@ -138,6 +247,15 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
 
         d, _ = jax.lax.scan(sub, d, None, length=FRAME_SKIP)
         return d.qpos, d.qvel
+
+    def _mujoco_physics_step(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array):
+        """`physics_step` on MuJoCo C. vmap_method="broadcast_all": under nested vmap (seeds x
+        episodes) the callback gets every argument with all the batch dims, [S, E, 5], in one
+        host call (the stepper flattens them), instead of one call per row."""
+        args = tuple(jnp.asarray(x, jnp.float32) for x in (qpos, qvel, ctrl))
+        out = (jax.ShapeDtypeStruct(args[0].shape, jnp.float32),
+               jax.ShapeDtypeStruct(args[1].shape, jnp.float32))
+        return jax.pure_callback(self.stepper, out, *args, vmap_method="broadcast_all")
 
     def step_env(self, key: jax.Array, state: EnvState, action: Any, params: EnvParams):
         del key  # deterministic dynamics
@@ -216,17 +334,19 @@ _ENVS: dict = {}
 
 
 def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
-                integrator: str = "rk4") -> TaskFamily:
-    """Swimmer-Vel: v_goal ~ U(v_min, v_max); `integrator` "rk4" (gymnasium's) or "euler"."""
+                integrator: str = "rk4", backend: str = "mjx") -> TaskFamily:
+    """Swimmer-Vel: v_goal ~ U(v_min, v_max); `integrator` "rk4" (gymnasium's) or "euler";
+    `backend` "mjx" (MJX, default) or "mujoco" (MuJoCo C on the host CPU, see the module doc)."""
     fam = "swimmer-vel"
     v_min = check_number(fam, "v_min", v_min, minimum=0.0)
     v_max = check_number(fam, "v_max", v_max, minimum=0.0)
     check_order(fam, "v_min", v_min, "v_max", v_max)
     check_choice(fam, "integrator", integrator, INTEGRATORS)
-    # One env (one MJX model) per integrator, so every family shares the jit caches.
-    if integrator not in _ENVS:
-        _ENVS[integrator] = SwimmerVel(integrator)
-    env = _ENVS[integrator]
+    check_choice(fam, "backend", backend, BACKENDS)
+    # One env (one model) per (integrator, backend), so every family shares the jit caches.
+    if (integrator, backend) not in _ENVS:
+        _ENVS[integrator, backend] = SwimmerVel(integrator, backend)
+    env = _ENVS[integrator, backend]
     base = env.default_params.replace(max_steps_in_episode=max_steps)
 
     def sample_params(key: jax.Array) -> EnvParams:
@@ -238,6 +358,9 @@ def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
         task_param=lambda p: jnp.asarray(p.v_goal, jnp.float32),
         return_bounds=clipped_return_bounds(max_steps, reward_range), obs_dim=8,
         action_kind="continuous", action_dim=2, max_steps=max_steps,
-        kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator},
+        # backend only when not the default: Swimmer runs made before it existed keep their
+        # identity (and resume).
+        kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator,
+                **({"backend": backend} if backend != "mjx" else {})},
         reward_range=reward_range,
     )
