@@ -170,7 +170,56 @@ def _parser() -> argparse.ArgumentParser:
                        epilog=INFO_EPILOG, formatter_class=fmt)
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+
+    b = sub.add_parser("bench", help="throughput per task family: env steps, loop, compile",
+                       description="Measure, per task family: bare env steps/s against a "
+                                   "reference (gymnax / gymnasium) where installed; the loop's "
+                                   "env steps/s, tasks/s, peak RSS and CPU% at each seed count "
+                                   "(a subprocess each); compile time cold and warm, and the "
+                                   "warm start to the first task (docs/RUNNER.md).",
+                       epilog=BENCH_EPILOG, formatter_class=fmt)
+    b.add_argument("--env", action="extend", nargs="+", metavar="NAME",
+                   help="task families (repeatable, or comma-separated; default cartpole-goal, "
+                        "or the --config's env)")
+    b.add_argument("--method", metavar="M", help="method (default pblrl, or the --config's)")
+    b.add_argument("--config", metavar="CONFIG",
+                   help="experiment YAML for the config (its seeds/tasks/chunk are ignored)")
+    b.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
+    b.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help="seed counts of the loop runs (default 1 10 100)")
+    b.add_argument("--tasks", type=int, metavar="T", help="tasks per loop run (default 20)")
+    b.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call (default T)")
+    b.add_argument("--seed-groups", metavar="G",
+                   help="seed groups of the loop runs, an integer or auto (default 1; G applies "
+                        "to seed counts it divides, 1 elsewhere)")
+    b.add_argument("--env-batch", type=int, metavar="B",
+                   help="envs of the bare-step scan (default 1024; fewer for slow families)")
+    b.add_argument("--env-steps", type=int, metavar="N",
+                   help="steps of the bare-step scan (default 300)")
+    b.add_argument("--quick", action="store_true",
+                   help="one seed count (the fewest), 2 tasks in chunks of 1, small batches "
+                        "(for tests)")
+    b.add_argument("--json", action="store_true",
+                   help="print one JSON object with every figure instead of tables")
+    b.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    b.add_argument("--cache-dir", metavar="DIR",
+                   help="persistent compilation cache of the loop runs (default as `pblrl run`; "
+                        "'off' disables it); cold/warm compile always use a fresh one")
     return p
+
+
+BENCH_EPILOG = """\
+examples:
+  pblrl bench                                     # cartpole-goal: 1, 10, 100 seeds x 20 tasks
+  pblrl bench --env cartpole-goal cartpole-mass --seeds 1 10 --json
+  pblrl bench --env lunarlander-goal --seed-groups auto   # slow families: only when asked
+  pblrl bench --config experiments/fig2a.yaml --method maml --tasks 50
+  pblrl bench --quick --json                      # a smoke test (one compile in all)
+
+Each loop run and each compile run is a fresh subprocess (its own peak RSS and CPU%). Timings
+vary with the machine's load (the table's header gives the load average).
+"""
 
 
 EXPORT_EPILOG = """\
@@ -309,6 +358,24 @@ def _export(a) -> int:
     return 0
 
 
+def _bench(a) -> int:
+    from pblrl_jax import rundir
+    from pblrl_jax.commands import bench
+
+    def say(msg: str) -> None:
+        if not a.quiet:
+            print(f"pblrl bench: {msg}", file=sys.stderr, flush=True)
+
+    with bench.stdout_to_stderr():  # libraries print on import; stdout holds the report alone
+        plan = bench.make_plan(a.env, method=a.method, config_path=a.config,
+                               overrides=a.overrides, seeds=a.seeds, tasks=a.tasks,
+                               chunk=a.chunk, seed_groups=a.seed_groups, env_batch=a.env_batch,
+                               env_steps=a.env_steps, quick=a.quick, cache_dir=a.cache_dir)
+        result = bench.bench(plan, say=say)
+    print(rundir.to_json(result) if a.json else bench.format_report(result))
+    return 0
+
+
 def _sweep(a) -> int:
     from pblrl_jax import compilation_cache
     from pblrl_jax.commands import sweep
@@ -331,7 +398,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     a = _parser().parse_args(argv)
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
-                "certify": _certify, "sweep": _sweep, "export": _export}[a.command](a)
+                "certify": _certify, "sweep": _sweep, "export": _export,
+                "bench": _bench}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)

@@ -1,0 +1,604 @@
+"""`pblrl bench`: throughput of each task family, its loop, and its compile times.
+
+Per family it measures
+  1. bare env steps/s: the family env's `step` (gymnax's, auto-resetting) in a jitted `lax.scan`
+     vmapped over a batch, random actions; beside it a reference where one is installed: gymnax's
+     own CartPole-v1 in the same scan (cartpole-*), or gymnasium's env stepped one at a time from
+     a Python loop (LunarLander-v3 on Box2D, Swimmer-v5 on MuJoCo), "n/a" when not installed;
+  2. the lifelong loop at each seed count, each in a fresh subprocess so that its peak RSS and
+     CPU% are its own: env steps/s (steps taken / run seconds, `experiment.summarize`'s
+     `env_steps_per_s_taken`) and tasks/s (tasks of one seed per second, S seeds together);
+  3. compile time, cold and warm: the smallest config (fewest seeds, one chunk of one task) in two
+     fresh subprocesses sharing a persistent compilation cache in a fresh temporary directory;
+     the first compiles (cold), the second loads (warm). For the warm one also the wall time
+     from its launch to its first task finished (interpreter start, imports, trainer build,
+     cache load, one chunk of one task): the "warm start to first task" figure, whose target is
+     <= 5 s for the default config.
+
+The config is `Config`'s defaults with `--method`, or an experiment YAML (`--config`, as
+`pblrl run` takes it; its seeds / tasks / chunk / seed_groups are the bench's own flags) with
+`--set` overrides; its task arguments (env_kwargs) apply to its own env only, other families take
+their defaults.
+
+A worker is `python -m pblrl_jax.commands.bench --worker JSON`: it prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import time
+
+# A worker's start, taken before any heavy import: its "start to first task" counts from here.
+_T0 = time.time()
+
+import contextlib  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import os  # noqa: E402
+import resource  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from typing import Callable, Optional, Sequence  # noqa: E402
+
+from pblrl_jax.errors import ConfigError, PblrlError  # noqa: E402
+
+DEFAULT_ENVS = ("cartpole-goal",)
+TARGET_WARM_START_S = 5.0  # for the default config (Config(), cartpole-goal)
+SOURCE = "pblrl bench"  # names the config in error messages when no --config is given
+
+# Sizes per family. The CartPole ones (BASE) would take hours on the slow families on a CPU:
+# those get smaller batches, fewer tasks (and Swimmer-Vel fewer seeds); flags override them.
+BASE = {"env_batch": 1024, "env_steps": 300, "reps": 5, "gym_steps": 3000,
+        "seeds": (1, 10, 100), "tasks": 20}
+FAMILY_SIZES = {
+    "lunarlander": {"env_batch": 256, "env_steps": 200, "tasks": 10},
+    "lunarlander-goal": {"env_batch": 256, "env_steps": 200, "tasks": 10},
+    "swimmer-vel": {"env_batch": 16, "env_steps": 50, "reps": 3, "seeds": (1, 10), "tasks": 2},
+}
+# --quick (tests): one seed count, two tasks in chunks of one, small batches; caps on the sizes
+# above.
+QUICK = {"env_batch": 64, "env_steps": 50, "reps": 2, "gym_steps": 200, "tasks": 2}
+
+# The reference each family is compared with: (library, environment id).
+REFERENCES = {
+    "cartpole-goal": ("gymnax", "CartPole-v1"),
+    "cartpole-mass": ("gymnax", "CartPole-v1"),
+    "lunarlander": ("gymnasium", "LunarLander-v3"),
+    "lunarlander-goal": ("gymnasium", "LunarLander-v3"),
+    "swimmer-vel": ("gymnasium", "Swimmer-v5"),
+}
+_RUN_KEYS = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups")
+
+
+class WorkerFailed(PblrlError):
+    """A measuring subprocess crashed (not a user error)."""
+
+    exit_code = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class FamilyPlan:
+    """What to measure for one family."""
+
+    env: str
+    spec: dict  # the experiment mapping of this family's config (env set, run keys dropped)
+    env_batch: int
+    env_steps: int
+    reps: int
+    gym_steps: int
+    seeds: tuple
+    tasks: int
+    chunk: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    families: tuple  # FamilyPlan, in the order given
+    source: str  # the --config path, or SOURCE
+    seed_groups: object  # int >= 1 or "auto"
+    cache_dir: Optional[str]  # the loop runs' persistent cache (None: the default; "off")
+    quick: bool
+
+
+# ---------------------------------------------------------------------------------------------
+# Flags -> plan (no JAX work beyond validating the config)
+
+
+def split_names(values: Optional[Sequence[str]]) -> list:
+    """--env values, each possibly a comma-separated list, flattened in order without repeats."""
+    out = []
+    for v in values or ():
+        for name in v.split(","):
+            name = name.strip()
+            if name and name not in out:
+                out.append(name)
+    return out
+
+
+def parse_seed_groups(text) -> object:
+    """"auto" or an integer >= 1."""
+    if text is None:
+        return 1
+    if isinstance(text, str) and text.strip().lower() == "auto":
+        return "auto"
+    try:
+        g = int(text)
+    except (TypeError, ValueError):
+        g = 0
+    if g < 1:
+        raise ConfigError(f"--seed-groups {text!r} is invalid: allowed an integer >= 1 or auto")
+    return g
+
+
+def groups_for(seed_groups, n_seeds: int) -> object:
+    """The seed groups a run of `n_seeds` uses: G where G divides the seeds, else 1 (so that one
+    --seed-groups serves 1, 10 and 100 seeds); "auto" as it is (the driver picks)."""
+    if seed_groups == "auto" or n_seeds % seed_groups == 0:
+        return seed_groups
+    return 1
+
+
+def base_spec(config_path: Optional[str], overrides: Sequence[str] = (),
+              method: Optional[str] = None) -> dict:
+    """The experiment mapping every family's config starts from: the YAML (or nothing), `--set`
+    applied, `--method` set; the run keys dropped (the bench's own flags set those)."""
+    from pblrl_jax import yaml_config
+
+    spec = yaml_config.read_yaml(config_path) if config_path else {}
+    spec = yaml_config.apply_overrides(spec, overrides)
+    if method is not None:
+        spec["method"] = method
+    return {k: v for k, v in spec.items() if k not in _RUN_KEYS}
+
+
+def family_spec(spec: dict, env: str) -> dict:
+    """`spec` for family `env`. Task arguments belong to the spec's own env (default
+    cartpole-goal): for another family they are dropped, as they would not apply."""
+    from pblrl_jax.config import Config
+    from pblrl_jax.yaml_config import ENV_KWARG_KEYS
+
+    out = dict(spec, env=env)
+    if spec.get("env", Config.env) != env:
+        for k in ("env_kwargs",) + ENV_KWARG_KEYS:
+            out.pop(k, None)
+    return out
+
+
+def spec_config(spec: dict, source: str):
+    """The one `RunSpec` an experiment mapping describes (plug-ins imported); a method list or a
+    sweep is refused."""
+    from pblrl_jax import yaml_config
+
+    if isinstance(spec.get("method"), list):
+        raise ConfigError(f"{source}: method={spec['method']!r} is a list: pblrl bench measures "
+                          "one config (pick one with --method M)")
+    if spec.get("sweep") is not None:
+        raise ConfigError(f"{source}: a sweep is several configs: pblrl bench measures one "
+                          "(--set sweep=null drops it)")
+    return yaml_config.parse(spec, source=source).runs[0]
+
+
+def _positive(flag: str, v) -> None:
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+        raise ConfigError(f"{flag} {v!r} is invalid: allowed an integer >= 1")
+
+
+def sizes(env: str, quick: bool, given: dict) -> dict:
+    """The sizes of family `env`: BASE, then its FAMILY_SIZES, then --quick's caps (one seed
+    count: the fewest), then the flags given (not None) win."""
+    s = {**BASE, **FAMILY_SIZES.get(env, {})}
+    if quick:
+        s.update({k: min(v, s[k]) for k, v in QUICK.items()})
+        s["seeds"] = (min(s["seeds"]),)
+    s.update({k: (tuple(v) if k == "seeds" else v) for k, v in given.items() if v is not None})
+    return s
+
+
+def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = None,
+              config_path: Optional[str] = None, overrides: Sequence[str] = (),
+              seeds: Optional[Sequence[int]] = None, tasks: Optional[int] = None,
+              chunk: Optional[int] = None, seed_groups=None, env_batch: Optional[int] = None,
+              env_steps: Optional[int] = None, quick: bool = False,
+              cache_dir: Optional[str] = None) -> Plan:
+    """Validates the flags (one-line `ConfigError`s naming the value and what is allowed) and
+    every family's config; None means the default (see `sizes`)."""
+    from envs import registry
+
+    for flag, v in (("--tasks", tasks), ("--chunk", chunk), ("--env-batch", env_batch),
+                    ("--env-steps", env_steps)):
+        _positive(flag, v)
+    for s in seeds or ():
+        _positive("--seeds", s)
+    groups = parse_seed_groups(seed_groups)
+    source = config_path or SOURCE
+    spec = base_spec(config_path, overrides, method)
+    spec_config(spec, source)  # checks the values and imports the plug-ins (their families)
+    names = split_names(envs) or [spec.get("env", DEFAULT_ENVS[0])]
+    allowed = registry.names()
+    for name in names:
+        if name not in allowed:
+            raise ConfigError(f"--env {name!r} is invalid: allowed one or more of {allowed}")
+    given = {"seeds": seeds, "tasks": tasks, "env_batch": env_batch, "env_steps": env_steps}
+    fams = []
+    for name in names:
+        fs = family_spec(spec, name)
+        spec_config(fs, f"{source} [env={name}]")
+        sz = sizes(name, quick, given)
+        fams.append(FamilyPlan(env=name, spec=fs, env_batch=sz["env_batch"],
+                               env_steps=sz["env_steps"], reps=sz["reps"],
+                               gym_steps=sz["gym_steps"], seeds=tuple(sz["seeds"]),
+                               tasks=sz["tasks"],
+                               chunk=min(chunk or (1 if quick else sz["tasks"]), sz["tasks"])))
+    return Plan(families=tuple(fams), source=source, seed_groups=groups, cache_dir=cache_dir,
+                quick=quick)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. Bare env stepping
+
+
+def scan_steps_per_s(env, params, action_kind: str, action_dim: int, batch: int, steps: int,
+                     reps: int) -> dict:
+    """Env steps/s of `env.step` (auto-reset) in a jitted lax.scan of `steps` steps vmapped over
+    `batch` envs (one task's `params`), uniform random actions; the mean over `reps` calls after
+    a compiling one. Returns {batch, steps, reps, compile_s, steps_per_s}."""
+    import jax
+    import jax.numpy as jnp
+
+    def actions(key):
+        if action_kind == "discrete":
+            return jax.random.randint(key, (batch,), 0, action_dim)
+        return jax.random.uniform(key, (batch, action_dim), jnp.float32, -1.0, 1.0)
+
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+
+    def run(key):
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, batch), params)
+
+        def body(carry, t):
+            state, acc = carry
+            # Fresh keys every step, so neither the actions nor auto-reset's draw can be hoisted.
+            ka, ks = jax.random.split(jax.random.fold_in(key, t))
+            _, state, r, _, _, _ = step(jax.random.split(ks, batch), state, actions(ka), params)
+            return (state, acc + r.sum()), None
+
+        (_, acc), _ = jax.lax.scan(body, (state, jnp.float32(0.0)), jnp.arange(steps))
+        return acc
+
+    f = jax.jit(run)
+    t0 = time.perf_counter()
+    f(jax.random.PRNGKey(0)).block_until_ready()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for i in range(reps):
+        f(jax.random.PRNGKey(i + 1)).block_until_ready()
+    dt = (time.perf_counter() - t0) / reps
+    return {"batch": batch, "steps": steps, "reps": reps, "compile_s": compile_s,
+            "steps_per_s": batch * steps / dt}
+
+
+def ours_env_step(fp: FamilyPlan, config) -> dict:
+    """`scan_steps_per_s` of family `fp.env` at the config's horizon and task arguments, on one
+    task drawn with key 0."""
+    import jax
+
+    import envs
+
+    fam = envs.make(config.env, max_steps=config.horizon, **config.env_kwargs_dict)
+    params = fam.sample_params(jax.random.PRNGKey(0))
+    return scan_steps_per_s(fam.env, params, fam.action_kind, fam.action_dim, fp.env_batch,
+                            fp.env_steps, fp.reps)
+
+
+def gymnasium_steps_per_s(env_id: str, steps: int) -> dict:
+    """Env steps/s of gymnasium's `env_id`, one env stepped from a Python loop with random actions
+    (drawn beforehand), reset when it terminates. Raises when it is not installed."""
+    import gymnasium as gym
+
+    g = gym.make(env_id).unwrapped  # no TimeLimit / checker wrappers: the bare step
+    g.reset(seed=0)
+    g.action_space.seed(0)
+    acts = [g.action_space.sample() for _ in range(steps)]
+    t0 = time.perf_counter()
+    for i, a in enumerate(acts):
+        _, _, term, trunc, _ = g.step(a)
+        if term or trunc:
+            g.reset(seed=i + 1)
+    dt = time.perf_counter() - t0
+    g.close()
+    return {"batch": 1, "steps": steps, "steps_per_s": steps / dt}
+
+
+def reference_env_step(fp: FamilyPlan) -> dict:
+    """The family's reference (`REFERENCES`): {name, steps_per_s (None: n/a), note, ...}."""
+    if fp.env not in REFERENCES:
+        return {"name": None, "steps_per_s": None, "note": "no reference for this family"}
+    lib, env_id = REFERENCES[fp.env]
+    try:
+        if lib == "gymnax":
+            import gymnax
+
+            env, params = gymnax.make(env_id)
+            space = env.action_space(params)
+            out = scan_steps_per_s(env, params, "discrete", int(space.n), fp.env_batch,
+                                   fp.env_steps, fp.reps)
+            note = f"{fp.env_batch} envs x {fp.env_steps} steps, same scan"
+        else:
+            out = gymnasium_steps_per_s(env_id, fp.gym_steps)
+            note = "1 env, Python loop"
+    except Exception as e:  # not installed (gymnasium, Box2D, mujoco) or broken: n/a
+        why = " ".join(str(e).split())[:120] or type(e).__name__
+        return {"name": f"{lib} {env_id}", "steps_per_s": None, "note": f"n/a: {why}"}
+    return {"name": f"{lib} {env_id}", **out, "note": note}
+
+
+# ---------------------------------------------------------------------------------------------
+# 2 and 3. The loop, in subprocesses
+
+
+def worker(payload: dict) -> dict:
+    """Runs payload's config ({spec, source, seeds, tasks, chunk, seed_groups, cache_dir}) for
+    `tasks` tasks in this process; returns its figures, times as seconds since `_T0` (this
+    process's start) and the first task's end as an absolute `time.time()`."""
+    import jax
+    import jax.numpy as jnp
+
+    from pblrl_jax import compilation_cache, driver, experiment
+    from pblrl_jax.commands import run
+
+    t_imported = time.time()
+    cache = compilation_cache.setup(payload.get("cache_dir"))
+    spec = spec_config(payload["spec"], payload["source"])
+    cfg, n, tasks = spec.config, payload["seeds"], payload["tasks"]
+    trainer = run.make_trainer(spec)
+    state = jax.block_until_ready(trainer.init(jnp.arange(n)))
+    t_built = time.time()
+    groups = payload["seed_groups"]
+    groups = driver.default_seed_groups(n) if groups == "auto" else groups
+    marks = {}
+
+    def on_compile(k, dt):  # the last call comes right before the first chunk runs
+        marks["run_t0"] = time.perf_counter()
+        marks["run_r0"] = resource.getrusage(resource.RUSAGE_SELF)
+
+    def on_chunk(st, done, m, dt):
+        marks.setdefault("first_task_at", time.time())
+
+    t0 = time.perf_counter()
+    out = driver.run_chunks(trainer, state, cfg, tasks, min(payload["chunk"], tasks),
+                            on_compile=on_compile, on_chunk=on_chunk, seed_groups=groups)
+    t1, r1 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
+    res = experiment.Results(config=cfg, metrics=out.metrics, n_seeds=n, n_tasks=tasks,
+                             wall_s=t1 - t0, compile_s=out.compile_s, state=out.state)
+    s = experiment.summarize(res)
+    r0 = marks["run_r0"]
+    cpu = r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime
+    return {
+        "seeds": n, "tasks": tasks, "chunk": min(payload["chunk"], tasks), "seed_groups": groups,
+        "env_steps_per_s_taken": s["env_steps_per_s_taken"], "tasks_per_s": s["tasks_per_s"],
+        "env_steps_taken": s["env_steps_taken"], "run_s": s["run_s"],
+        "compile_s": s["compile_s"],
+        "cpu_percent": 100.0 * cpu / max(t1 - marks["run_t0"], 1e-9),
+        "cpu_percent_process": 100.0 * (r1.ru_utime + r1.ru_stime) / max(time.time() - _T0,
+                                                                          1e-9),
+        "peak_rss_mib": r1.ru_maxrss / 1024.0,  # KiB on Linux
+        "import_s": t_imported - _T0, "build_s": t_built - t_imported,
+        "started_at": _T0, "first_task_at": marks["first_task_at"],
+        "cache": cache, "backend": jax.default_backend(),
+    }
+
+
+def _package_root() -> str:
+    import pblrl_jax
+
+    return os.path.dirname(os.path.dirname(os.path.abspath(pblrl_jax.__file__)))
+
+
+def spawn(payload: dict) -> dict:
+    """`worker(payload)` in a fresh interpreter; adds `start_to_first_task_s` (from the launch
+    here to its first task finished) and `interpreter_s` (launch to the worker's `_T0`)."""
+    env = dict(os.environ)
+    # The worker imports this checkout's packages (pblrl_jax, envs) even when not installed.
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (_package_root(), env.get("PYTHONPATH"))
+                                        if p)
+    cmd = [sys.executable, "-m", "pblrl_jax.commands.bench", "--worker", json.dumps(payload)]
+    launched = time.time()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if p.returncode or not lines:
+        err = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        last = err[-1] if err else "(no output)"
+        if p.returncode == 2 and last.startswith("error: "):
+            raise ConfigError(last[len("error: "):])
+        raise WorkerFailed(f"bench worker ({payload['spec'].get('env')}, {payload['seeds']} "
+                           f"seeds) failed with exit status {p.returncode}: {last}")
+    out = json.loads(lines[-1])
+    out["interpreter_s"] = out["started_at"] - launched
+    out["start_to_first_task_s"] = out["first_task_at"] - launched
+    return out
+
+
+def loop_runs(fp: FamilyPlan, plan: Plan, cache_dir: Optional[str],
+              say: Callable[[str], None]) -> list:
+    """The loop at each of `fp.seeds`, one subprocess each, with the persistent cache
+    `cache_dir` (None: the default one)."""
+    out = []
+    for n in fp.seeds:
+        say(f"{fp.env}: loop, {n} seed(s) x {fp.tasks} tasks (chunk {fp.chunk})")
+        out.append(spawn({"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": fp.tasks,
+                          "chunk": fp.chunk, "seed_groups": groups_for(plan.seed_groups, n),
+                          "cache_dir": cache_dir}))
+    return out
+
+
+def compile_runs(fp: FamilyPlan, plan: Plan, cache_dir: str,
+                 say: Callable[[str], None]) -> dict:
+    """Cold then warm: the fewest seeds, one chunk of one task, twice, sharing the persistent
+    compilation cache `cache_dir` (empty before the cold run)."""
+    n = min(fp.seeds)
+    payload = {"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": 1, "chunk": 1,
+               "seed_groups": groups_for(plan.seed_groups, n), "cache_dir": cache_dir}
+    say(f"{fp.env}: compile, cold ({n} seed(s), one chunk of 1 task, empty cache)")
+    cold = spawn(payload)
+    say(f"{fp.env}: compile, warm (the same, cache filled)")
+    warm = spawn(payload)
+    keep = ("compile_s", "start_to_first_task_s", "interpreter_s", "import_s", "build_s",
+            "peak_rss_mib")
+    return {"seeds": n, "tasks": 1, "chunk": 1,
+            "cold_s": cold["compile_s"], "warm_s": warm["compile_s"],
+            "cold_start_to_first_task_s": cold["start_to_first_task_s"],
+            "warm_start_to_first_task_s": warm["start_to_first_task_s"],
+            "cold": {k: cold[k] for k in keep}, "warm": {k: warm[k] for k in keep}}
+
+
+def is_default_config(config) -> bool:
+    """Whether `config` is `Config()` (the config the warm-start target is set for)."""
+    from pblrl_jax.config import Config
+
+    return config.to_dict() == Config().to_dict()
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Within it, what is written to stdout goes to stderr, at the file-descriptor level too:
+    libraries print while importing (MuJoCo's MJX: "Failed to import warp"), and `--json`'s
+    stdout must hold the JSON object alone."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # pragma: no cover - no fd 1
+        saved = None
+    try:
+        if saved is not None:
+            os.dup2(2, 1)
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        if saved is not None:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
+def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
+    """Every figure of every family in `plan`, as one JSON-able mapping."""
+    import jax
+
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        cores = os.cpu_count() or 1
+    result = {"backend": jax.default_backend(), "device": jax.devices()[0].device_kind,
+              "devices": len(jax.devices()), "cores": cores,
+              "load_avg_1m": os.getloadavg()[0], "jax": jax.__version__,
+              "seed_groups": plan.seed_groups, "quick": plan.quick, "families": {}}
+    for fp in plan.families:
+        config = spec_config(fp.spec, plan.source).config
+        say(f"{fp.env}: bare env step, {fp.env_batch} envs x {fp.env_steps} steps")
+        ours = ours_env_step(fp, config)
+        say(f"{fp.env}: reference env step")
+        ref = reference_env_step(fp)
+        tmp = tempfile.mkdtemp(prefix="pblrl-bench-cache-")
+        try:
+            comp = compile_runs(fp, plan, tmp, say)
+            # --quick's loop run (one seed count, chunks of 1 task) is the compile runs' program:
+            # it loads from their cache, one compile in all. Otherwise the usual cache.
+            loops = loop_runs(fp, plan, tmp if plan.quick and plan.cache_dir is None
+                              else plan.cache_dir, say)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        default = is_default_config(config)
+        comp["target_s"] = TARGET_WARM_START_S if default else None
+        comp["meets_target"] = (comp["warm_start_to_first_task_s"] <= TARGET_WARM_START_S
+                                if default else None)
+        result["families"][fp.env] = {
+            "config": config.to_dict(), "seeds": list(fp.seeds), "tasks": fp.tasks,
+            "chunk": fp.chunk, "env_step": {"ours": ours, "reference": ref},
+            "loop": loops, "compile": comp}
+    result["load_avg_1m_end"] = os.getloadavg()[0]
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# The table
+
+
+def fmt_rate(x: Optional[float]) -> str:
+    """12345678 -> '12.3M', 45200 -> '45.2k', 93.6 -> '93.6'; None -> 'n/a'."""
+    if x is None or not math.isfinite(x):
+        return "n/a"
+    for div, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= div:
+            return f"{x / div:.3g}{suffix}"
+    return f"{x:.3g}"
+
+
+def family_rows(name: str, fam: dict) -> list:
+    """(what, ours, reference) rows of one family."""
+    ours, ref = fam["env_step"]["ours"], fam["env_step"]["reference"]
+    if ref["name"] is None:
+        ref_text = "n/a (no reference)"
+    elif ref["steps_per_s"] is None:
+        ref_text = f"n/a ({ref['name']}: {ref['note'][len('n/a: '):]})"
+    else:
+        ref_text = f"{fmt_rate(ref['steps_per_s'])} {ref['name']} ({ref['note']})"
+    rows = [(f"env steps/s, bare step ({ours['batch']} envs x {ours['steps']} steps)",
+             fmt_rate(ours["steps_per_s"]), ref_text)]
+    for r in fam["loop"]:
+        g = r["seed_groups"]
+        who = f"{r['seeds']} seed{'s' if r['seeds'] > 1 else ''}" + (
+            f", {g} groups" if g != 1 else "")
+        rows += [(f"loop env steps/s, {who}", fmt_rate(r["env_steps_per_s_taken"]), "-"),
+                 (f"loop tasks/s, {who}", fmt_rate(r["tasks_per_s"]), "-"),
+                 (f"loop peak RSS, {who}", f"{r['peak_rss_mib']:.0f} MiB", "-"),
+                 (f"loop CPU (run phase), {who}", f"{r['cpu_percent']:.0f}%", "-")]
+    c = fam["compile"]
+    target = f"target <= {c['target_s']:g} s" if c["target_s"] is not None else "-"
+    rows += [(f"compile, cold ({c['seeds']} seed(s), chunk of 1 task)", f"{c['cold_s']:.1f} s",
+              "-"),
+             ("compile, warm (persistent cache)", f"{c['warm_s']:.1f} s", "-"),
+             ("warm start to first task", f"{c['warm_start_to_first_task_s']:.1f} s", target)]
+    return rows
+
+
+def format_report(result: dict) -> str:
+    """One table per family: what, ours, reference."""
+    head = (f"{result['backend']} ({result['device']}, {result['devices']} device(s)), "
+            f"{result['cores']} cores, load {result['load_avg_1m']:.1f} -> "
+            f"{result['load_avg_1m_end']:.1f}; jax {result['jax']}")
+    blocks = [head]
+    for name, fam in result["families"].items():
+        c = fam["config"]
+        kw = ", ".join(f"{k}={v}" for k, v in c["env_kwargs"].items())
+        title = (f"{name}({kw}): method {c['method']}, horizon {c['horizon']}, "
+                 f"{c['cost_episodes']}+{c['finetune_episodes']} episodes/task, "
+                 f"{fam['tasks']} tasks (chunk {fam['chunk']}) per loop run")
+        rows = [("what", "ours", "reference")] + family_rows(name, fam)
+        w0 = max(len(r[0]) for r in rows)
+        w1 = max(len(r[1]) for r in rows)
+        lines = [title] + [f"  {a:<{w0}}  {b:>{w1}}  {c_}" for a, b, c_ in rows]
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def _worker_main(argv: Sequence[str]) -> int:
+    if len(argv) != 2 or argv[0] != "--worker":
+        print("usage: python -m pblrl_jax.commands.bench --worker JSON (run by `pblrl bench`)",
+              file=sys.stderr)
+        return 2
+    try:
+        out = worker(json.loads(argv[1]))
+    except PblrlError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return e.exit_code
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1:]))

@@ -1,0 +1,119 @@
+"""`pblrl bench`: one end-to-end `--quick --json` run (three worker subprocesses, one compile in
+all: the loop run loads the compile runs' cache), refused flags, and the pure helpers."""
+
+import json
+import math
+import os
+
+import pytest
+
+from pblrl_jax import cli
+from pblrl_jax.commands import bench
+from pblrl_jax.errors import ConfigError
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EXPERIMENTS = os.path.join(REPO, "experiments")
+
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+
+def _positive(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def test_quick_json_has_every_figure(env, capsys):
+    assert cli.main(["bench", "--quick", "--json", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    r = json.loads(out)  # stdout holds the JSON object and nothing else
+    assert r["backend"] and _positive(r["cores"])
+    fam = r["families"]["cartpole-goal"]
+    assert fam["config"]["method"] == "pblrl" and fam["seeds"] == [1] and fam["tasks"] == 2
+    ours, ref = fam["env_step"]["ours"], fam["env_step"]["reference"]
+    assert _positive(ours["steps_per_s"]) and ours["batch"] == 64
+    assert ref["name"] == "gymnax CartPole-v1" and _positive(ref["steps_per_s"])
+    (loop,) = fam["loop"]
+    assert loop["seeds"] == 1 and loop["tasks"] == 2 and loop["seed_groups"] == 1
+    for k in ("env_steps_per_s_taken", "tasks_per_s", "cpu_percent", "peak_rss_mib",
+              "run_s", "start_to_first_task_s"):
+        assert _positive(loop[k]), (k, loop[k])
+    # Each task takes between 10 + 10 episodes of one step and of the full horizon.
+    assert 2 * 20 <= loop["env_steps_taken"] <= 2 * 20 * 300
+    assert loop["peak_rss_mib"] > 100  # jax + XLA alone take more than this
+    c = fam["compile"]
+    for k in ("cold_s", "warm_s", "cold_start_to_first_task_s", "warm_start_to_first_task_s"):
+        assert _positive(c[k]), (k, c[k])
+    assert c["warm_s"] < c["cold_s"]  # the warm run loaded what the cold one compiled
+    # The figure counts from the launch: it covers the warm run's imports, build and compile.
+    w = c["warm"]
+    assert c["warm_start_to_first_task_s"] > w["import_s"] + w["build_s"] + w["compile_s"]
+    assert c["target_s"] == bench.TARGET_WARM_START_S and isinstance(c["meets_target"], bool)
+    # The table is made from the same mapping.
+    text = bench.format_report(r)
+    assert "warm start to first task" in text and "gymnax CartPole-v1" in text
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--env", "nope"], ["--env 'nope' is invalid", "cartpole-goal", "swimmer-vel"]),
+    (["--env", "cartpole-goal,nope"], ["--env 'nope' is invalid"]),
+    (["--seeds", "1", "0"], ["--seeds 0 is invalid: allowed an integer >= 1"]),
+    (["--tasks", "0"], ["--tasks 0 is invalid"]),
+    (["--seed-groups", "x"], ["--seed-groups 'x' is invalid: allowed an integer >= 1 or auto"]),
+    (["--method", "nope"], ["method='nope' is invalid", "pblrl"]),
+    (["--set", "alpah=1"], ["unknown key 'alpah'"]),
+    (["--config", "no/such.yaml"], ["no/such.yaml: no such config file"]),
+])
+def test_bad_flags_exit_2_with_one_line(argv, says, capsys):
+    assert cli.main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("pblrl: error: "), err
+    for s in says:
+        assert s in err, err
+
+
+def test_plan_sizes_and_config():
+    p = bench.make_plan(["cartpole-goal", "swimmer-vel,cartpole-goal"], seed_groups="auto",
+                        overrides=["env_kwargs.s=0.5", "N=20"])
+    cart, swim = p.families
+    assert (cart.env, swim.env) == ("cartpole-goal", "swimmer-vel") and p.seed_groups == "auto"
+    assert (cart.seeds, cart.tasks, cart.chunk, cart.env_batch) == ((1, 10, 100), 20, 20, 1024)
+    assert swim.seeds == (1, 10) and swim.env_batch < cart.env_batch  # a slow family's sizes
+    # The task arguments belong to the config's own env; every family keeps N.
+    assert cart.spec["env_kwargs"] == {"s": 0.5} and "env_kwargs" not in swim.spec
+    assert cart.spec["N"] == swim.spec["N"] == 20
+    # An experiment file: its config, not its seeds and tasks; one method, no sweep.
+    d = bench.make_plan(None, config_path=os.path.join(EXPERIMENTS, "default.yaml")).families[0]
+    assert (d.env, d.seeds, d.tasks, d.spec["N"]) == ("cartpole-goal", (1, 10, 100), 20, 10)
+    fig2a = os.path.join(EXPERIMENTS, "fig2a.yaml")
+    assert bench.make_plan(None, config_path=fig2a, method="maml").families[0].spec[
+        "method"] == "maml"
+    with pytest.raises(ConfigError, match="is a list: pblrl bench measures one config"):
+        bench.make_plan(None, config_path=fig2a)
+    with pytest.raises(ConfigError, match="--set sweep=null"):
+        bench.make_plan(None, config_path=os.path.join(EXPERIMENTS, "fig6a.yaml"))
+    q = bench.make_plan(None, quick=True, tasks=3, method="single_task").families[0]
+    assert (q.env, q.seeds, q.tasks, q.chunk, q.env_batch) == ("cartpole-goal", (1,), 3, 1, 64)
+    assert q.spec["method"] == "single_task"
+
+
+def test_helpers():
+    assert bench.split_names(["a,b", "b", " c "]) == ["a", "b", "c"]
+    assert bench.groups_for(2, 10) == 2 and bench.groups_for(2, 1) == 1
+    assert bench.groups_for("auto", 7) == "auto"
+    assert [bench.fmt_rate(x) for x in (12_345_678, 45_200, 93.61, None, float("nan"))] == [
+        "12.3M", "45.2k", "93.6", "n/a", "n/a"]
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["bench", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and "pblrl bench --quick --json" in out
+
+
+def test_worker_errors_come_back_as_one_line():
+    """A config error inside a worker subprocess comes back as the same ConfigError (exit 2)."""
+    payload = {"spec": {"N": 0}, "source": "spec", "seeds": 1, "tasks": 1, "chunk": 1,
+               "seed_groups": 1, "cache_dir": "off"}
+    with pytest.raises(ConfigError, match=r"^spec: config N=0 is invalid"):
+        bench.spawn(payload)
