@@ -47,7 +47,8 @@ def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 
     w = min(200, tasks)
     return {
         "bench": "loop", "env": env, "seeds": seeds, "tasks": tasks, "chunk": chunk,
-        "seed_groups": seed_groups, "config": sets, "wall_s": round(wall, 2), "cpu_percent": round(100 * cpu),
+        "seed_groups": seed_groups, "config": {k: parse_value(v) for k, v in sets.items()},
+        "wall_s": round(wall, 2), "cpu_percent": round(100 * cpu),
         f"return_first_{w}": round(float(ret[:, :w].mean()), 2),
         f"return_last_{w}": round(float(ret[:, -w:].mean()), 2),
         "compile_s": round(s["compile_s"], 2), "run_s": round(s["run_s"], 2),

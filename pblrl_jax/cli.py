@@ -51,6 +51,17 @@ examples:
 """
 
 
+def _seed_groups(text: str):
+    """--seed-groups: "auto" or an integer (checked against the seeds by the config)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: allowed an integer >= 1 or "
+                                         "auto") from None
+
+
 def _parser() -> argparse.ArgumentParser:
     from pblrl_jax.config import TRACED
 
@@ -78,9 +89,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--checkpoint-every", type=int, metavar="K",
                    help="tasks between checkpoints, a multiple of the chunk (default: the chunk)")
     r.add_argument("--keep", type=int, metavar="K", help="checkpoints kept (default 3)")
-    r.add_argument("--seed-groups", type=int, metavar="G",
-                   help="run the seeds in G equal groups side by side, one per core (default 1; "
-                        "2 on 2 cores is ~1.8x faster, equal up to float rounding)")
+    r.add_argument("--seed-groups", type=_seed_groups, metavar="G",
+                   help="run the seeds in G equal groups from threads, at most one per core "
+                        "(default auto: groups of ~5 seeds, at least one per core; 1 is one "
+                        "call; G > 1 equals it up to float rounding)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (otherwise refused)")
     _common(r)

@@ -10,7 +10,6 @@ time. Results do not depend on the chunk size.
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
@@ -32,24 +31,9 @@ class DriveResult:
     run_s: float
 
 
-def _cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return os.cpu_count() or 1
-
-
 def default_seed_groups(n_seeds: int) -> int:
-    """How many seed groups to run side by side: on one CPU device, one per core the process may
-    use (the largest divisor of S that does not exceed it); elsewhere 1 (devices shard instead).
-
-    One jitted call keeps XLA's CPU runtime near one core (its per-op work is too small to spread);
-    groups of seeds dispatched from threads use all cores. Seeds are independent, so the metrics
-    agree up to float rounding (tests/test_driver.py).
-    """
-    if len(jax.devices()) > 1 or jax.default_backend() != "cpu":
-        return 1
-    return max(g for g in range(1, min(_cores(), n_seeds) + 1) if n_seeds % g == 0)
+    """`seed_groups="auto"`: `devices.default_seed_groups`."""
+    return devices.default_seed_groups(n_seeds)
 
 
 def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
@@ -131,7 +115,7 @@ def run_chunks(
             return trees[0]
         return jax.tree.map(lambda *xs: concatenate(xs, axis=seed_axis), *trees)
 
-    pool = ThreadPoolExecutor(min(groups, _cores())) if groups > 1 else None
+    pool = ThreadPoolExecutor(min(groups, devices.cores())) if groups > 1 else None
     plan = chunk_plan(n_tasks, chunk_size)
     compiled, compile_s = {}, 0.0
     for k in sorted(set(plan), reverse=True):

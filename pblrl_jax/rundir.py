@@ -260,12 +260,14 @@ def write_experiment(group_dir: str, spec: dict, header: str) -> None:
     # Fields whose default changed (config.LEGACY) are written out, so the stored file keeps
     # meaning what it meant when written: on reading, an absent one means the legacy value.
     spec = {**{k: getattr(config_mod.Config(), k) for k in config_mod.LEGACY if k not in spec}, **spec}
+    if "seed_groups" not in spec:
+        spec["seed_groups"] = "auto"
     yaml_config.dump_yaml(spec, os.path.join(group_dir, EXPERIMENT_FILE), header=header)
 
 
 def read_experiment(group_dir: str) -> "yaml_config.Experiment":
     path = os.path.join(group_dir, EXPERIMENT_FILE)
-    return yaml_config.parse(config_mod.with_legacy(yaml_config.read_yaml(path)), source=path)
+    return yaml_config.parse(yaml_config.stored_mapping(yaml_config.read_yaml(path)), source=path)
 
 
 def read_progress(run_dir: str) -> dict:

@@ -4,8 +4,11 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
 (`env`, `env_kwargs`, `N`, `alpha`, `horizon`, ...), plus:
 
   seeds             int >= 1, seeds run side by side (vmapped), ids 0..seeds-1   (default 10)
-  seed_groups       int >= 1 dividing seeds: groups of seeds run from threads, one per core
-                    (default 1, one call; G > 1 agrees up to float rounding, see driver.py)
+  seed_groups       int >= 1 dividing seeds, or auto: groups of seeds run from threads, at
+                    most one per core (default auto: `devices.default_seed_groups`, groups of
+                    ~5 seeds, >= one per core on a CPU; 1 is one call, G > 1 agrees with it up
+                    to float rounding, see driver.py). Resolved when the file is read and
+                    recorded in the run's config.yaml; a stored file without it means 1.
   tasks             int >= 1, tasks per seed                                     (default 2000)
   chunk             int >= 1, tasks per jitted call (results do not depend on it) (default min(tasks, 50))
   checkpoint_every  int >= 1, a multiple of chunk                                (default chunk)
@@ -47,7 +50,9 @@ from pblrl_jax.errors import ConfigError
 
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
 RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
-                "seed_groups": 1}
+                "seed_groups": "auto"}
+# Run keys whose default changed after runs were made: what a stored file lacking them means.
+RUN_LEGACY = {"seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range")
 ENV_KWARG_KEYS = ("task", "reward_range")  # top-level shorthands for env_kwargs.<key>
 ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
@@ -334,7 +339,12 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
     ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
     keep = _run_int(source, spec, "keep", RUN_DEFAULTS["keep"])
-    groups = _run_int(source, spec, "seed_groups", RUN_DEFAULTS["seed_groups"])
+    groups = spec.get("seed_groups", RUN_DEFAULTS["seed_groups"])
+    if groups == "auto":
+        from pblrl_jax import devices
+
+        groups = devices.default_seed_groups(seeds)
+    groups = _run_int(source, {"seed_groups": groups}, "seed_groups", None)
     if seeds % groups:
         raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
     if ckpt % chunk:
@@ -394,12 +404,18 @@ def _make_config(d: dict, where: str) -> Config:
         raise ConfigError(f"{where}: {e}") from None
 
 
+def stored_mapping(d: dict) -> dict:
+    """A mapping a run wrote (config.yaml, experiment.yaml) with the legacy meaning of the keys it
+    lacks (`config.LEGACY`, `RUN_LEGACY`): what it meant when it was written."""
+    return {**RUN_LEGACY, **config_mod.with_legacy(d)}
+
+
 def load_run_spec(path: str, stored: bool = False) -> RunSpec:
     """Reads a resolved config.yaml (one run, no method list, no sweep). `stored`: the file was
     written by a run (a run directory's), so a key it lacks means its value at the time
     (`config.with_legacy`), not today's default."""
     d = read_yaml(path)
-    exp = parse(config_mod.with_legacy(d) if stored else d, source=path)
+    exp = parse(stored_mapping(d) if stored else d, source=path)
     if exp.grouped or len(exp.runs) != 1:
         raise ConfigError(f"{path}: a run's config.yaml must describe one run "
                           "(no method list, no sweep)")

@@ -146,7 +146,7 @@ def _edit_config(run_dir, **changes):
 
 @pytest.mark.parametrize("changes, key", [({"N": 3}, "N: 2 (checkpoint) -> 3 (config.yaml)"),
                                           ({"alpha": 0.5}, "alpha:"),
-                                          ({"seeds": 3}, "seeds: 2 (checkpoint) -> 3")])
+                                          ({"seeds": 4}, "seeds: 2 (checkpoint) -> 4")])
 def test_changed_config_is_refused(baseline, tmp_path, capsys, changes, key):
     run_dir = _copy(baseline, tmp_path, "changed")
     _edit_config(run_dir, tasks=10, **changes)

@@ -72,6 +72,27 @@ def test_stored_configs_without_kernels_mean_the_reference_kernels(tmp_path):
         yaml_config.parse(_with(kernels="slow"), "t")
 
 
+def test_seed_groups_default_to_auto_and_stored_files_without_them_mean_one(tmp_path,
+                                                                           monkeypatch):
+    from pblrl_jax import devices
+
+    monkeypatch.setattr(devices, "cores", lambda: 2)
+    assert [devices.default_seed_groups(s) for s in (1, 2, 3, 4, 10, 12, 100, 7)] == \
+        [1, 2, 3, 2, 2, 3, 20, 7]
+    r = yaml_config.parse(_with(seeds=10), "t").runs[0]
+    assert r.seed_groups == 2 and r.to_dict()["seed_groups"] == 2
+    one = yaml_config.parse(_with(seeds=10, seed_groups=1), "t").runs[0]
+    path = str(tmp_path / "config.yaml")
+    yaml_config.dump_yaml(one.to_dict(), path)
+    assert "seed_groups" not in one.to_dict()
+    back = yaml_config.load_run_spec(path, stored=True)
+    assert back.seed_groups == 1 and back.identity_hash() == one.identity_hash()
+    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed a divisor"):
+        yaml_config.parse(_with(seeds=10, seed_groups=3), "t")
+    with pytest.raises(ConfigError, match="config seed_groups='many' is invalid"):
+        yaml_config.parse(_with(seeds=10, seed_groups="many"), "t")
+
+
 def test_scientific_floats_are_floats(tmp_path):
     p = tmp_path / "e.yaml"
     p.write_text("alpha: 1e-4\nbeta: 3E-3\nN: 5\n")
@@ -239,7 +260,7 @@ def test_cli_reports_invalid_config(tmp_path, capsys):
 
 def test_seed_groups_setting():
     base = {"env": "cartpole-goal", "seeds": 4, "tasks": 10}
-    one = yaml_config.parse(dict(base), "t").runs[0]
+    one = yaml_config.parse(dict(base, seed_groups=1), "t").runs[0]
     two = yaml_config.parse(dict(base, seed_groups=2), "t").runs[0]
     assert one.seed_groups == 1 and two.seed_groups == 2
     # Part of the identity only when used: runs made before the option keep their hash.

@@ -43,6 +43,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
         raise ConfigError(f"{config_path}: pblrl sweep takes a config with one method (it has "
                           f"{raw['method']})")
     raw["sweep"] = sweep
+    raw["seed_groups"] = 1  # one vmapped call: what its points' config.yaml must say
     exp = yaml_config.parse(raw, source=config_path)
     specs = exp.runs
     out = out or rundir.default_out(config_path) + "-sweep"
