@@ -203,7 +203,8 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--tasks", type=int, metavar="T", help="tasks per loop run (default 20)")
     b.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call (default T)")
     b.add_argument("--seed-groups", metavar="G",
-                   help="seed groups of the loop runs, an integer or auto (default 1; G applies "
+                   help="seed groups of the loop runs, an integer or auto (default auto, as pblrl "
+                        "run; G applies "
                         "to seed counts it divides, 1 elsewhere)")
     b.add_argument("--env-batch", type=int, metavar="B",
                    help="envs of the bare-step scan (default 1024; fewer for slow families)")

@@ -120,7 +120,7 @@ def split_names(values: Optional[Sequence[str]]) -> list:
 def parse_seed_groups(text) -> object:
     """"auto" or an integer >= 1."""
     if text is None:
-        return 1
+        return "auto"  # as `pblrl run`
     if isinstance(text, str) and text.strip().lower() == "auto":
         return "auto"
     try:
