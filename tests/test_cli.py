@@ -167,6 +167,23 @@ def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
     assert _same({k: v[:, :8] for k, v in metrics.items()}, baseline[1])
 
 
+def test_a_run_dir_from_before_kernels_and_seed_groups_auto_resumes_exactly(env, tiny_yaml,
+                                                                           tmp_path):
+    """A run made with the old defaults writes a config.yaml without `kernels` and
+    `seed_groups` (what every run before those options has): resumed after extending its tasks,
+    it continues with the reference kernels and one group, bit-identical to an uninterrupted run
+    of the old defaults."""
+    old = ["--set", "kernels=reference", "--seed-groups", "1", "--quiet"]
+    short, full = str(tmp_path / "short"), str(tmp_path / "full")
+    assert cli.main(["run", tiny_yaml, "--out", short, "--tasks", "4", *old]) == 0
+    stored = yaml.safe_load(open(os.path.join(short, "config.yaml")))
+    assert "kernels" not in stored and "seed_groups" not in stored
+    _edit_config(short, tasks=8)
+    assert cli.main(["resume", short, "--quiet"]) == 0
+    assert cli.main(["run", tiny_yaml, "--out", full, *old]) == 0
+    assert _same(rundir.load_metrics(short)[0], rundir.load_metrics(full)[0])
+
+
 def test_corrupted_checkpoint_is_reported(baseline, tmp_path, capsys):
     run_dir = _copy(baseline, tmp_path, "corrupt")
     _edit_config(run_dir, tasks=10)
