@@ -52,14 +52,13 @@ examples:
 
 
 def _seed_groups(text: str):
-    """--seed-groups: "auto" or an integer (checked against the seeds by the config)."""
-    if text.strip().lower() == "auto":
-        return "auto"
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is invalid: allowed an integer >= 1 or "
-                                         "auto") from None
+    """--seed-groups: "auto" or an integer >= 1 (checked against the seeds by the config)."""
+    from pblrl_jax.yaml_config import seed_groups_value
+
+    v = seed_groups_value(text)
+    if v is None:
+        raise argparse.ArgumentTypeError(f"{text!r} is invalid: allowed an integer >= 1 or auto")
+    return v
 
 
 def _parser() -> argparse.ArgumentParser:

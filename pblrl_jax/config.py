@@ -154,14 +154,9 @@ TRACED = tuple(f.name for f in dataclasses.fields(Config) if f.metadata.get("pyt
 OPTIONAL = {"adaptive_n": (), "meta_steps": 1, "meta_ess_min": 0.5, "meta_buffer": 0,
             "maml_estimator": "fixed_adaptation", "parallel_tasks": 1}
 # Fields whose default changed after runs were made: the value a stored config (a run
-# directory's config.yaml, `with_legacy`) means when it lacks the key. Left out of `to_dict` at
-# that value, so those runs keep their identity.
+# directory's config.yaml, `yaml_config.stored_mapping`) means when it lacks the key. Left out of
+# `to_dict` at that value, so those runs keep their identity.
 LEGACY = {"kernels": "reference"}
-
-
-def with_legacy(stored: dict) -> dict:
-    """A stored run config mapping with `LEGACY` values for the keys it lacks."""
-    return {**LEGACY, **stored}
 # adaptive_n's keys: the first window's size is n_init (default n_min); after each window n
 # grows by `grow` where the window cost rose by more than z standard errors over the previous
 # window's (unstable), shrinks by `grow` where it changed by less (stable but slow), and stays

@@ -34,7 +34,6 @@ from typing import Optional
 
 import numpy as np
 
-from pblrl_jax import config as config_mod
 from pblrl_jax import yaml_config
 from pblrl_jax.errors import CheckpointError, RunDirError
 
@@ -257,12 +256,8 @@ def read_config_mapping(run_dir: str) -> dict:
 
 
 def write_experiment(group_dir: str, spec: dict, header: str) -> None:
-    # Fields whose default changed (config.LEGACY) are written out, so the stored file keeps
-    # meaning what it meant when written: on reading, an absent one means the legacy value.
-    spec = {**{k: getattr(config_mod.Config(), k) for k in config_mod.LEGACY if k not in spec}, **spec}
-    if "seed_groups" not in spec:
-        spec["seed_groups"] = "auto"
-    yaml_config.dump_yaml(spec, os.path.join(group_dir, EXPERIMENT_FILE), header=header)
+    yaml_config.dump_yaml(yaml_config.for_storage(spec), os.path.join(group_dir, EXPERIMENT_FILE),
+                          header=header)
 
 
 def read_experiment(group_dir: str) -> "yaml_config.Experiment":

@@ -238,6 +238,17 @@ def apply_settings(spec: dict, settings: Optional[dict]) -> dict:
     return spec
 
 
+def seed_groups_value(v: Any):
+    """A `seed_groups` value as "auto" or an integer >= 1 (a string of digits, as a command-line
+    flag gives it, counts); None where it is neither."""
+    if isinstance(v, str):
+        v = v.strip().lower()
+        if v == "auto":
+            return "auto"
+        v = int(v) if v.isdigit() else v
+    return v if _is_int(v) and v >= 1 else None
+
+
 def _run_int(source: str, spec: dict, key: str, default):
     v = spec.get(key, default)
     if v is None:
@@ -339,12 +350,13 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
     ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
     keep = _run_int(source, spec, "keep", RUN_DEFAULTS["keep"])
-    groups = spec.get("seed_groups", RUN_DEFAULTS["seed_groups"])
+    groups = seed_groups_value(spec.get("seed_groups", RUN_DEFAULTS["seed_groups"]))
+    if groups is None:
+        raise _bad(source, "seed_groups", spec["seed_groups"], "an integer >= 1 or auto")
     if groups == "auto":
         from pblrl_jax import devices
 
         groups = devices.default_seed_groups(seeds)
-    groups = _run_int(source, {"seed_groups": groups}, "seed_groups", None)
     if seeds % groups:
         raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
     if ckpt % chunk:
@@ -407,13 +419,22 @@ def _make_config(d: dict, where: str) -> Config:
 def stored_mapping(d: dict) -> dict:
     """A mapping a run wrote (config.yaml, experiment.yaml) with the legacy meaning of the keys it
     lacks (`config.LEGACY`, `RUN_LEGACY`): what it meant when it was written."""
-    return {**RUN_LEGACY, **config_mod.with_legacy(d)}
+    return {**config_mod.LEGACY, **RUN_LEGACY, **d}
+
+
+def for_storage(d: dict) -> dict:
+    """The inverse of `stored_mapping` for a user's experiment mapping about to be stored: the
+    keys whose default changed are written out at today's default, so that the stored file keeps
+    meaning what it means now."""
+    today = {k: getattr(Config(), k) for k in config_mod.LEGACY}
+    today.update({k: RUN_DEFAULTS[k] for k in RUN_LEGACY})
+    return {**today, **d}
 
 
 def load_run_spec(path: str, stored: bool = False) -> RunSpec:
     """Reads a resolved config.yaml (one run, no method list, no sweep). `stored`: the file was
     written by a run (a run directory's), so a key it lacks means its value at the time
-    (`config.with_legacy`), not today's default."""
+    (`stored_mapping`), not today's default."""
     d = read_yaml(path)
     exp = parse(stored_mapping(d) if stored else d, source=path)
     if exp.grouped or len(exp.runs) != 1:

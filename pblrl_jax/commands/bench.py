@@ -118,16 +118,11 @@ def split_names(values: Optional[Sequence[str]]) -> list:
 
 
 def parse_seed_groups(text) -> object:
-    """"auto" or an integer >= 1."""
-    if text is None:
-        return "auto"  # as `pblrl run`
-    if isinstance(text, str) and text.strip().lower() == "auto":
-        return "auto"
-    try:
-        g = int(text)
-    except (TypeError, ValueError):
-        g = 0
-    if g < 1:
+    """"auto" (also for None: as `pblrl run`) or an integer >= 1."""
+    from pblrl_jax.yaml_config import seed_groups_value
+
+    g = "auto" if text is None else seed_groups_value(text)
+    if g is None:
         raise ConfigError(f"--seed-groups {text!r} is invalid: allowed an integer >= 1 or auto")
     return g
 

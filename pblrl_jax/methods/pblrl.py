@@ -255,12 +255,9 @@ def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict, block: int = 1) 
     var_mean = var_tasks / n
     d = mean_cost - a.prev_cost
     tol = spec["z"] * jnp.sqrt(var_mean + a.prev_var)
-    if block == 1:
-        grown = jnp.minimum(jnp.ceil(a.n * spec["grow"]), spec["n_max"])
-        shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"]), spec["n_min"])
-    else:
-        grown = jnp.minimum(jnp.ceil(a.n * spec["grow"] / block) * block, spec["n_max"])
-        shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"] / block) * block, spec["n_min"])
+    # Division and multiplication by B = 1 are exact: the sequential rule unchanged bit for bit.
+    grown = jnp.minimum(jnp.ceil(a.n * spec["grow"] / block) * block, spec["n_max"])
+    shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"] / block) * block, spec["n_min"])
     n_next = jnp.where(d > tol, grown, jnp.where(jnp.abs(d) <= tol, shrunk, a.n))
     n_next = jnp.where(a.have_prev, n_next, a.n)
     return AdaptiveN(n=n_next.astype(jnp.float32), cost_sq_sum=jnp.float32(0.0),
