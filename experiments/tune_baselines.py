@@ -1,12 +1,14 @@
 """An even-handed comparison: every method tuned with the same budget, then reported on fresh seeds.
 
 Protocol (docs/RESULTS.md, "Tuned with equal budgets"):
-  1. For each setting and method, a grid of 9 points over the method's own step sizes:
+  1. For each setting and method, 9 points over the method's own step sizes:
        pblrl        alpha in {0.001, 0.003, 0.01} x beta in {0.01, 0.03, 0.1}
        single_task  alpha in {0.0003, 0.001, 0.002, 0.003, 0.005, 0.01, 0.02, 0.03, 0.1}
-       maml, maml (DiCE)  beta in {0.003, 0.01, 0.03} x maml_lr in {0.03, 0.1, 0.3}
-     (MAML's fine-tuning alpha stays at the default 0.003, as PB-LRL's centre point: a third
-     MAML axis would give it 27 points against the others' 9.)
+       maml, maml (DiCE)  beta in {0.003, 0.01, 0.03}, maml_lr in {0.03, 0.1, 0.3} and the
+                    fine-tuning alpha in {0.003, 0.01, 0.03}: three axes of three levels in
+                    9 points, an L9 orthogonal array (`orthogonal_array`): every pair of axes
+                    meets in all 9 of its level pairs once, each level of each axis 3 times
+                    (the full 27-point grid would give MAML three times the others' budget).
   2. Each grid runs with `pblrl sweep` on TUNING seeds: root seed 1000, ids 0..S-1, whose streams
      are disjoint from the reporting seeds' (root 0), for the full task budget.
   3. The best point by mean return over all tasks is run with `pblrl run` on 10 fresh seeds
@@ -37,11 +39,31 @@ METHODS = {
     "pblrl": (["method=pblrl"], ["alpha=0.001,0.003,0.01", "beta=0.01,0.03,0.1"]),
     "single_task": (["method=single_task"],
                     ["alpha=0.0003,0.001,0.002,0.003,0.005,0.01,0.02,0.03,0.1"]),
-    "maml": (["method=maml"], ["beta=0.003,0.01,0.03", "maml_lr=0.03,0.1,0.3"]),
-    "maml_dice": (["method=maml", "maml_estimator=dice"],
-                  ["beta=0.003,0.01,0.03", "maml_lr=0.03,0.1,0.3"]),
 }
 TUNING_ROOT_SEED = 1000
+
+
+def orthogonal_array(a: dict) -> list:
+    """The L9(3^3) design over three axes {key: [3 levels]}: point (i, j, (i + j) mod 3) for
+    i, j in 0..2, so that any two axes take each of their 9 level pairs exactly once."""
+    (ka, la), (kb, lb), (kc, lc) = a.items()
+    if not len(la) == len(lb) == len(lc) == 3:
+        raise ValueError(f"an L9 design needs 3 levels per axis, got {a}")
+    return [{ka: la[i], kb: lb[j], kc: lc[(i + j) % 3]} for i in range(3) for j in range(3)]
+
+
+MAML_DESIGN = orthogonal_array({"beta": [0.003, 0.01, 0.03], "maml_lr": [0.03, 0.1, 0.3],
+                                "alpha": [0.003, 0.01, 0.03]})
+METHODS["maml"] = (["method=maml"], MAML_DESIGN)
+METHODS["maml_dice"] = (["method=maml", "maml_estimator=dice"], MAML_DESIGN)
+
+
+def design_args(grid) -> list:
+    """`pblrl sweep` arguments for a method's 9 points: --grid axes (a full grid) or a `sweep:`
+    list of points (a design), given inline as YAML."""
+    if isinstance(grid[0], str):
+        return [a for g in grid for a in ("--grid", g)]
+    return ["--set", "sweep=" + json.dumps(grid)]
 
 
 def returns(run_dir: str) -> np.ndarray:
@@ -62,9 +84,7 @@ def tune_and_report(setting: str, method: str, a) -> dict:
                 "--set", f"seed={TUNING_ROOT_SEED}"]
         for s in base:
             args += ["--set", s]
-        for g in grid:
-            args += ["--grid", g]
-        pblrl(*args)
+        pblrl(*args, *design_args(grid))
         open(os.path.join(tune_dir, "sweep_done"), "w").write("ok\n")
     points = {}
     for name in sorted(os.listdir(tune_dir)):

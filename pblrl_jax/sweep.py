@@ -6,6 +6,7 @@ grid point gives the same metrics as its own run (same seed keys).
 
     res = run_sweep(Config(), {"N": [25, 50, 100]}, n_seeds=10, n_tasks=2000)
     res.metrics["cost"].shape   # (3, 10, 2000)
+    res = run_sweep(Config(), [{"alpha": 1e-3, "beta": 0.01}, {"alpha": 3e-3, "beta": 0.1}], ...)
 """
 
 from __future__ import annotations
@@ -58,14 +59,16 @@ def parse_grid(specs: list[str]) -> dict:
     return grid
 
 
-def grid_points(config: Config, grid: dict) -> list[dict]:
-    """The Cartesian product of `grid`, each point validated as a Config."""
-    for key in grid:
-        if key not in TRACED:
-            raise ValueError(f"grid key {key!r} cannot be swept in one call; allowed: {TRACED}")
-    keys = list(grid)
-    points = [dict(zip(keys, vals)) for vals in itertools.product(*(grid[k] for k in keys))]
+def grid_points(config: Config, grid) -> list[dict]:
+    """The points of `grid`: a mapping's Cartesian product ({key: [values]}), or a list of
+    points [{key: value}] taken as given; each point validated as a Config."""
+    points = (list(grid) if isinstance(grid, (list, tuple)) else
+              [dict(zip(grid, vals)) for vals in itertools.product(*grid.values())])
     for p in points:
+        for key in p:
+            if key not in TRACED:
+                raise ValueError(f"grid key {key!r} cannot be swept in one call; allowed: "
+                                 f"{TRACED}")
         config.replace(**p)  # raises with the key, the value and what is allowed
     return points
 
@@ -84,14 +87,15 @@ def run_configs(configs: list[Config], n_seeds: int, n_tasks: int,
 
 def run_sweep(
     config: Config,
-    grid: dict,
+    grid,
     n_seeds: int,
     n_tasks: int,
     chunk_size: Optional[int] = None,
     on_chunk: Optional[Callable[[int, dict, float], None]] = None,
     trainer: Optional[Trainer] = None,
 ) -> SweepResults:
-    """Runs every grid point x `n_seeds` seeds x `n_tasks` tasks in one jitted, vmapped call."""
+    """Runs every grid point x `n_seeds` seeds x `n_tasks` tasks in one jitted, vmapped call.
+    `grid`: {key: [values]} (their product) or a list of points [{key: value}]."""
     points = grid_points(config, grid)
     hook = None if on_chunk is None else (lambda s, done, m, dt: on_chunk(done, m, dt))
     t0 = time.perf_counter()

@@ -17,7 +17,9 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
                     cost_episodes, finetune_episodes, episodes_per_update
   method            a method name, or a list of them (each runs into DIR/<method>)
   sweep             {key: [v1, v2, ...], ...}: a grid over Config keys (or env_kwargs.X);
-                    each point runs into DIR/key=v (DIR/<method>/key=v with a method list)
+                    each point runs into DIR/key=v (DIR/<method>/key=v with a method list).
+                    Or a list of points [{key: v, ...}, ...] with the same keys, run as
+                    given (a design that is not a full grid, e.g. an orthogonal array)
   preset            "default" (Config's defaults) or "paper" (config.PAPER: the paper's SGD,
                     lr 1e-4, sum reduction, standard-normal init); explicit keys win
   description       free text, kept in the run's config.yaml
@@ -259,21 +261,75 @@ def _run_int(source: str, spec: dict, key: str, default):
 
 
 def sweep_grid(source: str, sweep: Any) -> dict:
-    """The `sweep:` block checked: {key: [values]} with Config keys or env_kwargs.<arg>."""
+    """The `sweep:` block's mapping form checked: {key: [values]} with Config keys or
+    env_kwargs.<arg>."""
     if not isinstance(sweep, dict) or not sweep:
-        raise _bad(source, "sweep", sweep, "a mapping {key: [values, ...]}, e.g. {N: [25, 50]}")
+        raise _bad(source, "sweep", sweep, "a mapping {key: [values, ...]}, e.g. {N: [25, 50]}, "
+                   "or a list of points [{key: value, ...}, ...]")
     for key, values in sweep.items():
-        top = str(key).split(".")[0]
-        if key == "method":
-            raise _err(source, "sweep over method: give method as a list instead")
-        if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
-            allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
-            raise _bad(source, f"sweep.{key}", values, f"a sweep over one of {allowed}")
+        _check_sweep_key(source, key, values)
         if not isinstance(values, list) or not values:
             raise _bad(source, f"sweep.{key}", values, "a non-empty list of values")
         if len(set(map(repr, values))) != len(values):
             raise _bad(source, f"sweep.{key}", values, "a list without repeats")
     return {str(k): list(v) for k, v in sweep.items()}
+
+
+def sweep_points(source: str, sweep: Any) -> list:
+    """The runs of a `sweep:` block, in order: a mapping's grid (the product of its axes, the
+    last key varying fastest) or a list of points as given, each a {key: value} mapping with
+    the same keys, no point twice."""
+    if not isinstance(sweep, list):
+        axes = sweep_grid(source, sweep)
+        return [dict(zip(axes, vals)) for vals in itertools.product(*axes.values())]
+    if not sweep:
+        raise _bad(source, "sweep", sweep, "a non-empty list of points [{key: value, ...}, ...]")
+    keys = None
+    for i, point in enumerate(sweep):
+        if not isinstance(point, dict) or not point:
+            raise _bad(source, f"sweep[{i}]", point, "a mapping {key: value, ...}")
+        for key, value in point.items():
+            _check_sweep_key(source, key, value)
+            if isinstance(value, (list, dict)):
+                raise _bad(source, f"sweep[{i}].{key}", value, "one value (a point, not an axis)")
+        if keys is None:
+            keys = list(point)
+        elif sorted(point) != sorted(keys):
+            raise _bad(source, f"sweep[{i}]", point, f"a point with the keys of sweep[0]: {keys}")
+    points = [{str(k): p[k] for k in keys} for p in sweep]
+    seen = [repr(sorted(p.items())) for p in points]
+    for i, r in enumerate(seen):
+        if r in seen[:i]:
+            raise _bad(source, f"sweep[{i}]", sweep[i], "a point not already in the list")
+    return points
+
+
+def add_grid(source: str, sweep: Any, grid: dict) -> Any:
+    """A `sweep:` block (None, a mapping or a list of points) with `pblrl sweep`'s --grid axes
+    {key: [values]} added: a mapping gains them as axes, a list's points are each crossed with
+    their product (point-major). A key in both is refused."""
+    if isinstance(sweep, list):
+        points = sweep_points(source, sweep)
+        for key in grid:
+            if key in points[0]:
+                raise ConfigError(f"--grid {key!r} is also in {source}'s sweep points")
+        return [dict(p, **dict(zip(grid, vals))) for p in points
+                for vals in itertools.product(*grid.values())]
+    out = dict(sweep or {})
+    for key, values in grid.items():
+        if key in out:
+            raise ConfigError(f"--grid {key!r} is also in {source}'s sweep block")
+        out[key] = values
+    return out
+
+
+def _check_sweep_key(source: str, key: Any, value: Any) -> None:
+    top = str(key).split(".")[0]
+    if key == "method":
+        raise _err(source, "sweep over method: give method as a list instead")
+    if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
+        allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
+        raise _bad(source, f"sweep.{key}", value, f"a sweep over one of {allowed}")
 
 
 def point_name(point: dict) -> str:
@@ -341,9 +397,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
 
     grid: list = [{}]
     if spec.get("sweep") is not None:
-        axes = sweep_grid(source, spec["sweep"])
-        keys = list(axes)
-        grid = [dict(zip(keys, vals)) for vals in itertools.product(*axes.values())]
+        grid = sweep_points(source, spec["sweep"])
 
     seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
     tasks = _run_int(source, spec, "tasks", RUN_DEFAULTS["tasks"])

@@ -121,3 +121,31 @@ def test_sweep_writes_runs_equal_to_separate_runs(tiny, capsys):
     assert "already exists" in capsys.readouterr().err
     assert cli.main(["sweep", cfg, "--grid", "horizon=5,6", "--out", str(d / "s2")]) == 2
     assert "cannot be swept" in capsys.readouterr().err
+
+
+def test_sweep_runs_a_list_of_points(tiny, capsys):
+    """A `sweep:` list (a design, not a grid) runs its points as given; its first point is the
+    plain run's config, so its metrics are the plain run's."""
+    _, run_dir, d = tiny
+    p = d / "design.yaml"
+    p.write_text(yaml.safe_dump(dict(TINY, sweep=[{"N": 2, "beta": 0.03},
+                                                 {"N": 3, "beta": 0.01}])))
+    out = str(d / "design")
+    assert cli.main(["sweep", str(p), "--out", out, "--quiet", "--no-plot",
+                     "--cache-dir", "off"]) == 0
+    runs = rundir.find_runs(out)
+    assert [os.path.basename(r) for r in runs] == ["N=2,beta=0.03", "N=3,beta=0.01"]
+    m_sweep, _ = rundir.load_metrics(runs[0])
+    m_run, _ = rundir.load_metrics(run_dir)
+    for k in m_run:
+        np.testing.assert_allclose(m_sweep[k], m_run[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    second = yaml.safe_load(open(os.path.join(runs[1], "config.yaml")))
+    assert (second["N"], second["beta"]) == (3, 0.01)
+    with open(os.path.join(runs[1], "summary.json")) as f:
+        assert json.load(f)["sweep_point"] == {"N": 3, "beta": 0.01}
+    # The stored experiment.yaml holds the list, and --grid crosses it (a clash is refused).
+    assert yaml.safe_load(open(os.path.join(out, "experiment.yaml")))["sweep"] == [
+        {"N": 2, "beta": 0.03}, {"N": 3, "beta": 0.01}]
+    assert cli.main(["sweep", str(p), "--grid", "beta=0.1", "--out", str(d / "d2"),
+                     "--quiet"]) == 2
+    assert "--grid 'beta' is also in" in capsys.readouterr().err

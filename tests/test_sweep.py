@@ -10,7 +10,7 @@ import pytest
 
 from pblrl_jax import experiment
 from pblrl_jax.config import Config
-from pblrl_jax.sweep import parse_grid, run_sweep
+from pblrl_jax.sweep import grid_points, parse_grid, run_sweep
 
 TINY = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=2,
               init_std=0.1)
@@ -38,6 +38,17 @@ def test_parse_grid_errors():
         parse_grid(["beta=0.1,x"])
     with pytest.raises(ValueError, match="delta=2.0 is invalid"):
         run_sweep(TINY, {"delta": [0.1, 2.0]}, n_seeds=1, n_tasks=1)
+
+
+def test_grid_points_of_a_mapping_and_of_a_list():
+    assert grid_points(TINY, {"N": [1, 3], "beta": [0.1]}) == [{"N": 1, "beta": 0.1},
+                                                              {"N": 3, "beta": 0.1}]
+    design = [{"alpha": 0.01, "beta": 0.1}, {"alpha": 0.001, "beta": 0.01}]
+    assert grid_points(TINY, design) == design  # as given, not crossed
+    with pytest.raises(ValueError, match="'horizon' cannot be swept"):
+        grid_points(TINY, [{"horizon": 10}])
+    with pytest.raises(ValueError, match="beta=-1"):
+        grid_points(TINY, [{"beta": 0.1}, {"beta": -1}])
 
 
 _SHARD_SCRIPT = r"""

@@ -127,6 +127,34 @@ def test_method_list_and_sweep_make_a_grid():
     assert exp.grouped and exp.runs[0].name == "pblrl"
 
 
+def test_sweep_list_of_points_runs_them_as_given():
+    design = [{"alpha": 0.001, "beta": 0.01}, {"beta": 0.1, "alpha": 0.003}, {"alpha": 0.01,
+                                                                              "beta": 0.03}]
+    exp = yaml_config.parse(_with(sweep=design), "t")
+    assert exp.grouped
+    # Keys in the first point's order, points in the list's order (not a grid: 3 runs, not 9).
+    assert [r.name for r in exp.runs] == ["alpha=0.001,beta=0.01", "alpha=0.003,beta=0.1",
+                                          "alpha=0.01,beta=0.03"]
+    assert [(r.config.alpha, r.config.beta) for r in exp.runs] == [(0.001, 0.01), (0.003, 0.1),
+                                                                   (0.01, 0.03)]
+    exp = yaml_config.parse(_with(sweep=[{"env_kwargs.s": 0.5, "N": 4}]), "t")
+    assert exp.runs[0].config.env_kwargs_dict["s"] == 0.5 and exp.runs[0].config.N == 4
+
+
+def test_add_grid_crosses_points_and_extends_axes():
+    pts = [{"alpha": 0.001}, {"alpha": 0.01}]
+    assert yaml_config.add_grid("t", pts, {"beta": [0.1, 0.2]}) == [
+        {"alpha": 0.001, "beta": 0.1}, {"alpha": 0.001, "beta": 0.2},
+        {"alpha": 0.01, "beta": 0.1}, {"alpha": 0.01, "beta": 0.2}]
+    assert yaml_config.add_grid("t", pts, {}) == pts
+    assert yaml_config.add_grid("t", {"N": [2]}, {"beta": [0.1]}) == {"N": [2], "beta": [0.1]}
+    assert yaml_config.add_grid("t", None, {"beta": [0.1]}) == {"beta": [0.1]}
+    with pytest.raises(ConfigError, match="--grid 'alpha' is also in t's sweep points"):
+        yaml_config.add_grid("t", pts, {"alpha": [0.1]})
+    with pytest.raises(ConfigError, match="--grid 'N' is also in t's sweep block"):
+        yaml_config.add_grid("t", {"N": [2]}, {"N": [3]})
+
+
 @pytest.mark.parametrize("changes, message", [
     ({"N": 0}, "config N=0 is invalid: allowed an integer >= 1"),
     ({"N": 2.5}, "config N=2.5 is invalid: allowed an integer >= 1"),
@@ -163,6 +191,14 @@ def test_method_list_and_sweep_make_a_grid():
     ({"sweep": {"N": 25}}, "config sweep.N=25 is invalid: allowed a non-empty list"),
     ({"sweep": {"tasks": [1, 2]}}, "config sweep.tasks=[1, 2] is invalid: allowed a sweep over one of"),
     ({"sweep": {"N": [0, 25]}}, "[N=0]: config N=0 is invalid: allowed an integer >= 1"),
+    ({"sweep": []}, "config sweep=[] is invalid: allowed a non-empty list of points"),
+    ({"sweep": 3}, "config sweep=3 is invalid: allowed a mapping {key: [values, ...]}"),
+    ({"sweep": [{"N": 2}, 5]}, "config sweep[1]=5 is invalid: allowed a mapping"),
+    ({"sweep": [{"N": 2}, {"beta": 0.1}]}, "config sweep[1]={'beta': 0.1} is invalid: allowed a point with the keys of sweep[0]: ['N']"),
+    ({"sweep": [{"N": [2, 3]}]}, "config sweep[0].N=[2, 3] is invalid: allowed one value"),
+    ({"sweep": [{"N": 2, "beta": 0.1}, {"beta": 0.1, "N": 2}]}, "config sweep[1]={'beta': 0.1, 'N': 2} is invalid: allowed a point not already in the list"),
+    ({"sweep": [{"tasks": 2}]}, "config sweep.tasks=2 is invalid: allowed a sweep over one of"),
+    ({"sweep": [{"N": 2}, {"N": 0}]}, "[N=0]: config N=0 is invalid: allowed an integer >= 1"),
     ({"preset": "fast"}, "config preset='fast' is invalid: allowed one of ('default', 'paper')"),
     ({"hidden": [32, 0]}, "config hidden=[32, 0] is invalid: allowed a non-empty list of positive integers"),
     ({"meta_optimizer": "rmsprop"}, "config meta_optimizer='rmsprop' is invalid: allowed one of"),

@@ -1,7 +1,7 @@
 """`pblrl sweep`: every point of an experiment's sweep grid x the seeds in one jitted call.
 
 The grid is the config's `sweep:` block (the same one `pblrl run` runs point by point) plus any
-`--grid` axes; every axis must be a traced field (`config.TRACED`). Each point is written as a
+`--grid` axes (added to a mapping block's axes; crossed with a list block's points); every axis must be a traced field (`config.TRACED`). Each point is written as a
 finished run directory DIR/<point>/ (the name `pblrl run` gives it), so `pblrl plot` and
 `pblrl info` treat it like any run. A sweep is one call and is not checkpointed: each point's
 directory is written whole at the end.
@@ -27,15 +27,12 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
 
     raw = yaml_config.apply_settings(
         yaml_config.apply_overrides(yaml_config.read_yaml(config_path), overrides), settings)
-    sweep = dict(raw.get("sweep") or {})
-    for key, values in grid.items():
-        if key in sweep:
-            raise ConfigError(f"--grid {key!r} is also in {config_path}'s sweep block")
-        sweep[key] = values
+    sweep = yaml_config.add_grid(config_path, raw.get("sweep"), grid)
+    keys = list(sweep[0] if isinstance(sweep, list) else sweep)
     if not sweep:
         raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,... (or a sweep: "
                           "block in the config)")
-    not_traced = [k for k in sweep if k not in TRACED]
+    not_traced = [k for k in keys if k not in TRACED]
     if not_traced:
         raise ConfigError(f"{config_path}: sweep over {not_traced} cannot run in one call "
                           f"(allowed: {TRACED}); `pblrl run` runs such a sweep point by point")
@@ -68,7 +65,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     for i, spec in enumerate(specs):
         d = os.path.join(out, spec.name)
         metrics = {k: v[i] for k, v in res.metrics.items()}
-        point = {k: getattr(spec.config, k) for k in sweep}
+        point = {k: getattr(spec.config, k) for k in keys}
         rundir.write_finished_run(
             d, spec, metrics, wall_s=wall / len(specs), compile_s=res.compile_s / len(specs),
             header=f"Grid point {spec.name} of `pblrl sweep {config_path}` (one vmapped call; "
