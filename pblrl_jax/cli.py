@@ -156,7 +156,8 @@ def _parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     w.add_argument("config", metavar="CONFIG", help="experiment YAML with one method")
     w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
-                   help="a grid axis; repeatable (the grid is their product)")
+                   help="a grid axis; repeatable (the grid is their product, crossed with the "
+                        "config's sweep: points)")
     w.add_argument("--seeds", type=int, metavar="S")
     w.add_argument("--tasks", type=int, metavar="T")
     w.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-sweep)")
@@ -260,10 +261,12 @@ SWEEP_EPILOG = """\
 examples:
   pblrl sweep experiments/fig6a.yaml                # its sweep: block (N = 25, 50, 100)
   pblrl sweep experiments/default.yaml --grid beta=0.01,0.03 --grid lam=0.2,0.5 --seeds 4
+  pblrl sweep experiments/default.yaml --set 'sweep=[{{alpha: 0.001, beta: 0.1}}, {{alpha: 0.01, beta: 0.03}}]'
 
 Sweepable (traced) keys: {traced}. A config's sweep: block is the same grid that
 `pblrl run` runs point by point; here every grid point x seed runs in one jitted, vmapped call,
-and each point is written to DIR/<key=value,...>/ as a finished run.
+and each point is written to DIR/<key=value,...>/ as a finished run. A block may be a list of
+points (run as given, not crossed); --grid axes are crossed with each of them.
 """
 
 
