@@ -124,3 +124,22 @@ def test_dice_runs_in_the_loop_and_needs_order_2():
         Config(method="maml", maml_estimator="dice", maml_order=1)
     with pytest.raises(ValueError, match="maml_estimator='lvc' is invalid: allowed one of"):
         Config(method="maml", maml_estimator="lvc")
+
+
+def test_finetuning_alpha_never_reaches_the_meta_parameters():
+    """alpha steps only the fine-tuning of phi' (an evaluation of the adapted policy): two alphas
+    give the same meta-parameters and cost episodes bit for bit, and other fine-tuning returns.
+    docs/RESULTS.md reads alpha's exact effect on MAML's tuning off this fact."""
+    import jax
+
+    from pblrl_jax.config import Config
+    from pblrl_jax.sweep import run_sweep
+
+    c = Config(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
+               finetune_episodes=2, episodes_per_update=1, N=2)
+    res = run_sweep(c, {"alpha": [0.003, 0.3]}, n_seeds=2, n_tasks=4, chunk_size=4)
+    m = res.metrics
+    np.testing.assert_array_equal(m["cost"][0], m["cost"][1])
+    for leaf in jax.tree.leaves(res.state.method):
+        np.testing.assert_array_equal(np.asarray(leaf)[0], np.asarray(leaf)[1])
+    assert not np.array_equal(m["finetune_returns"][0], m["finetune_returns"][1])
