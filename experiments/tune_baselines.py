@@ -4,7 +4,8 @@ Protocol (docs/RESULTS.md, "Tuned with equal budgets"):
   1. For each setting and method, 9 points over the method's own step sizes:
        pblrl        alpha in {0.001, 0.003, 0.01} x beta in {0.01, 0.03, 0.1}
        single_task  alpha in {0.0003, 0.001, 0.002, 0.003, 0.005, 0.01, 0.02, 0.03, 0.1}
-       maml, maml (DiCE)  beta in {0.003, 0.01, 0.03}, maml_lr in {0.03, 0.1, 0.3} and the
+       maml, maml_dice, maml_lvc (MAML's three estimators)
+                    beta in {0.003, 0.01, 0.03}, maml_lr in {0.03, 0.1, 0.3} and the
                     fine-tuning alpha in {0.003, 0.01, 0.03}: three axes of three levels in
                     9 points, an L9 orthogonal array (`orthogonal_array`): every pair of axes
                     meets in all 9 of its level pairs once, each level of each axis 3 times
@@ -56,6 +57,7 @@ MAML_DESIGN = orthogonal_array({"beta": [0.003, 0.01, 0.03], "maml_lr": [0.03, 0
                                 "alpha": [0.003, 0.01, 0.03]})
 METHODS["maml"] = (["method=maml"], MAML_DESIGN)
 METHODS["maml_dice"] = (["method=maml", "maml_estimator=dice"], MAML_DESIGN)
+METHODS["maml_lvc"] = (["method=maml", "maml_estimator=lvc"], MAML_DESIGN)
 
 
 def design_args(grid) -> list:

@@ -271,9 +271,10 @@ def validate(c: Config) -> None:
         _fail("lam", c.lam, "a number with 0 <= lam <= 1")
     if not _is_num(c.gamma) or not 0 < c.gamma <= 1:
         _fail("gamma", c.gamma, "a number with 0 < gamma <= 1")
-    if c.maml_estimator == "dice" and c.maml_order != 2:
+    if c.maml_estimator in ("dice", "lvc") and c.maml_order != 2:
         _fail("maml_estimator", c.maml_estimator,
-              f"'fixed_adaptation' with maml_order={c.maml_order} ('dice' needs order 2)")
+              f"'fixed_adaptation' with maml_order={c.maml_order} ('{c.maml_estimator}' "
+              "needs order 2)")
     _validate_meta_options(c)
     _validate_parallel_tasks(c)
 

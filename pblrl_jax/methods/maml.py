@@ -27,8 +27,14 @@ The meta-gradient estimator (`maml_estimator`):
     advantage baseline, (G_e - b) is divided by the same spread that normalises the evaluation
     advantages, so both terms estimate the gradient of one objective on one scale. Order 2 only
     (order 1 drops phi' 's dependence on phi, and with it the point of the correction).
-`meta_gradient` is the estimator alone (tests/methods/test_maml.py checks both against the exact
-gradient of a bandit's expected post-adaptation return, enumerated).
+  - "lvc": ProMP's low-variance curvature estimator (Rothfuss et al. 2019): "fixed_adaptation"
+    with the inner step taken on `vpg.lvc_surrogate`, whose gradient is the same (so phi' and
+    every episode are too) and whose Hessian adds the per-step products
+    grad log pi_t grad log pi_t^T w_t. To first order in maml_lr that is the score term "dice"
+    adds (its cross-step parts have mean 0), so the estimator is biased by O(maml_lr^2) and
+    has no baseline to keep: lower variance than "dice" at small steps. Order 2 only.
+`meta_gradient` is the estimator alone (tests/methods/test_maml.py checks all three against the
+exact gradient of a bandit's expected post-adaptation return, enumerated).
 """
 
 from __future__ import annotations
@@ -41,11 +47,11 @@ from pblrl_jax.costs import trajectory_costs
 from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
                                       meta_period_done, no_meta_metrics, select)
 from pblrl_jax.rollout import Trajectory, rollout
-from pblrl_jax.vpg import (advantages, make_optimizer, reward_to_go, reward_to_go_moments,
-                           surrogate)
+from pblrl_jax.vpg import (advantages, lvc_surrogate, make_optimizer, reward_to_go,
+                           reward_to_go_moments, surrogate)
 
 ORDERS = (1, 2)
-ESTIMATORS = ("fixed_adaptation", "dice")
+ESTIMATORS = ("fixed_adaptation", "dice", "lvc")
 DICE_BASELINE_RATE = 0.1  # EMA rate of the DiCE term's baseline b over earlier tasks' G_e
 
 
@@ -74,17 +80,21 @@ def init(ctx: MethodContext, cfg, key: jax.Array) -> MAMLState:
                      count=jnp.float32(0.0), value_baseline=vb)
 
 
-def adapt(phi, traj: Trajectory, weights, lr, policy, order: int):
-    """phi' = phi + lr * grad J(phi) (one inner VPG ascent step); order 1 stops its gradient."""
-    g = jax.grad(surrogate)(phi, traj, weights, policy)
+def adapt(phi, traj: Trajectory, weights, lr, policy, order: int, objective=surrogate):
+    """phi' = phi + lr * grad J(phi) (one inner VPG ascent step); order 1 stops its gradient.
+    `objective`: the inner surrogate (`vpg.lvc_surrogate` for "lvc": the same phi', another
+    derivative of it)."""
+    g = jax.grad(objective)(phi, traj, weights, policy)
     if order == 1:
         g = jax.lax.stop_gradient(g)
     return phi + lr * g
 
 
-def post_adaptation_loss(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int):
+def post_adaptation_loss(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int,
+                         objective=surrogate):
     """-J(phi'(phi)) on the fixed evaluation trajectories: MAML's outer loss."""
-    return -surrogate(adapt(phi, traj_a, w_a, lr, policy, order), traj_e, w_e, policy)
+    return -surrogate(adapt(phi, traj_a, w_a, lr, policy, order, objective), traj_e, w_e,
+                      policy)
 
 
 def evaluation_value(traj_e: Trajectory, gamma) -> jax.Array:
@@ -100,13 +110,15 @@ def meta_gradient(phi, traj_a, w_a, traj_e, w_e, lr, policy, order: int, estimat
     Args:
       phi: f32[d] meta-parameters; traj_a / traj_e: adaptation / evaluation episodes (traj_e of
         phi'); w_a / w_e: their per-step weights f32[H, E] (advantages).
-      estimator: "fixed_adaptation" or "dice" (see the module doc).
+      estimator: "fixed_adaptation", "dice" or "lvc" (see the module doc).
       value, baseline, scale: "dice" only: G_e (f32[]), its baseline b, and the divisor of
         (G_e - b) (the evaluation advantages' normalising spread, or 1).
     Returns:
       f32[d].
     """
-    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, lr, policy, order)
+    objective = lvc_surrogate if estimator == "lvc" else surrogate
+    g = jax.grad(post_adaptation_loss)(phi, traj_a, w_a, traj_e, w_e, lr, policy, order,
+                                       objective)
     if estimator == "dice":
         n_a = traj_a.mask.shape[1]
         ones = traj_a.mask.astype(jnp.float32) * n_a  # surrogate divides by the episodes
@@ -153,7 +165,7 @@ def task_work(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
                           "dice", value, baseline, spread)
     else:
         g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
-                          "fixed_adaptation")
+                          c.maml_estimator)
 
     _, ft_returns, ft_steps = finetune(ctx, c, k_ft, phi_adapted, env_params,
                                        c.finetune_episodes)

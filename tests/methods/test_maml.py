@@ -65,28 +65,28 @@ def _traj(actions):
                       rewards=R[actions][None], mask=jnp.ones((1, e), bool))
 
 
-def _exact_loss(phi, policy):
+def _exact_loss(phi, policy, lr=LR):
     probs = lambda p: jax.nn.softmax(policy.head(p, jnp.ones((1,))))
     pi = probs(phi)
     total = 0.0
     for a1 in range(3):
         for a2 in range(3):
             ta = _traj(jnp.array([a1, a2]))
-            phi_a = adapt(phi, ta, ta.rewards, LR, policy, 2)
+            phi_a = adapt(phi, ta, ta.rewards, lr, policy, 2)
             total = total + pi[a1] * pi[a2] * jnp.dot(probs(phi_a), R)
     return -total
 
 
-def _sample_grads(phi, policy, estimator, n):
+def _sample_grads(phi, policy, estimator, n, lr=LR):
     from pblrl_jax.methods.maml import evaluation_value, meta_gradient
 
     def one(key):
         k_a, k_e = jax.random.split(key)
         logits = policy.head(phi, jnp.ones((1,)))
         ta = _traj(jax.random.categorical(k_a, logits, shape=(2,)))
-        phi_a = adapt(phi, ta, ta.rewards, LR, policy, 2)
+        phi_a = adapt(phi, ta, ta.rewards, lr, policy, 2)
         te = _traj(jax.random.categorical(k_e, policy.head(phi_a, jnp.ones((1,))), shape=(2,)))
-        return meta_gradient(phi, ta, ta.rewards, te, te.rewards, LR, policy, 2, estimator,
+        return meta_gradient(phi, ta, ta.rewards, te, te.rewards, lr, policy, 2, estimator,
                              evaluation_value(te, 1.0), 0.4, 1.0)
 
     return jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(3), n))
@@ -107,6 +107,57 @@ def test_dice_estimator_is_unbiased_and_fixed_adaptation_is_not():
             assert np.abs(z).max() > 10, (estimator, z)  # the known bias, far outside it
 
 
+def test_lvc_estimator_is_biased_by_the_square_of_the_step_with_less_variance_than_dice():
+    """LVC (ProMP) adds to fixed_adaptation the per-step score products of the inner Hessian:
+    the first-order part of DiCE's score term. At a small inner step (0.2) its mean lies within
+    its standard error of the exact gradient, where fixed_adaptation's does not, and its
+    per-sample variance is lower than DiCE's (baseline 0.4); at the large step of the test above
+    (2.0) its O(step^2) bias shows, though it is still well below fixed_adaptation's."""
+    policy = _bandit_policy()
+    phi = jax.random.normal(jax.random.PRNGKey(0), (policy.n_params,)) * 0.8
+    n = 40_000
+    stats = {}
+    for lr in (0.2, LR):
+        true = np.asarray(jax.grad(_exact_loss)(phi, policy, lr))
+        for estimator in ("lvc", "dice", "fixed_adaptation"):
+            g = np.asarray(_sample_grads(phi, policy, estimator, n, lr), np.float64)
+            mean, se = g.mean(0), g.std(0) / np.sqrt(n)
+            stats[lr, estimator] = (np.abs((mean - true) / np.maximum(se, 1e-12)).max(),
+                                    np.linalg.norm(mean - true), g.var(0).mean())
+    z, _, var = stats[0.2, "lvc"]
+    assert z < 4.5, stats  # within its standard error at a small step
+    assert stats[0.2, "fixed_adaptation"][0] > 10, stats
+    assert var < 0.75 * stats[0.2, "dice"][2], stats  # the point of LVC: less variance
+    z, bias, _ = stats[LR, "lvc"]
+    assert z > 10 and bias < 0.75 * stats[LR, "fixed_adaptation"][1], stats
+    # Bias shrinks with the step's square (0.2 vs 2.0: a factor 100 in step^2; >= 10 here).
+    assert stats[0.2, "lvc"][1] < 0.1 * bias, stats
+
+
+def test_lvc_takes_the_same_inner_step():
+    """lvc_surrogate's value and gradient are surrogate's (so phi' and every episode of an lvc
+    run are fixed_adaptation's); only its second derivative differs."""
+    from pblrl_jax.vpg import lvc_surrogate
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(1)
+        policy = make_policy(4, "discrete", 2, hidden=(8, 8))
+        phi = jnp.asarray(rng.normal(size=policy.n_params) * 0.5)
+        ta, wa = _fixed_traj(rng)
+        np.testing.assert_allclose(lvc_surrogate(phi, ta, wa, policy),
+                                   jnp.sum(wa) / wa.shape[1], rtol=1e-12)
+        np.testing.assert_allclose(jax.grad(lvc_surrogate)(phi, ta, wa, policy),
+                                   jax.grad(surrogate)(phi, ta, wa, policy), rtol=1e-12)
+        v = jnp.asarray(rng.normal(size=phi.shape))
+        hvp = lambda f: jax.jvp(jax.grad(lambda p: f(p, ta, wa, policy)), (phi,), (v,))[1]
+        # The difference is sum_t (grad log pi_t . v) grad log pi_t w_t / E, computed directly.
+        logp = lambda p: policy.log_prob(policy.head(p, ta.obs), ta.actions)  # [H, E]
+        jac = jax.jacobian(logp)(phi)  # [H, E, d]
+        want = jnp.einsum("hed,he->d", jac, (jac @ v) * wa) / wa.shape[1]
+        np.testing.assert_allclose(hvp(lvc_surrogate) - hvp(surrogate), want, rtol=1e-9,
+                                   atol=1e-12)
+
+
 def test_dice_runs_in_the_loop_and_needs_order_2():
     import pytest
 
@@ -122,8 +173,10 @@ def test_dice_runs_in_the_loop_and_needs_order_2():
     assert "maml_estimator" not in Config(method="maml").to_dict()  # old runs keep identity
     with pytest.raises(ValueError, match="'dice' needs order 2"):
         Config(method="maml", maml_estimator="dice", maml_order=1)
-    with pytest.raises(ValueError, match="maml_estimator='lvc' is invalid: allowed one of"):
-        Config(method="maml", maml_estimator="lvc")
+    with pytest.raises(ValueError, match="maml_estimator='promp' is invalid: allowed one of"):
+        Config(method="maml", maml_estimator="promp")
+    with pytest.raises(ValueError, match="'lvc' needs order 2"):
+        Config(method="maml", maml_estimator="lvc", maml_order=1)
 
 
 def test_finetuning_alpha_never_reaches_the_meta_parameters():
@@ -143,3 +196,17 @@ def test_finetuning_alpha_never_reaches_the_meta_parameters():
     for leaf in jax.tree.leaves(res.state.method):
         np.testing.assert_array_equal(np.asarray(leaf)[0], np.asarray(leaf)[1])
     assert not np.array_equal(m["finetune_returns"][0], m["finetune_returns"][1])
+
+
+def test_lvc_runs_in_the_loop_with_parallel_tasks():
+    """lvc keeps no state across tasks (unlike dice's baseline), so a block of tasks may run in
+    parallel; its run is finite and meta-updates every N tasks."""
+    from pblrl_jax import experiment
+    from pblrl_jax.config import Config
+
+    c = Config(method="maml", maml_estimator="lvc", horizon=20, cost_episodes=2,
+               finetune_episodes=2, episodes_per_update=1, N=2, parallel_tasks=2)
+    res = experiment.run(c, n_seeds=2, n_tasks=4, chunk_size=4)
+    assert res.state.method.value_baseline is None
+    assert res.metrics["finite"].all() and res.metrics["is_meta"][0].tolist() == [False, True] * 2
+    assert "maml_estimator" in c.to_dict()  # recorded: another estimator than earlier runs'
