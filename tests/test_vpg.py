@@ -4,8 +4,9 @@ import numpy as np
 from flax import struct
 
 from pblrl_jax.policy import make_policy
-from pblrl_jax.rollout import rollout
-from pblrl_jax.vpg import advantages, finetune, reward_to_go, surrogate, surrogate_grad
+from pblrl_jax.rollout import Trajectory, rollout
+from pblrl_jax.vpg import (advantages, finetune, lvc_surrogate, reward_to_go, surrogate,
+                           surrogate_grad)
 import envs
 
 
@@ -89,3 +90,30 @@ def test_blockwise_gradient_equals_full_gradient():
     full = jax.grad(surrogate)(theta, traj, w, policy)
     blocks = surrogate_grad(theta, traj, w, policy, block=7)
     np.testing.assert_allclose(blocks, full, rtol=1e-4, atol=1e-6)
+
+
+def test_lvc_takes_the_same_inner_step():
+    """lvc_surrogate's gradient is surrogate's (so phi' and every episode of a MAML run with
+    maml_estimator lvc are fixed_adaptation's); its value is the weights' sum, and its second
+    derivative adds the per-step score products."""
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(1)
+        policy = make_policy(4, "discrete", 2, hidden=(8, 8))
+        phi = jnp.asarray(rng.normal(size=policy.n_params) * 0.5)
+        h, e = 6, 3
+        ta = Trajectory(obs=jnp.asarray(rng.normal(size=(h, e, 4))),
+                        actions=jnp.asarray(rng.integers(0, 2, size=(h, e)), jnp.int32),
+                        rewards=jnp.ones((h, e)), mask=jnp.ones((h, e), bool))
+        wa = jnp.asarray(rng.normal(size=(h, e)))
+        np.testing.assert_allclose(lvc_surrogate(phi, ta, wa, policy),
+                                   jnp.sum(wa) / wa.shape[1], rtol=1e-12)
+        np.testing.assert_allclose(jax.grad(lvc_surrogate)(phi, ta, wa, policy),
+                                   jax.grad(surrogate)(phi, ta, wa, policy), rtol=1e-12)
+        v = jnp.asarray(rng.normal(size=phi.shape))
+        hvp = lambda f: jax.jvp(jax.grad(lambda p: f(p, ta, wa, policy)), (phi,), (v,))[1]
+        # The difference is sum_t (grad log pi_t . v) grad log pi_t w_t / E, computed directly.
+        logp = lambda p: policy.log_prob(policy.head(p, ta.obs), ta.actions)  # [H, E]
+        jac = jax.jacobian(logp)(phi)  # [H, E, d]
+        want = jnp.einsum("hed,he->d", jac, (jac @ v) * wa) / wa.shape[1]
+        np.testing.assert_allclose(hvp(lvc_surrogate) - hvp(surrogate), want, rtol=1e-9,
+                                   atol=1e-12)

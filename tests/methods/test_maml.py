@@ -134,30 +134,6 @@ def test_lvc_estimator_is_biased_by_the_square_of_the_step_with_less_variance_th
     assert stats[0.2, "lvc"][1] < 0.1 * bias, stats
 
 
-def test_lvc_takes_the_same_inner_step():
-    """lvc_surrogate's value and gradient are surrogate's (so phi' and every episode of an lvc
-    run are fixed_adaptation's); only its second derivative differs."""
-    from pblrl_jax.vpg import lvc_surrogate
-
-    with jax.enable_x64(True):
-        rng = np.random.default_rng(1)
-        policy = make_policy(4, "discrete", 2, hidden=(8, 8))
-        phi = jnp.asarray(rng.normal(size=policy.n_params) * 0.5)
-        ta, wa = _fixed_traj(rng)
-        np.testing.assert_allclose(lvc_surrogate(phi, ta, wa, policy),
-                                   jnp.sum(wa) / wa.shape[1], rtol=1e-12)
-        np.testing.assert_allclose(jax.grad(lvc_surrogate)(phi, ta, wa, policy),
-                                   jax.grad(surrogate)(phi, ta, wa, policy), rtol=1e-12)
-        v = jnp.asarray(rng.normal(size=phi.shape))
-        hvp = lambda f: jax.jvp(jax.grad(lambda p: f(p, ta, wa, policy)), (phi,), (v,))[1]
-        # The difference is sum_t (grad log pi_t . v) grad log pi_t w_t / E, computed directly.
-        logp = lambda p: policy.log_prob(policy.head(p, ta.obs), ta.actions)  # [H, E]
-        jac = jax.jacobian(logp)(phi)  # [H, E, d]
-        want = jnp.einsum("hed,he->d", jac, (jac @ v) * wa) / wa.shape[1]
-        np.testing.assert_allclose(hvp(lvc_surrogate) - hvp(surrogate), want, rtol=1e-9,
-                                   atol=1e-12)
-
-
 def test_dice_runs_in_the_loop_and_needs_order_2():
     import pytest
 
