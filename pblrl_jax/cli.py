@@ -261,7 +261,8 @@ SWEEP_EPILOG = """\
 examples:
   pblrl sweep experiments/fig6a.yaml                # its sweep: block (N = 25, 50, 100)
   pblrl sweep experiments/default.yaml --grid beta=0.01,0.03 --grid lam=0.2,0.5 --seeds 4
-  pblrl sweep experiments/default.yaml --set 'sweep=[{{alpha: 0.001, beta: 0.1}}, {{alpha: 0.01, beta: 0.03}}]'
+  pblrl sweep experiments/default.yaml \\
+      --set 'sweep=[{{alpha: 0.001, beta: 0.1}}, {{alpha: 0.01, beta: 0.03}}]'   # 2 points
 
 Sweepable (traced) keys: {traced}. A config's sweep: block is the same grid that
 `pblrl run` runs point by point; here every grid point x seed runs in one jitted, vmapped call,

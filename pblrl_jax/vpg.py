@@ -87,8 +87,9 @@ def lvc_surrogate(theta: jax.Array, traj: Trajectory, weights: jax.Array,
     weights_t: the low-variance curvature (LVC) objective of Rothfuss et al. (2019, ProMP).
 
     Its gradient equals `surrogate`'s exactly (the ratio is 1 and its gradient grad log pi; its
-    value is sum_t weights_t / E, not `surrogate`'s); its Hessian, sum_t (grad^2 log pi_t + grad log pi_t grad log pi_t^T) w_t, adds
-    the per-step score products that `surrogate`'s lacks: the part of the expected objective's
+    value is sum_t weights_t / E, not `surrogate`'s); its Hessian,
+    sum_t (grad^2 log pi_t + grad log pi_t grad log pi_t^T) w_t, adds the per-step score
+    products that `surrogate`'s lacks: the part of the expected objective's
     curvature that comes from the episodes' dependence on theta, without the cross-step terms
     (whose variance is large). Biased as a Hessian estimate, with lower variance than DiCE's.
     """

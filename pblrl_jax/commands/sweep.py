@@ -1,9 +1,10 @@
 """`pblrl sweep`: every point of an experiment's sweep grid x the seeds in one jitted call.
 
 The grid is the config's `sweep:` block (the same one `pblrl run` runs point by point) plus any
-`--grid` axes (added to a mapping block's axes; crossed with a list block's points); every axis must be a traced field (`config.TRACED`). Each point is written as a
-finished run directory DIR/<point>/ (the name `pblrl run` gives it), so `pblrl plot` and
-`pblrl info` treat it like any run. A sweep is one call and is not checkpointed: each point's
+`--grid` axes (added to a mapping block's axes; crossed with a list block's points); every key
+must be a traced field (`config.TRACED`). Each point is written as a finished run directory
+DIR/<point>/ (the name `pblrl run` gives it), so `pblrl plot` and `pblrl info` treat it like
+any run. A sweep is one call and is not checkpointed: each point's
 directory is written whole at the end.
 """
 

@@ -30,9 +30,12 @@ The meta-gradient estimator (`maml_estimator`):
   - "lvc": ProMP's low-variance curvature estimator (Rothfuss et al. 2019): "fixed_adaptation"
     with the inner step taken on `vpg.lvc_surrogate`, whose gradient is the same (so phi' and
     every episode are too) and whose Hessian adds the per-step products
-    grad log pi_t grad log pi_t^T w_t. To first order in maml_lr that is the score term "dice"
-    adds (its cross-step parts have mean 0), so the estimator is biased by O(maml_lr^2) and
-    has no baseline to keep: lower variance than "dice" at small steps. Order 2 only.
+    grad log pi_t grad log pi_t^T w_t. To first order in maml_lr, "dice"'s score term is
+    the full product of the adaptation batch's scores with its weighted scores; LVC keeps its
+    same-step part and drops the rest (zero in mean across episodes, not within one). So it
+    is biased (by O(maml_lr^2) in a one-step bandit; by the dropped within-episode cross-step
+    terms too in a longer episode), keeps no baseline, and has lower variance than "dice" at
+    small steps. Order 2 only.
 `meta_gradient` is the estimator alone (tests/methods/test_maml.py checks all three against the
 exact gradient of a bandit's expected post-adaptation return, enumerated).
 """
