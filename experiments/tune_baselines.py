@@ -36,11 +36,6 @@ from pblrl_command import pblrl, write_table
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, "tuning.yaml")
 SETTINGS = {"goal-0.1": ["env_kwargs.s=0.1", "N=25"], "goal-0.5": ["env_kwargs.s=0.5", "N=50"]}
-METHODS = {
-    "pblrl": (["method=pblrl"], ["alpha=0.001,0.003,0.01", "beta=0.01,0.03,0.1"]),
-    "single_task": (["method=single_task"],
-                    ["alpha=0.0003,0.001,0.002,0.003,0.005,0.01,0.02,0.03,0.1"]),
-}
 TUNING_ROOT_SEED = 1000
 
 
@@ -55,9 +50,15 @@ def orthogonal_array(a: dict) -> list:
 
 MAML_DESIGN = orthogonal_array({"beta": [0.003, 0.01, 0.03], "maml_lr": [0.03, 0.1, 0.3],
                                 "alpha": [0.003, 0.01, 0.03]})
-METHODS["maml"] = (["method=maml"], MAML_DESIGN)
-METHODS["maml_dice"] = (["method=maml", "maml_estimator=dice"], MAML_DESIGN)
-METHODS["maml_lvc"] = (["method=maml", "maml_estimator=lvc"], MAML_DESIGN)
+# method -> (its --set settings, its 9 points: --grid axes or a list of points)
+METHODS = {
+    "pblrl": (["method=pblrl"], ["alpha=0.001,0.003,0.01", "beta=0.01,0.03,0.1"]),
+    "single_task": (["method=single_task"],
+                    ["alpha=0.0003,0.001,0.002,0.003,0.005,0.01,0.02,0.03,0.1"]),
+    "maml": (["method=maml"], MAML_DESIGN),
+    "maml_dice": (["method=maml", "maml_estimator=dice"], MAML_DESIGN),
+    "maml_lvc": (["method=maml", "maml_estimator=lvc"], MAML_DESIGN),
+}
 
 
 def design_args(grid) -> list:

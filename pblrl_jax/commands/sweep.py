@@ -29,10 +29,10 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     raw = yaml_config.apply_settings(
         yaml_config.apply_overrides(yaml_config.read_yaml(config_path), overrides), settings)
     sweep = yaml_config.add_grid(config_path, raw.get("sweep"), grid)
-    keys = list(sweep[0] if isinstance(sweep, list) else sweep)
     if not sweep:
         raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,... (or a sweep: "
                           "block in the config)")
+    keys = list(sweep[0] if isinstance(sweep, list) else sweep)
     not_traced = [k for k in keys if k not in TRACED]
     if not_traced:
         raise ConfigError(f"{config_path}: sweep over {not_traced} cannot run in one call "
