@@ -47,6 +47,7 @@ Backends (`backend=`, static like the integrator; only `physics_step` differs):
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import os
 import threading
@@ -112,74 +113,140 @@ def full_physics_state(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) ->
     return state
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def stepping_model(m: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of `m` for the C stepper with the contact pipeline switched off where the model can
+    have no contact (no geom with a nonzero contype or conaffinity, as in Swimmer): collision
+    detection then finds nothing either way, so every step is bit-identical (a test checks) and
+    ~10% cheaper. A model that can have contacts is copied unchanged."""
+    m = copy.deepcopy(m)
+    if not (np.any(m.geom_contype) or np.any(m.geom_conaffinity)):
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    return m
+
+
+class _Pool:
+    """One `mujoco.rollout.Rollout` with its MjData (one per worker thread) and, per batch size,
+    the model list and the preallocated input and output arrays of a checks-skipping call."""
+
+    def __init__(self, m: mujoco.MjModel, threads: int):
+        self.runner = mujoco.rollout.Rollout(nthread=threads)
+        self.data = [mujoco.MjData(m) for _ in range(max(threads, 1))]
+        self.buffers: dict = {}
+
+    def step(self, m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray):
+        b = qpos.shape[0]
+        bufs = self.buffers.get(b)
+        if bufs is None:
+            nstate = 1 + m.nq + m.nv
+            bufs = self.buffers[b] = (
+                [m] * b, np.zeros((b, nstate)), np.zeros((b, FRAME_SKIP, m.nu)),
+                np.empty((b, FRAME_SKIP, nstate)), np.empty((b, FRAME_SKIP, m.nsensordata)))
+        models, init, control, state, sensordata = bufs
+        # Time stays 0 (column 0), as in full_physics_state.
+        init[:, 1:1 + m.nq] = qpos
+        init[:, 1 + m.nq:] = qvel
+        control[:] = ctrl[:, None]  # held for the FRAME_SKIP substeps
+        # No initial_warmstart: rollout starts each row from qacc_warmstart = 0, as MJX does.
+        # skip_checks: the shapes and dtypes are this method's own (the checked path would
+        # tile a [B, 1, nu] control itself; this one is [B, FRAME_SKIP, nu] already).
+        self.runner.rollout(models, self.data, init, control, skip_checks=True,
+                            nstep=FRAME_SKIP, state=state, sensordata=sensordata,
+                            control_spec=mujoco.mjtState.mjSTATE_CTRL.value)
+        return state[:, -1]
+
+
 class MuJoCoStepper:
     """The host side of the "mujoco" backend: FRAME_SKIP MuJoCo C steps of a batch of states.
 
     `stepper(qpos, qvel, ctrl)` takes f32[..., nq], f32[..., nv], f32[..., nu] with the same
     leading dims (any number, including none), steps each row from time 0 with its control held
     for FRAME_SKIP substeps in float64, and returns (qpos, qvel) as float32 with the input's
-    shapes. One `mujoco.rollout` call steps the whole batch.
+    shapes. One `mujoco.rollout` call steps the whole batch, with its checks skipped and its
+    arrays preallocated per batch size (the Python around the C call costs ~0.1 ms, a third of
+    a 10-row call).
 
-    The Rollout and MjData it steps with are kept in a free list: a call takes one (or makes one
-    when all are in use), returns it when done, so nothing is allocated per call once warm and
-    no MjData is stepped by two calls at once (the loop's seed groups,
-    `driver.run_chunks(seed_groups=G)`, call in from G threads at once). Not thread-local:
-    XLA runs the callback on its own worker threads, whose Python thread state (a
-    `_DummyThread`'s) is cleared when each call releases the GIL; that frees the thread's
-    `threading.local` values, and freeing an MjData there segfaulted (seen in
-    `PyThreadState_Clear`, flaky). The free list keeps them alive on the stepper instead.
+    Threads: rows are independent, so the result is bit-identical whatever the thread count. A
+    batch of at least `min_rows` rows per worker is split over `threads` worker threads (one
+    shared thread pool); smaller batches, and a call that finds the pool busy (the loop's seed
+    groups, `driver.run_chunks(seed_groups=G)`, call in from G threads at once), step on the
+    calling thread, so the cores are never oversubscribed and small batches do not pay the
+    pool's hand-off (measured on 2 cores: 20 rows 0.67 ms on one thread, 0.54 ms on two;
+    100 rows 3.2 ms against 2.0 ms).
+
+    Pools are kept in a free list, not in a `threading.local`: XLA runs the callback on its own
+    worker threads, whose Python thread state (a `_DummyThread`'s) is cleared when each call
+    releases the GIL; that frees the thread's `threading.local` values, and freeing an MjData
+    there segfaulted (seen in `PyThreadState_Clear`, flaky). A call takes a pool (or makes one
+    when all are in use) and gives it back, so nothing is allocated per call once warm and no
+    MjData is stepped by two calls at once.
 
     Args:
-      m: the model (its options are the physics; `swimmer_model`).
-      threads: worker threads per call (`Rollout(nthread=threads)`); 0 (default) steps the batch
-        on the calling thread.
+      m: the model (its options are the physics; `swimmer_model`). The stepper steps
+        `stepping_model(m)`, bit-identical to `m`.
+      threads: worker threads for large batches; "auto" (default): the cores this process may
+        use (`available_cores`); 0 or 1: every batch on the calling thread.
+      min_rows: rows per worker below which a batch stays on the calling thread.
     """
 
-    def __init__(self, m: mujoco.MjModel, threads: int = 0):
+    def __init__(self, m: mujoco.MjModel, threads: int | str = "auto", min_rows: int = 16):
+        if threads == "auto":
+            threads = available_cores()
         if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
-            raise ValueError(f"threads={threads!r} is invalid: allowed an integer >= 0")
+            raise ValueError(f"threads={threads!r} is invalid: allowed an integer >= 0 or 'auto'")
+        if isinstance(min_rows, bool) or not isinstance(min_rows, int) or min_rows < 1:
+            raise ValueError(f"min_rows={min_rows!r} is invalid: allowed an integer >= 1")
         full = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         if full != 1 + m.nq + m.nv:
             raise ValueError(f"model's full physics state has {full} numbers: allowed only "
                              f"time, qpos, qvel ({1 + m.nq + m.nv})")
-        self.model = m
-        self.threads = threads
-        self._free: list = []  # idle (Rollout, MjData or [MjData] * threads)
+        self.model = stepping_model(m)
+        self.threads = threads if threads > 1 else 0
+        self.min_rows = min_rows
+        self._free: list = []  # idle single-thread pools
+        self._threaded = None  # the one multi-thread pool, made on first use
+        self._threaded_busy = False
         self._lock = threading.Lock()
 
-    def _make_pool(self):
-        runner = mujoco.rollout.Rollout(nthread=self.threads)
-        if self.threads:
-            return runner, [mujoco.MjData(self.model) for _ in range(self.threads)]
-        return runner, mujoco.MjData(self.model)
-
-    def _take(self):
+    def _take(self, rows: int):
         with self._lock:
+            if self.threads and rows >= self.min_rows * self.threads and not self._threaded_busy:
+                self._threaded_busy = True
+                if self._threaded is None:
+                    self._threaded = _Pool(self.model, self.threads)
+                return self._threaded
             if self._free:
                 return self._free.pop()
-        return self._make_pool()
+        return _Pool(self.model, 0)
 
-    def _give_back(self, pool) -> None:
+    def _give_back(self, pool: _Pool) -> None:
         with self._lock:
-            self._free.append(pool)
+            if pool is self._threaded:
+                self._threaded_busy = False
+            else:
+                self._free.append(pool)
 
     def __call__(self, qpos, qvel, ctrl):
         m = self.model
         lead = np.shape(qpos)[:-1]
-        qpos = np.asarray(qpos, np.float64).reshape(-1, m.nq)
-        qvel = np.asarray(qvel, np.float64).reshape(-1, m.nv)
-        # [B, 1, nu]: rollout tiles the singleton step axis, so the control is held.
-        ctrl = np.asarray(ctrl, np.float64).reshape(-1, 1, m.nu)
-        pool = self._take()
+        qpos = np.asarray(qpos).reshape(-1, m.nq)
+        qvel = np.asarray(qvel).reshape(-1, m.nv)
+        ctrl = np.asarray(ctrl).reshape(-1, m.nu)
+        pool = self._take(qpos.shape[0])
         try:
-            # No initial_warmstart: rollout starts each row from qacc_warmstart = 0, as MJX does.
-            state, _ = pool[0].rollout(m, pool[1], full_physics_state(m, qpos, qvel), ctrl,
-                                       nstep=FRAME_SKIP)
+            last = pool.step(m, qpos, qvel, ctrl)
+            out = (last[:, 1:1 + m.nq].astype(np.float32).reshape(lead + (m.nq,)),
+                   last[:, 1 + m.nq:].astype(np.float32).reshape(lead + (m.nv,)))
         finally:
             self._give_back(pool)
-        last = state[:, -1]
-        return (last[:, 1:1 + m.nq].astype(np.float32).reshape(lead + (m.nq,)),
-                last[:, 1 + m.nq:].astype(np.float32).reshape(lead + (m.nv,)))
+        return out
 
 
 @struct.dataclass

@@ -264,9 +264,30 @@ def test_mujoco_stepper_no_warm_start_carried_and_threads():
     assert d.nefc > 0  # the joint limit is active, so a warm start could have mattered
     np.testing.assert_array_equal(first[0][0], d.qpos.astype(np.float32))
     np.testing.assert_array_equal(first[1][0], d.qvel.astype(np.float32))
-    threaded = swimmer.MuJoCoStepper(m, threads=2)(qpos, qvel, ctrl)
-    for a, b in zip(first, threaded):
+    threaded = swimmer.MuJoCoStepper(m, threads=2, min_rows=1)
+    assert threaded.threads == 2
+    for a, b in zip(first, threaded(qpos, qvel, ctrl)):
         np.testing.assert_array_equal(a, b)
+    assert threaded._threaded is not None  # the worker pool stepped it
+    # A batch of 64 rows, some at the joint limits: the worker pool, the calling thread and the
+    # unmodified model (contact pipeline on) give the same bits.
+    rng = np.random.default_rng(0)
+    big_q = rng.uniform(-1.8, 1.8, (64, 5)).astype(np.float32)
+    big_v = rng.uniform(-3.0, 3.0, (64, 5)).astype(np.float32)
+    big_c = rng.uniform(-1.2, 1.2, (64, 2)).astype(np.float32)
+    serial = swimmer.MuJoCoStepper(m, threads=0)
+    assert serial.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    assert not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT  # m itself unchanged
+    got_threaded = threaded(big_q, big_v, big_c)
+    got_serial = serial(big_q, big_v, big_c)
+    for row in range(64):
+        d = mujoco.MjData(m)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = big_q[row], big_v[row], big_c[row]
+        for _ in range(swimmer.FRAME_SKIP):
+            mujoco.mj_step(m, d)
+        for got in (got_threaded, got_serial):
+            np.testing.assert_array_equal(got[0][row], d.qpos.astype(np.float32))
+            np.testing.assert_array_equal(got[1][row], d.qvel.astype(np.float32))
     # Two calling threads at once (the driver's seed groups): each has its own MjData.
     results = {}
 
@@ -285,6 +306,8 @@ def test_mujoco_stepper_no_warm_start_carried_and_threads():
             np.testing.assert_array_equal(got[1], want[1])
     with pytest.raises(ValueError, match="threads=-1 is invalid: allowed an integer >= 0"):
         swimmer.MuJoCoStepper(m, threads=-1)
+    with pytest.raises(ValueError, match="min_rows=0 is invalid: allowed an integer >= 1"):
+        swimmer.MuJoCoStepper(m, min_rows=0)
 
 
 def test_mujoco_backend_rollout_equals_mjx_rollout():
