@@ -81,3 +81,37 @@ def kl_inverse_bound(
     """kl^-1(mean_cost, (KL + ln(2 sqrt(n) / delta)) / n), a certified upper end."""
     n = jnp.asarray(n, jnp.float32)
     return kl_inverse(mean_cost, complexity(kl_div, n, delta) / n)
+
+
+def kl_bernoulli64(q: float, p: float) -> float:
+    """kl(q || p) in float64 (host), with 0 log 0 = 0."""
+    import math
+
+    def term(a, b):
+        if a <= 0.0:
+            return 0.0
+        if b <= 0.0:
+            return math.inf
+        return a * math.log(a / b)
+
+    return term(q, p) + term(1.0 - q, 1.0 - p)
+
+
+def kl_inverse64(q: float, c: float, num_iters: int = 200) -> float:
+    """kl^-1(q, c) in float64 on the host, the upper end of a bisection (never below the exact
+    inverse by more than float64 rounding), capped by Pinsker's q + sqrt(c / 2). For
+    certificates computed outside the loop, where the float32 `kl_inverse` would add ~1e-6."""
+    import math
+
+    q = min(max(float(q), 0.0), 1.0)
+    c = max(float(c), 0.0)
+    lo, hi = q, 1.0
+    for _ in range(num_iters):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if kl_bernoulli64(q, mid) > c:
+            hi = mid
+        else:
+            lo = mid
+    return min(hi, q + math.sqrt(c / 2.0), 1.0)

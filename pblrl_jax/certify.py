@@ -57,8 +57,17 @@ FIELDS = (
     "posterior_kl", "posterior_bound", "posterior_confidence", "posterior_return_guarantee",
     "posterior_heldout_cost", "posterior_heldout_test_bound", "posterior_heldout_return",
     "posterior_heldout_below", "clipped_step_fraction", "initial_cost", "vacuous",
-    "window_task_params", "statement",
+    "window_task_params", "window_choices", "statement",
 )
+SPAN_FIELDS = (
+    "span_bound", "span_tasks", "span_start", "span_prior_start", "span_tasks_trained",
+    "span_kl", "span_sample_cost",
+    "span_sample_bound", "span_confidence", "span_delta", "span_samples_per_task",
+    "span_candidates", "span_return_guarantee", "span_heldout_below", "span_vacuous",
+)
+SPAN_STREAM = 0x7FFF_FFFD
+# Default span lengths, in windows: declared before any data is seen (docs/GUARANTEES.md).
+SPAN_MULTIPLES = (1, 2, 5, 10, 20)
 
 
 def initial_cost(metrics: dict):
@@ -72,6 +81,35 @@ def initial_cost(metrics: dict):
     first = np.argmax(meta, axis=1)  # each seed's own first meta update
     v = np.asarray(metrics["window_cost"])[np.arange(meta.shape[0]), first]
     return v if np.all(np.isfinite(v)) else None
+
+
+def window_lengths(config) -> list[int]:
+    """The window lengths the adaptive-N rule can reach from n_init (`pblrl._next_window_length`:
+    grown ceil(n grow / B) B, shrunk floor(n / grow / B) B, or kept, clipped to [n_min, n_max]);
+    [N] without adaptive N."""
+    if config.adaptive_n == ():
+        return [int(config.N)]
+    a, b = config.adaptive_n_dict, config.parallel_tasks
+    seen, todo = set(), [int(a["n_init"])]
+    while todo:
+        n = todo.pop()
+        if n in seen:
+            continue
+        seen.add(n)
+        todo += [int(min(math.ceil(n * a["grow"] / b) * b, a["n_max"])),
+                 int(max(math.floor(n / a["grow"] / b) * b, a["n_min"]))]
+    return sorted(seen)
+
+
+def window_choices(config) -> int:
+    """How many windows "the last window closed by the run's end" can be, for the union bound
+    that makes the one-window certificates sound under adaptive N (docs/GUARANTEES.md): its
+    end e lies in (T - n_max, T] (the open window holds fewer than n_max tasks) and its length
+    is one of `window_lengths`, so at most n_max * len(window_lengths) (start, length) pairs.
+    1 for a fixed N: the window is then fixed by T alone."""
+    if config.adaptive_n == ():
+        return 1
+    return int(config.adaptive_n_dict["n_max"]) * len(window_lengths(config))
 
 
 def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
@@ -91,8 +129,9 @@ def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
 
 def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = None,
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
-            initial_cost=None) -> list[dict]:
-    """One certificate dict per seed (keys `FIELDS`) for a PB-LRL `LoopState` [S].
+            initial_cost=None, spans="auto", span_samples: int = 2) -> list[dict]:
+    """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
+    for a PB-LRL `LoopState` [S].
 
     Args:
       trainer: `make_train(config)` of the run.
@@ -104,6 +143,9 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
       samples_per_task: L, fresh theta ~ P_{k+1} per window task for the posterior certificate.
       initial_cost: f32[S] (optional) the initial policy's mean cost, e.g. its first window's;
         a bound at or above it is marked vacuous too.
+      spans: span certificates (`span_certificates`): "auto", a list of span lengths, or None
+        (none: only the one-window certificate).
+      span_samples: L of the span certificates.
     """
     delta = _check(trainer, n_tasks, delta, samples_per_task)
     fam = trainer.family
@@ -123,7 +165,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             idx = np.nonzero(n_win == length)[0]
             part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
                            seed_ids[idx], batch, samples_per_task,
-                           None if init is None else init[idx])
+                           None if init is None else init[idx], spans, span_samples)
             for i, cert in zip(idx, part):
                 out[i] = cert
         return out
@@ -143,16 +185,23 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     def klinv(q, rhs):
         return float(_kl_inverse(jnp.float32(q), jnp.float32(rhs)))
 
+    # Adaptive N: the certified window is chosen by the data; its statements (those that take
+    # the window's tasks as the sample: test_bound_pk, Maurer's step of posterior_bound) pay a
+    # union over every window it could be. 1 for a fixed N.
+    choices = window_choices(trainer.config)
     out = []
     for i in range(n_seeds):
         wc, d = float(lw.cost[i]), delta
+        dw = d / choices
         # The training-time window bound, with the loop's own arithmetic (bounds.py).
         b_sqrt = float(bounds.sqrt_bound(wc, kl_k[i], n, d))
         b_klinv = float(_kl_inverse_bound(wc, kl_k[i], n, d))
         b_mc = float(_kl_inverse_bound(klinv(wc, math.log(2.0 / d) / n), kl_k[i], n, d))
         c_l = float(post_costs[i].mean())
+        # Given the training run, the fresh thetas are independent whichever window it chose:
+        # the sample step needs no union.
         s_bound = klinv(c_l, math.log(1.0 / d) / (n * L))
-        b_post = klinv(s_bound, (float(kl_post[i]) + math.log(2.0 * math.sqrt(n) / d)) / n)
+        b_post = klinv(s_bound, (float(kl_post[i]) + math.log(2.0 * math.sqrt(n) / dw)) / n)
         hp, hq = float(h_pk[i].mean()), float(h_post[i].mean())
         init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
         vacuous = bool(b_post >= VACUOUS or (init is not None and b_post >= init))
@@ -168,7 +217,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             seed=int(seed_ids[i]), tasks_trained=int(state.task_index[i]), window_tasks=n,
             window_start=int(starts[i]), window_cost=wc, kl=float(kl_k[i]), bound_sqrt=b_sqrt,
             bound_klinv=b_klinv, bound_klinv_mc=b_mc,
-            test_bound_pk=klinv(wc, math.log(1.0 / d) / n),
+            test_bound_pk=klinv(wc, math.log(1.0 / dw) / n),
             heldout_tasks=n_tasks, heldout_cost=hp, heldout_cost_std=float(h_pk[i].std()),
             heldout_test_bound=klinv(hp, math.log(1.0 / d) / n_tasks),
             heldout_below_bound_klinv=bool(hp < b_klinv),
@@ -182,9 +231,33 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             posterior_heldout_return=float(lo + (1.0 - hq) * (hi - lo)),
             posterior_heldout_below=bool(hq < b_post),
             clipped_step_fraction=float(post_clipped[i].mean()), initial_cost=init,
-            vacuous=vacuous, window_task_params=task_params[i].tolist(), statement=statement,
+            vacuous=vacuous, window_task_params=task_params[i].tolist(),
+            window_choices=choices, statement=statement,
         ))
+    if spans is not None:
+        if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
+                or span_samples < 1):
+            raise ValueError(f"--span-samples={span_samples!r} must be an integer >= 1")
+        span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
+                                 heldout_cost=[x["posterior_heldout_cost"] for x in out],
+                                 initial_cost=initial_cost)
+        for x, sp in zip(out, span):
+            x.update(sp)
+            if sp["span_bound"] < x["posterior_bound"]:
+                x["statement"] = span_statement(x, lo, hi)
     return out
+
+
+def span_statement(x: dict, lo: float, hi: float) -> str:
+    """The one-sentence statement of a seed's span certificate."""
+    return (f"With probability >= {x['span_confidence']:g} (over the tasks since task "
+            f"{x['span_start']} and the certificate's episodes; {len(x['span_candidates'])} "
+            f"span lengths declared beforehand), the distribution learned at task "
+            f"{x['span_tasks_trained']} has expected zero-shot cost <= {x['span_bound']:.4f} on "
+            f"a new task, i.e. expected return >= {x['span_return_guarantee']:.4g} (cost range "
+            f"{lo:g}..{hi:g}; span of the last {x['span_tasks']} tasks, prior fixed before "
+            f"task {x['span_start']})"
+            + ("; VACUOUS: this says nothing useful" if x["span_vacuous"] else ""))
 
 
 @functools.lru_cache(maxsize=16)
@@ -194,12 +267,7 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
     fam, policy = trainer.family, trainer.context.policy
 
     def episodes(key, dist, params):
-        """(mean cost of `cost_episodes` episodes of one theta ~ dist, fraction of steps
-        clipped)."""
-        k_theta, k_roll = jax.random.split(key)
-        theta, _ = sample(k_theta, dist)
-        traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon)
-        return jnp.mean(trajectory_costs(traj, fam)), clipped_fraction(traj, fam)
+        return _episodes(trainer, key, dist, params)
 
     n_batches = -(-n_tasks // batch)
 
@@ -228,3 +296,190 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
     run_heldout = jax.jit(jax.vmap(lambda sid, d_k, d_k1: (heldout(sid, d_k),
                                                            heldout(sid, d_k1))))
     return run_heldout, jax.jit(jax.vmap(posterior))
+
+
+# Span certificates (docs/GUARANTEES.md, "Span certificates").
+
+
+def span_base(config) -> int:
+    """The window length that span candidates are multiples of: N, or adaptive_n's n_init."""
+    if config.adaptive_n != ():
+        return int(config.adaptive_n_dict["n_init"])
+    return int(config.N)
+
+
+def span_candidates(config, tasks_trained: int, spans="auto") -> tuple[int, ...]:
+    """The span lengths n to certify, fixed by the config and the number of tasks trained
+    only (never by the data): "auto" is N x SPAN_MULTIPLES up to `tasks_trained`; or a list of
+    distinct integers in [1, tasks_trained]."""
+    if spans == "auto":
+        base = span_base(config)
+        out = tuple(m * base for m in SPAN_MULTIPLES if m * base <= tasks_trained)
+        if not out:
+            raise ValueError(f"no span fits: {tasks_trained} tasks trained, shortest span N = "
+                             f"{base}")
+        return out
+    try:
+        vals = [int(v) for v in spans]
+    except (TypeError, ValueError):
+        raise ValueError(f"--span={spans!r} is invalid: allowed 'auto' or integers "
+                         "n1,n2,...") from None
+    bad = [v for v, raw in zip(vals, spans) if v != raw or not 1 <= v <= tasks_trained]
+    if not vals or bad or len(set(vals)) != len(vals):
+        raise ValueError(f"--span={','.join(map(str, spans))} is invalid: allowed 'auto' or "
+                         f"distinct integers in [1, {tasks_trained}] (the tasks trained)")
+    return tuple(sorted(vals))
+
+
+def prior_entries(method_state, i: int, tasks_trained: int) -> list:
+    """Seed i's known priors as (first task in force, mu f64[d], log_var f64[d]), oldest first:
+    the ring of past priors (`PriorHistory`), the last closed window's prior and the current
+    one (equal starts hold equal priors: one is kept). Each was in force from its start until
+    the next entry's start (every meta update writes the ring), so "the prior in force at task
+    j" is known for every j from the oldest start on. `tasks_trained`: the state's task index
+    (the open window began `window.count` tasks before it)."""
+    ms = method_state
+
+    def row(x):
+        return np.asarray(x[i], np.float64)
+
+    by_start = {}
+    open_start = tasks_trained - int(np.asarray(ms.window.count[i]))
+    n_last = int(np.asarray(ms.last_window.n[i]))
+    by_start[open_start] = (open_start, row(ms.prior.mu), row(ms.prior.log_var))
+    if n_last >= 1:
+        s = open_start - n_last
+        by_start[s] = (s, row(ms.last_window.prior.mu), row(ms.last_window.prior.log_var))
+    h = ms.history
+    if h is not None:
+        starts = np.asarray(h.start[i])
+        mu, lv = row(h.prior.mu), row(h.prior.log_var)
+        for r in np.nonzero(starts >= 0)[0]:
+            by_start[int(starts[r])] = (int(starts[r]), mu[r], lv[r])
+    return [by_start[k] for k in sorted(by_start)]
+
+
+def prior_in_force(entries, j: int):
+    """(start, mu, log_var) of the prior in force at task j, or None where j is older than the
+    oldest known start."""
+    best = None
+    for e in entries:
+        if e[0] <= j:
+            best = e
+    return best
+
+
+def kl64(mu, log_var, mu0, log_var0) -> float:
+    """KL(N(mu, e^log_var) || N(mu0, e^log_var0)) of diagonal Gaussians, float64, a sum."""
+    return float(0.5 * np.sum(log_var0 - log_var
+                              + (np.exp(log_var) + (mu - mu0) ** 2) / np.exp(log_var0) - 1.0))
+
+
+def span_bound(sample_cost: float, kl_div: float, n: int, samples: int, delta: float,
+               candidates: int) -> tuple[float, float]:
+    """(S, B) of one span candidate, float64: S = kl^-1(c_L, ln(J / delta) / (n L)) (Hoeffding,
+    kl form, n L fresh-theta costs), B = kl^-1(S, (KL + ln(2 sqrt(n) J / delta)) / n) (Maurer,
+    prior fixed before the span's first task), J = the number of candidates (the union)."""
+    d = delta / candidates
+    s = bounds.kl_inverse64(sample_cost, math.log(1.0 / d) / (n * samples))
+    return s, bounds.kl_inverse64(s, (kl_div + math.log(2.0 * math.sqrt(n) / d)) / n)
+
+
+def span_certificates(trainer: Trainer, state, delta: float, spans="auto", samples: int = 2,
+                      seed_ids=None, heldout_cost=None, initial_cost=None,
+                      task_batch: int = 10) -> list[dict]:
+    """Span certificates of each seed's current distribution Q = P_{k+1} (keys SPAN_FIELDS).
+
+    For each candidate length n (`span_candidates`, fixed before looking), the span is the last
+    n tasks trained, [T - n, T), and its prior the one in force at task T - n (`prior_entries`),
+    a function of the tasks before T - n only. The span's tasks are re-created from their keys;
+    L = `samples` fresh thetas of Q on each (`SPAN_STREAM`) run the zero-shot episodes; each
+    candidate's bound (`span_bound`) takes delta / J for each of its two steps, so all J hold
+    together with probability >= 1 - 2 delta and the smallest is reported. A candidate whose
+    prior is older than the ring reaches is reported unavailable (it still counts in J).
+
+    Args:
+      trainer, state: as `certify`; `state` [S] after at least one meta update.
+      delta: per seed, before the union over candidates (the caller divides it for joint
+        statements).
+      heldout_cost: f32[S] (optional) Q's mean cost on held-out tasks (`certify`'s
+        posterior_heldout_cost), compared with the bound.
+      initial_cost: f32[S] (optional) the initial policy's cost, for `span_vacuous`.
+      task_batch: span tasks evaluated together (vmapped).
+    """
+    ms = state.method
+    n_seeds = state.task_index.shape[0]
+    seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
+    trained = np.asarray(state.task_index)
+    if len(set(trained.tolist())) != 1:
+        raise ValueError(f"seeds have trained different task counts {sorted(set(trained))}")
+    t_end = int(trained[0])
+    cands = span_candidates(trainer.config, t_end, spans)
+    n_big, J = max(cands), len(cands)
+    fam = trainer.family
+    lo, hi = fam.return_bounds
+    program = _span_program(trainer, n_big, samples, min(task_batch, n_big))
+    costs, clipped = map(np.asarray, program(jnp.asarray(seed_ids), state.key,
+                                             jnp.full((n_seeds,), t_end - n_big, jnp.int32),
+                                             ms.dist))
+    out = []
+    for i in range(n_seeds):
+        entries = prior_entries(ms, i, t_end)
+        mu, lv = (np.asarray(x[i], np.float64) for x in (ms.dist.mu, ms.dist.log_var))
+        rows = []
+        for n in cands:
+            p0 = prior_in_force(entries, t_end - n)
+            if p0 is None:
+                rows.append(dict(tasks=n, start=t_end - n, available=False, bound=None))
+                continue
+            c_l = float(costs[i, n_big - n:].mean())
+            kl_div = kl64(mu, lv, p0[1], p0[2])
+            s_b, b = span_bound(c_l, kl_div, n, samples, delta, J)
+            rows.append(dict(tasks=n, start=t_end - n, prior_start=p0[0], available=True,
+                             sample_cost=c_l, sample_bound=s_b, kl=kl_div, bound=b,
+                             clipped_step_fraction=float(clipped[i, n_big - n:].mean())))
+        ok = [r for r in rows if r["available"]]
+        best = min(ok, key=lambda r: r["bound"])  # span N is always available
+        init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
+        vac = bool(best["bound"] >= VACUOUS or (init is not None and best["bound"] >= init))
+        hq = None if heldout_cost is None else float(np.asarray(heldout_cost)[i])
+        out.append(dict(
+            span_bound=best["bound"], span_tasks=best["tasks"], span_start=best["start"],
+            span_prior_start=best["prior_start"], span_kl=best["kl"],
+            span_sample_cost=best["sample_cost"], span_sample_bound=best["sample_bound"],
+            span_confidence=1.0 - 2.0 * delta, span_delta=delta / J, span_samples_per_task=samples,
+            span_candidates=rows, span_return_guarantee=float(lo + (1.0 - best["bound"]) * (hi - lo)),
+            span_heldout_below=None if hq is None else bool(hq < best["bound"]),
+            span_vacuous=vac, span_tasks_trained=t_end))
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _span_program(trainer: Trainer, n: int, L: int, batch: int):
+    """Jitted: the last n tasks before `start + n` re-created, L fresh thetas of `dist` on each:
+    (costs f32[S, n, L], clipped fractions f32[S, n, L]), vmapped over seeds."""
+    c = trainer.config
+    fam, policy = trainer.family, trainer.context.policy
+
+    def costs(seed_id, loop_key, start, dist):
+        root = jax.random.fold_in(seed_key(c.seed, seed_id), SPAN_STREAM)
+
+        def one_task(t):
+            params = fam.sample_params(task_keys(loop_key, t)[0])
+            return jax.vmap(lambda k: _episodes(trainer, k, dist, params))(
+                jax.random.split(jax.random.fold_in(root, t), L))
+
+        return jax.lax.map(one_task, start + jnp.arange(n), batch_size=batch)
+
+    return jax.jit(jax.vmap(costs))
+
+
+def _episodes(trainer: Trainer, key, dist, params):
+    """(mean cost of `cost_episodes` zero-shot episodes of one theta ~ dist on a task, the
+    fraction of their steps clipped)."""
+    c = trainer.config
+    fam, policy = trainer.family, trainer.context.policy
+    k_theta, k_roll = jax.random.split(key)
+    theta, _ = sample(k_theta, dist)
+    traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon)
+    return jnp.mean(trajectory_costs(traj, fam)), clipped_fraction(traj, fam)

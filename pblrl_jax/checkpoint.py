@@ -144,7 +144,8 @@ class Checkpointer:
                                   f"{meta.get('format_version')}, expected {FORMAT_VERSION}")
         leaves_t, struct_t = flatten_state(target)
         struct_c = meta.get("structure", {})
-        if struct_c != struct_t:
+        legacy = struct_c != struct_t and _without_optional(struct_t) == struct_c
+        if struct_c != struct_t and not legacy:
             diffs = [f"{p}: {s}/{d}" for p, s, d in zip(
                 struct_c.get("paths", []), struct_c.get("shapes", []), struct_c.get("dtypes", []))
                 if [p, s, d] not in [list(x) for x in zip(struct_t["paths"], struct_t["shapes"],
@@ -155,7 +156,12 @@ class Checkpointer:
                 f"first differences: {diffs[:3]}); was it written by another config or code "
                 f"version?")
         ocp = self._ocp
-        abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in leaves_t.items()}
+        if legacy:  # the checkpoint's own leaves; the optional ones are filled in below
+            abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(shape), np.dtype(dtype))
+                        for i, (shape, dtype) in enumerate(zip(struct_c["shapes"],
+                                                               struct_c["dtypes"]))}
+        else:
+            abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in leaves_t.items()}
         try:
             out = self._mngr.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(abstract)))
@@ -166,10 +172,12 @@ class Checkpointer:
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted or incomplete: {short_error(e)}"
                 + self._others(step, steps)) from None
-        if set(leaves) != set(leaves_t) or leaves_digest(leaves) != meta.get("leaves_sha256"):
+        if set(leaves) != set(abstract) or leaves_digest(leaves) != meta.get("leaves_sha256"):
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted: its arrays do not match the "
                 f"SHA-256 recorded when it was saved" + self._others(step, steps))
+        if legacy:
+            leaves = _fill_optional(struct_c, struct_t, leaves, leaves_t)
         treedef = jax.tree_util.tree_structure(target)
         state = jax.tree_util.tree_unflatten(
             treedef, [jax.numpy.asarray(leaves[k]) for k in sorted(leaves)])
@@ -196,6 +204,33 @@ class Checkpointer:
             return ""
         return (f"; older checkpoints exist at tasks {older}: `pblrl resume "
                 f"{os.path.dirname(os.path.dirname(self.directory + os.sep))} --step {older[-1]}` continues from one (metrics past it are dropped)")
+
+
+def _optional_filler(path: str):
+    """The filler of a state leaf added after checkpoints were first written (None: the leaf
+    is required). PB-LRL's prior history (`methods.pblrl.PriorHistory`) restores as an empty
+    ring: nothing is known of the priors before the checkpoint, so span certificates of such a
+    run reach back only to the first window start after it was resumed."""
+    from pblrl_jax.methods import pblrl
+
+    return pblrl.empty_history_leaf if path.startswith(".method.history.") else None
+
+
+def _without_optional(structure: dict) -> dict:
+    keep = [i for i, p in enumerate(structure["paths"]) if _optional_filler(p) is None]
+    return {k: [structure[k][i] for i in keep] for k in ("paths", "shapes", "dtypes")}
+
+
+def _fill_optional(struct_c: dict, struct_t: dict, leaves_c: dict, leaves_t: dict) -> dict:
+    """The target's leaves (named by its own order) from a checkpoint that lacks the optional
+    ones: each required leaf from the checkpoint by its path, each optional one filled."""
+    by_path = {p: leaves_c[f"leaf_{i:05d}"] for i, p in enumerate(struct_c["paths"])}
+    out = {}
+    for i, p in enumerate(struct_t["paths"]):
+        name = f"leaf_{i:05d}"
+        fill = _optional_filler(p)
+        out[name] = by_path[p] if fill is None else fill(p, leaves_t[name])
+    return out
 
 
 def mute_closed_loop_noise() -> None:

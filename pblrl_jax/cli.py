@@ -144,6 +144,15 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--union", action="store_true",
                    help="with --all: every window at delta / K (K = windows certified), so the "
                         "K statements hold together with probability 1 - 2 delta")
+    c.add_argument("--span", default="auto", metavar="auto|n1,n2,...|off",
+                   help="span certificates: the last n tasks against the prior in force before "
+                        "them, for each n declared here (default auto: N, 2N, 5N, 10N, 20N that "
+                        "fit the run), the union paid over them; off: one window only")
+    c.add_argument("--span-samples", type=int, default=2, metavar="L",
+                   help="fresh thetas of the learned distribution per span task (default 2)")
+    c.add_argument("--joint", action="store_true",
+                   help="all seeds together (each at delta / S, S = seeds): the S statements "
+                        "(x K windows with --all --union) hold together at the stated confidence")
     c.add_argument("--json", action="store_true",
                    help="print JSON instead of tables: a list with one object per seed (and per "
                         "checkpoint with --all)")
@@ -349,12 +358,13 @@ def _certify(a) -> int:
         from pblrl_jax.errors import ConfigError
 
         raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
+    spans = certify.parse_spans(a.span)
+    opts = dict(n_tasks=a.tasks, delta=a.delta, samples=a.samples, spans=spans,
+                span_samples=a.span_samples, joint=a.joint)
     if a.all:
-        certs = certify.certify_all(a.dir, n_tasks=a.tasks, delta=a.delta, samples=a.samples,
-                                    union=a.union)
+        certs = certify.certify_all(a.dir, union=a.union, **opts)
     else:
-        certs = [certify.certify_dir(a.dir, n_tasks=a.tasks, delta=a.delta, step=a.step,
-                                     samples=a.samples)]
+        certs = [certify.certify_dir(a.dir, step=a.step, **opts)]
     if a.json:
         print(rundir.to_json([s for c in certs for s in c["seeds"]]))
     else:

@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import brentq
 
 from pblrl_jax import experiment
-from pblrl_jax.certify import FIELDS, POSTERIOR_STREAM, certify
+from pblrl_jax.certify import FIELDS, POSTERIOR_STREAM, SPAN_FIELDS, SPAN_STREAM, certify
 from pblrl_jax.config import Config
 from pblrl_jax.costs import trajectory_costs
 from pblrl_jax.distributions import sample
@@ -44,7 +44,7 @@ def test_certificate_fields_and_training_bound(run):
     m = res.metrics
     assert len(certs) == 2
     for i, cert in enumerate(certs):
-        assert set(cert) == set(FIELDS)
+        assert set(cert) == set(FIELDS) | set(SPAN_FIELDS)
         # The last window closed at task 6 (0-based 5): its recorded bound is reproduced.
         np.testing.assert_allclose(cert["window_cost"], m["window_cost"][i, 5], rtol=1e-5)
         np.testing.assert_allclose(cert["kl"], m["kl"][i, 5], rtol=1e-4, atol=1e-6)

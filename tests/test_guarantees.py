@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from pblrl_jax import cli, rundir
-from pblrl_jax.certify import FIELDS
+from pblrl_jax.certify import FIELDS, SPAN_FIELDS
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -41,7 +41,10 @@ def test_certify_writes_every_field(tiny, capsys):
     assert cert["seeds"] == printed
     assert cert["tasks_done"] == 6 and cert["heldout_tasks"] == 20 and len(cert["seeds"]) == 2
     for s in cert["seeds"]:
-        assert set(s) == set(FIELDS) | {"tasks_done"}
+        assert set(s) == set(FIELDS) | set(SPAN_FIELDS) | {"tasks_done"}
+        # Spans of N, 2N (5N > 6 tasks); span N's prior is the last window's, as posterior_bound's
+        assert [r["tasks"] for r in s["span_candidates"]] == [2, 4]
+        assert s["span_delta"] == pytest.approx(TINY_DELTA / 2)
         assert s["bound_klinv"] <= s["bound_sqrt"]
         assert s["posterior_samples_per_task"] == 3
         # A 2-task window certifies nothing, and says so (in the JSON and the table).
@@ -53,7 +56,7 @@ def test_certify_writes_every_field(tiny, capsys):
                      "--cache-dir", "off"]) == 0
     table = capsys.readouterr().out
     rows = [r for r in table.splitlines() if r.strip().startswith(("0 ", "1 "))]
-    assert len(rows) == 4 and all("vacuous" in r and "VACUOUS" in r for r in rows[:2])
+    assert len(rows) == 6 and all("vacuous" in r and "VACUOUS" in r for r in rows[:4])
     # And the bounds figure picks it up.
     out = os.path.join(os.path.dirname(run_dir), "p.png")
     assert cli.main(["plot", run_dir, "--out", out]) == 0

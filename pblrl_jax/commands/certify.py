@@ -35,6 +35,12 @@ TERMS = {
                       "1 - 2 delta",
     "heldout_test_bound": "kl^-1(held-out mean cost of P_k, ln(1/delta)/M)",
     "posterior_heldout_test_bound": "kl^-1(held-out mean cost of P_{k+1}, ln(1/delta)/M)",
+    "span_bound": "min over the declared span lengths n of kl^-1(S_n, (KL(P_{k+1} || P0(T - n)) "
+                  "+ ln(2 sqrt(n) J/delta)) / n), S_n = kl^-1(c_L, ln(J/delta)/(n L)) on the last "
+                  "n tasks, P0(T - n) the prior in force before them, J candidates; probability "
+                  "1 - 2 delta for all J at once",
+    "window_choices": "adaptive N: the windows the last closed one could be (n_max x reachable "
+                      "lengths); posterior_bound and test_bound_pk take delta / window_choices",
     "vacuous": "posterior_bound >= 0.99, or >= the initial policy's cost (its first window's)",
     "union": "each window's statement holds with its own confidence; K windows read together "
              "need delta / K each (--union)",
@@ -48,8 +54,29 @@ def _initial_cost(run_dir: str, n_seeds: int):
     return v if v is not None and v.shape[0] == n_seeds else None
 
 
+def parse_spans(text: str):
+    """`--span`: "auto", "off" (None) or "n1,n2,..." (a list of integers; checked against the
+    run by `certify.span_candidates`)."""
+    if text in ("auto", "off"):
+        return None if text == "off" else "auto"
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"--span={text!r} is invalid: allowed auto, off or integers "
+                          "n1,n2,... (span lengths in tasks)") from None
+
+
+def statement_delta(base: float, union_windows: int = 1, seeds: int = 1,
+                    joint: bool = False) -> float:
+    """delta of each seed's (and each window's) statement: the requested delta divided by the
+    K windows read together (--all --union) and, with --joint, by the S seeds, so that all of
+    them hold together with probability >= 1 - 2 delta (docs/GUARANTEES.md)."""
+    return base / union_windows / (seeds if joint else 1)
+
+
 def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
-                step: Optional[int] = None, samples: int = 10, union_k: int = 1) -> dict:
+                step: Optional[int] = None, samples: int = 10, union_k: int = 1,
+                spans="auto", span_samples: int = 2, joint: bool = False) -> dict:
     from pblrl_jax.certify import certify
 
     spec, trainer, state, done = load_checkpoint(run_dir, step)
@@ -57,21 +84,28 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "
                           f"{spec.config.method!r}")
     base = spec.config.delta if delta is None else delta
-    each = base / union_k
+    each = statement_delta(base, union_k, spec.seeds, joint)
     t0 = time.perf_counter()
     try:
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
-                        initial_cost=_initial_cost(run_dir, spec.seeds))
+                        initial_cost=_initial_cost(run_dir, spec.seeds), spans=spans,
+                        span_samples=span_samples)
     except ValueError as e:
         raise ConfigError(f"{run_dir}: {e}") from None
     for s in seeds:
         s["tasks_done"] = done
+    together = union_k * (spec.seeds if joint else 1)
     out = {
         "run_dir": os.path.abspath(run_dir), "tasks_done": done,
         # The meta update that closed the certified window (tasks are counted from 1).
         "last_meta_task": seeds[0]["window_start"] + seeds[0]["window_tasks"],
         "heldout_tasks": n_tasks, "posterior_samples_per_task": samples,
         "delta": each, "delta_requested": base, "union_windows": union_k,
+        "joint_seeds": spec.seeds if joint else 1,
+        # The confidence at which every statement of this certificate (all seeds with --joint,
+        # all windows with --union) holds at once; without either, each seed's alone.
+        "joint_confidence": 1.0 - 2.0 * each * together,
+        "spans": spans, "span_samples_per_task": span_samples if spans is not None else None,
         "seconds": time.perf_counter() - t0,
         "all_heldout_below_bound_klinv": all(s["heldout_below_bound_klinv"] for s in seeds),
         "all_posterior_heldout_below": all(s["posterior_heldout_below"] for s in seeds),
@@ -83,7 +117,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 
 
 def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
-                samples: int = 10, union: bool = False) -> list[dict]:
+                samples: int = 10, union: bool = False, spans="auto", span_samples: int = 2,
+                joint: bool = False) -> list[dict]:
     """`certify_dir` for every kept checkpoint that follows a meta update, oldest first.
 
     The held-out tasks are the same at every checkpoint (their keys depend on the seed only), so
@@ -97,7 +132,8 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         raise CheckpointError(f"{run_dir}: no checkpoint at or after the first meta update (task "
                               f"{spec.config.N}); checkpoints: {rundir.checkpoint_steps(run_dir)}")
     k = len(steps) if union else 1
-    return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k)
+    return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k,
+                        spans=spans, span_samples=span_samples, joint=joint)
             for s in steps]
 
 
@@ -113,10 +149,27 @@ def format_certificate(cert: dict) -> str:
             "guaranteed return, held-out cost of P_{k+1} (below B?)",
             "seed  posterior_bound  return_guarantee  heldout_cost  heldout_return  below_B  "
             "clipped_steps  verdict"]
+
     def below(ok: bool, vacuous: bool) -> str:
         # Lying below a vacuous bound is no evidence of anything: say so instead of "yes".
         return "vacuous" if vacuous else ("yes" if ok else "NO")
 
+    if "span_bound" in cert["seeds"][0]:
+        rows[1:1] = ["", "span certificate of P_{k+1}: the last n tasks against the prior in "
+                         "force before them, best of the declared n (prob 1 - 2 delta for all)",
+                     "seed  span_bound  tasks  from_task  span_kl  return_guarantee  "
+                     "heldout_cost  below  verdict   candidates n:bound"]
+        at = 4
+        for s in cert["seeds"]:
+            cands = " ".join(f"{r['tasks']}:{r['bound']:.3f}" if r["available"] else
+                             f"{r['tasks']}:n/a" for r in s["span_candidates"])
+            rows.insert(at, f"{s['seed']:>4}  {s['span_bound']:10.4f}  {s['span_tasks']:5d}  "
+                            f"{s['span_start']:9d}  {s['span_kl']:7.3f}  "
+                            f"{s['span_return_guarantee']:16.4g}  "
+                            f"{s['posterior_heldout_cost']:12.4f}  "
+                            f"{below(s['span_heldout_below'], s['span_vacuous']):>5}  "
+                            f"{'VACUOUS' if s['span_vacuous'] else 'certified':9} {cands}")
+            at += 1
     for s in cert["seeds"]:
         verdict = "VACUOUS" if s["vacuous"] else "certified"
         rows.append(f"{s['seed']:>4}  {s['posterior_bound']:15.4f}  "
@@ -136,4 +189,9 @@ def format_certificate(cert: dict) -> str:
                     f"{below(s['heldout_below_bound_klinv'], s['bound_klinv'] >= VACUOUS):>11}")
     rows += ["", cert["seeds"][0]["statement"] + (" (seed 0; one line per seed in the JSON)"
                                                   if len(cert["seeds"]) > 1 else "")]
+    if cert.get("joint_seeds", 1) > 1 or cert.get("union_windows", 1) > 1:
+        rows.append(f"Joint: every statement above ({cert.get('joint_seeds', 1)} seeds x "
+                    f"{cert.get('union_windows', 1)} windows, each at delta "
+                    f"{cert['delta']:g}) holds at once with probability >= "
+                    f"{cert['joint_confidence']:g}")
     return "\n".join(rows)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from pblrl_jax import bounds
@@ -83,6 +84,58 @@ class TaskBuffer:
     cost: jax.Array  # f32[B]
 
 
+# Priors kept for span certificates: those in force at the last PRIOR_HISTORY window starts,
+# enough for spans of up to 20 windows (the default span candidates, certify.span_candidates,
+# reach 20 N) with the initial prior still there after 20 meta updates.
+PRIOR_HISTORY = 21
+
+
+@struct.dataclass
+class PriorHistory:
+    """A ring of the priors in force at the last R = PRIOR_HISTORY window starts.
+
+    The prior in force at task j is a function of the tasks before j only (it moves after a
+    meta step, at a window's end), so any later tasks are an i.i.d. sample independent of it:
+    what a span certificate needs (certify.span_certificates, docs/GUARANTEES.md).
+    """
+
+    prior: DiagGaussian  # leaves f32[R, d]; slot i took effect at task start[i]
+    start: jax.Array  # i32[R] first task of the window it was in force for; -1: empty slot
+    count: jax.Array  # i32[] entries written so far (the next goes to slot count mod R)
+
+
+def history_init(prior: DiagGaussian) -> PriorHistory:
+    """A ring holding only `prior`, in force from task 0."""
+    r = PRIOR_HISTORY
+    rows = jax.tree.map(lambda x: jnp.zeros((r,) + x.shape, x.dtype).at[0].set(x), prior)
+    return PriorHistory(prior=rows, start=jnp.full((r,), -1, jnp.int32).at[0].set(0),
+                        count=jnp.int32(1))
+
+
+def empty_history_leaf(path: str, leaf: np.ndarray) -> np.ndarray:
+    """A leaf of an empty ring (no entry: start -1, count 0), shaped like `leaf` (a leaf of
+    `PriorHistory` at state path `path`): what a checkpoint written before the ring existed
+    restores with (`checkpoint`)."""
+    if path.endswith(".start"):
+        return np.full(leaf.shape, -1, leaf.dtype)
+    return np.zeros(leaf.shape, leaf.dtype)
+
+
+def history_push(h: PriorHistory, prior: DiagGaussian, start: jax.Array,
+                 pred: jax.Array) -> PriorHistory:
+    """`h` with `prior` (in force from task `start`) written where `pred`; only the one row is
+    rewritten (no select over the whole ring each task)."""
+    slot = jnp.mod(h.count, PRIOR_HISTORY)
+
+    def put(buf, new):
+        old = jax.lax.dynamic_index_in_dim(buf, slot, 0, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(buf, jnp.where(pred, new, old), slot, 0)
+
+    return PriorHistory(prior=jax.tree.map(put, h.prior, prior),
+                        start=put(h.start, jnp.asarray(start, jnp.int32)),
+                        count=h.count + pred.astype(jnp.int32))
+
+
 @struct.dataclass
 class PBLRLState:
     dist: DiagGaussian  # default policy P
@@ -93,6 +146,9 @@ class PBLRLState:
     # None unless the option is on, so a default run's state (and checkpoint) is unchanged.
     adaptive: object = None
     buffer: object = None
+    # Last, so that checkpoints written before it existed map leaf for leaf onto the others
+    # (checkpoint.OPTIONAL_STATE: restored as a fresh ring).
+    history: object = None
 
 
 def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
@@ -115,7 +171,7 @@ def init(ctx: MethodContext, cfg, key: jax.Array) -> PBLRLState:
         dist=dist, prior=dist, opt_state=opt.init(dist),
         window=Window(grad=_zeros_like_dist(dist), cost_sum=jnp.float32(0.0), count=jnp.float32(0.0)),
         last_window=LastWindow(dist=dist, prior=dist, cost=jnp.float32(0.0), n=jnp.float32(0.0)),
-        adaptive=adaptive, buffer=buffer,
+        adaptive=adaptive, buffer=buffer, history=history_init(dist),
     )
 
 
@@ -235,9 +291,11 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     last = LastWindow(dist=state.dist, prior=state.prior, cost=mean_cost, n=n)
     updated = PBLRLState(dist=dist, prior=prior, opt_state=opt_state, window=empty,
                          last_window=last, adaptive=adaptive, buffer=state.buffer)
-    kept = state.replace(window=window)
+    kept = state.replace(window=window, history=None)
     new_state = select(is_meta, updated, kept)
-    return new_state, meta
+    # The new prior is in force from the next task on: the next window's start.
+    history = history_push(state.history, prior, task_index + 1, is_meta)
+    return new_state.replace(history=history), meta
 
 
 def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict, block: int = 1) -> AdaptiveN:
