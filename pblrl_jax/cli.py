@@ -260,6 +260,8 @@ examples:
   pblrl certify runs/default --step 100 --json    # an older checkpoint
   pblrl certify runs/default --all --tasks 200    # every kept checkpoint, same held-out tasks
   pblrl certify runs/default --all --union        # ... each at delta / K: all hold together
+  pblrl certify runs/protocol --span 500,1000 --span-samples 5   # spans of your choice
+  pblrl certify runs/protocol --joint             # all seeds in one statement
 
 Writes DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json (one per
 certified checkpoint); `pblrl plot DIR` then marks the held-out cost at each certified meta update

@@ -105,3 +105,30 @@ def test_corrupted_checkpoint_is_reported(tmp_path, trainer, states, how):
     restored, _ = ck.restore(trainer.init(jnp.arange(2)), step=2)
     assert _equal(restored, states[0])
     ck.close()
+
+
+def test_checkpoint_without_prior_history_restores_with_an_empty_ring(trainer, states, tmp_path):
+    """A checkpoint written before PB-LRL's prior ring existed (the same state without
+    `history`) restores into today's structure: every other leaf as saved, the ring empty
+    (start -1, count 0), so span certificates reach back only to what is pushed after it."""
+    state = states[1]
+    old = state.replace(method=state.method.replace(history=None))
+    ck = Checkpointer(str(tmp_path / "c"))
+    ck.save(4, old, {"identity_hash": "x"})
+    ck.wait()
+    restored, meta = ck.restore(trainer.init(jnp.arange(2)))
+    ck.close()
+    assert meta["tasks_done"] == 4
+    assert _equal(restored.method.replace(history=None), old.method)
+    assert _equal(restored.key, old.key)
+    h = restored.method.history
+    assert np.all(np.asarray(h.start) == -1) and np.all(np.asarray(h.count) == 0)
+    assert np.all(np.asarray(h.prior.mu) == 0)
+    # A checkpoint missing any other leaf is still refused.
+    bad = state.replace(method=state.method.replace(last_window=None))
+    ck = Checkpointer(str(tmp_path / "d"))
+    ck.save(4, bad, {"identity_hash": "x"})
+    ck.wait()
+    with pytest.raises(CheckpointError, match="does not match this run's state structure"):
+        ck.restore(trainer.init(jnp.arange(2)))
+    ck.close(quiet=True)

@@ -152,3 +152,40 @@ def test_sweep_runs_a_list_of_points(tiny, capsys):
     assert cli.main(["sweep", str(p), "--grid", "beta=0.1", "--out", str(d / "d2"),
                      "--quiet"]) == 2
     assert "--grid 'beta' is also in" in capsys.readouterr().err
+
+
+def test_certify_joint_and_union_accounting(tiny, capsys):
+    """--joint: each seed at delta / S; with --all --union each window of each seed at
+    delta / (K S); the file states the confidence of everything in it at once."""
+    from pblrl_jax.commands.certify import statement_delta
+
+    _, run_dir, _ = tiny
+    assert statement_delta(0.01) == 0.01 and statement_delta(0.01, 3) == pytest.approx(0.01 / 3)
+    assert statement_delta(0.01, 3, 10, joint=True) == pytest.approx(0.01 / 30)
+    assert statement_delta(0.01, 1, 10, joint=False) == 0.01
+    assert cli.main(["certify", run_dir, "--tasks", "10", "--samples", "2", "--joint",
+                     "--span", "2", "--cache-dir", "off"]) == 0
+    table = capsys.readouterr().out
+    assert "holds at once with probability >= 0.98" in table
+    with open(os.path.join(run_dir, "certificate.json")) as f:
+        cert = json.load(f)
+    assert cert["delta"] == pytest.approx(TINY_DELTA / 2) and cert["joint_seeds"] == 2
+    assert cert["joint_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+    for s in cert["seeds"]:
+        assert [r["tasks"] for r in s["span_candidates"]] == [2]
+        assert s["span_delta"] == pytest.approx(TINY_DELTA / 2)  # one candidate: no split
+    steps = [k for k in rundir.checkpoint_steps(run_dir) if k >= TINY["N"]]  # past a meta update
+    assert cli.main(["certify", run_dir, "--tasks", "10", "--samples", "2", "--all", "--union",
+                     "--joint", "--span", "off", "--json", "--cache-dir", "off"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 2 * len(steps) and all("span_bound" not in r for r in rows)
+    for name in sorted(os.listdir(os.path.join(run_dir, "certificates"))):
+        with open(os.path.join(run_dir, "certificates", name)) as f:
+            c = json.load(f)
+        if c["union_windows"] == len(steps):
+            assert c["delta"] == pytest.approx(TINY_DELTA / (2 * len(steps)))
+            assert c["joint_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+    for bad, msg in ((["--span", "x"], "--span='x' is invalid"),
+                     (["--span", "99"], "--span=99 is invalid: allowed 'auto' or distinct")):
+        assert cli.main(["certify", run_dir, "--tasks", "10", *bad, "--cache-dir", "off"]) == 2
+        assert msg in capsys.readouterr().err
