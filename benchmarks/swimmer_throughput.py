@@ -19,7 +19,10 @@ Prints one JSON line per measurement (steps are env steps of dt = 0.04 s, 4 phys
   while_loop over blocks that terminating envs use.
 - --loop: instead, the lifelong loop (PB-LRL defaults, horizon --horizon, 10 + 10 episodes per
   task, --seeds seeds vmapped, --tasks tasks in chunks of --chunk, --seed-groups groups of seeds
-  from threads): s per task, projected 1000-task time (1000 x s/task + compile).
+  from threads, --parallel-tasks tasks of a window vmapped): s per task, projected 1000-task time
+  (1000 x s/task + compile); with the C backend also the seconds spent in the host physics
+  calls per task (summed over threads) and per call, the rest being the policy, gradients and
+  fine-tuning updates.
 steps/s counts all B environments; the time is the best of `--repeats` runs after compiling
 all of them, the functions timed in turns (round robin) so that load changes hit all alike.
 
@@ -30,6 +33,8 @@ all of them, the functions timed in turns (round robin) so that load changes hit
     python benchmarks/swimmer_throughput.py --integrators rk4 --batches 100 --backends mujoco
     python benchmarks/swimmer_throughput.py --loop --horizon 300 --seeds 10 --tasks 4 --chunk 2 \
         --integrators rk4 --backends mjx mujoco
+    python benchmarks/swimmer_throughput.py --loop --horizon 300 --seeds 10 --tasks 50 --chunk 25 \
+        --integrators rk4 --backends mujoco --parallel-tasks 25 --seed-groups auto   # fig5.yaml's
 """
 
 from __future__ import annotations
@@ -153,30 +158,68 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int,
     return out
 
 
+class _HostClock:
+    """Wraps the C backend's stepper: seconds spent inside the host physics calls (summed over
+    the threads that call in) and the number of calls, so the loop's time splits into the
+    physics and the rest (policy forward, gradients, fine-tuning updates, XLA's own work)."""
+
+    def __init__(self, inner):
+        import threading
+
+        self.inner, self.seconds, self.calls = inner, 0.0, 0
+        self._lock = threading.Lock()
+
+    def __call__(self, qpos, qvel, ctrl):
+        t0 = time.perf_counter()
+        out = self.inner(qpos, qvel, ctrl)
+        dt = time.perf_counter() - t0
+        with self._lock:
+            self.seconds += dt
+            self.calls += 1
+        return out
+
+
 def bench_loop(integrator: str, seeds: int, tasks: int, chunk: int, horizon: int,
-               backend: str = "mjx", seed_groups: int = 1) -> dict:
-    """The lifelong loop (PB-LRL defaults, 10 + 10 episodes per task) on Swimmer-Vel."""
+               backend: str = "mjx", seed_groups=1, parallel_tasks: int = 1,
+               n: int = 25) -> dict:
+    """The lifelong loop (PB-LRL defaults, N = n, 10 + 10 episodes per task) on Swimmer-Vel.
+    The first chunk (its compile excluded) is timed with the others: s per task is their sum
+    over `tasks`. With the C backend, also the seconds inside the host physics calls."""
     import jax
 
+    import envs
     from pblrl_jax import experiment
     from pblrl_jax.config import Config
 
     c = Config(env="swimmer-vel", env_kwargs={"integrator": integrator, "backend": backend},
-               horizon=horizon)
+               horizon=horizon, N=n, parallel_tasks=parallel_tasks)
+    clock = None
+    if backend == "mujoco":
+        env = envs.make("swimmer-vel", max_steps=horizon, integrator=integrator,
+                        backend=backend).env
+        env.stepper = clock = _HostClock(env.stepper)
     chunk_s = []
     res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=chunk,
                          on_chunk=lambda done, m, dt: chunk_s.append(round(dt, 2)),
                          seed_groups=seed_groups)
     s = experiment.summarize(res)
-    per_task = sum(chunk_s) / tasks
-    return {"bench": "loop", "integrator": integrator, "env_backend": backend, "seeds": seeds,
-            "tasks": tasks, "chunk": chunk, "seed_groups": seed_groups, "horizon": horizon,
+    run_s = sum(chunk_s)
+    per_task = run_s / tasks
+    line = {"bench": "loop", "integrator": integrator, "env_backend": backend, "seeds": seeds,
+            "tasks": tasks, "chunk": chunk, "seed_groups": seed_groups,
+            "parallel_tasks": parallel_tasks, "N": n, "horizon": horizon,
             "compile_s": round(s["compile_s"], 2),
             "chunk_s": chunk_s, "s_per_task": round(per_task, 2),
             "env_steps_per_s": round(s["env_steps_per_s_taken"]),
             "projected_1000_tasks_h": round((1000 * per_task + s["compile_s"]) / 3600, 2),
             "mean_return": round(float(experiment.task_returns(res.metrics).mean()), 3),
             "backend": jax.default_backend()}
+    if clock is not None:
+        # Host seconds are summed over calling threads (seed groups overlap them).
+        line.update(host_calls=clock.calls, host_call_s_per_task=round(clock.seconds / tasks, 3),
+                    host_call_ms=round(1e3 * clock.seconds / max(clock.calls, 1), 3),
+                    host_threads=env.stepper.inner.threads)
+    return line
 
 
 def bench_gymnasium(steps: int) -> dict:
@@ -210,16 +253,22 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--tasks", type=int, default=6)
     ap.add_argument("--chunk", type=int, default=2)
-    ap.add_argument("--seed-groups", type=int, default=1,
-                    help="--loop: seed groups run side by side from threads (driver.run_chunks)")
+    ap.add_argument("--seed-groups", default="1",
+                    help="--loop: seed groups run side by side from threads (driver.run_chunks), "
+                         "an integer or auto")
+    ap.add_argument("--parallel-tasks", type=int, default=1,
+                    help="--loop: tasks of a window vmapped (config parallel_tasks; a divisor "
+                         "of --N and of --chunk)")
+    ap.add_argument("--N", type=int, default=25, help="--loop: the meta-update period")
     a = ap.parse_args()
     import jax
 
     if a.loop:
         for integ in a.integrators:
             for backend in a.backends:
+                groups = a.seed_groups if a.seed_groups == "auto" else int(a.seed_groups)
                 line = bench_loop(integ, a.seeds, a.tasks, a.chunk, a.horizon, backend,
-                                  a.seed_groups)
+                                  groups, a.parallel_tasks, a.N)
                 print(json.dumps(line), flush=True)
         return
     print(json.dumps(bench_gymnasium(a.gym_steps)), flush=True)

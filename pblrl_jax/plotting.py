@@ -213,6 +213,12 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
         plt.close(fig)
         written.append(out_b)
 
+    span_runs = [(lb, certs[-1]) for lb, _, certs in meta_runs
+                 if certs and certs[-1]["seeds"] and "span_candidates" in certs[-1]["seeds"][0]]
+    if span_runs:
+        root, ext = os.path.splitext(out)
+        written.append(plot_spans(span_runs, f"{root}_spans{ext or '.png'}", head, dpi))
+
     option_runs = [(_name(lb, c), m) for lb, m, c in runs
                    if "window_n" in m or "meta_ess" in m]
     if option_runs:
@@ -220,6 +226,46 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
         out_m = f"{root}_meta{ext or '.png'}"
         written.append(_plot_meta_options(option_runs, out_m, head, dpi))
     return written
+
+
+def plot_spans(span_runs: list, out: str, head: str, dpi: int = 120) -> str:
+    """The span certificates of each run's latest certificate: per seed (thin lines) and
+    averaged (thick), the bound of every declared span length against the length, with the
+    one-window posterior bound and the held-out cost of the same distribution for reference."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    for label, cert in span_runs:
+        seeds = cert["seeds"]
+        ns = [r["tasks"] for r in seeds[0]["span_candidates"]]
+        b = np.array([[np.nan if r["bound"] is None else r["bound"]
+                       for r in s["span_candidates"]] for s in seeds], np.float64)
+        (line,) = ax.plot(ns, np.nanmean(b, axis=0), marker="o", lw=2,
+                          label=f"{label}: span bound (mean of {len(seeds)} seeds)")
+        for row in b:
+            ax.plot(ns, row, lw=0.6, alpha=0.35, color=line.get_color())
+        held = np.array([s["posterior_heldout_cost"] for s in seeds])
+        ax.axhspan(held.min(), held.max(), color=line.get_color(), alpha=0.15,
+                   label=f"{label}: held-out cost of P_{{k+1}} (min to max over seeds)")
+        ax.plot([seeds[0]["window_tasks"]], [np.mean([s["posterior_bound"] for s in seeds])],
+                "^", ms=9, mfc="none", color=line.get_color(),
+                label=f"{label}: one-window posterior bound")
+    ax.set_xscale("log")
+    ax.set_xlabel("span length n (tasks), the prior fixed before the span's first task")
+    ax.set_ylabel("bound on the expected cost, in [0, 1]")
+    conf = span_runs[0][1]["seeds"][0]["span_confidence"]
+    ax.set_title(textwrap.fill(f"{head}: span certificates of the learned distribution "
+                               f"(probability {conf:g} for all lengths at once)", 90),
+                 fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
 
 
 def _forward_fill(v: np.ndarray) -> np.ndarray:
