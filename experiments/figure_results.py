@@ -1,0 +1,104 @@
+"""A paper figure's runs as a results file, a markdown table and a plot.
+
+For each NAME=DIR (a `pblrl run` directory, finished or not), per seed: the mean task return
+over all tasks done, over the first 200 and over the last 200 (a task's return is the mean over
+its cost and fine-tuning episodes, `metrics.task_returns`), and the run's seconds (running plus
+compiling, from progress.json). Writes
+
+- `--json`: {NAME: {"seeds": S, "tasks": T, "return_all": [per seed], "return_first200": [...],
+  "return_last200": [...], "seconds": s, "finished": bool}}, T the tasks done so far;
+- `--md`: the table, mean +- std over seeds and a 95% percentile-bootstrap interval of the mean
+  (10,000 resamples of the seeds, numpy, seed 0);
+- `--plot`: `pblrl plot` of all the runs together (mean and +-1 std band over seeds).
+
+    python experiments/figure_results.py pblrl=runs/fig5/pblrl single_task=runs/fig5/single_task \\
+        maml=runs/fig5/maml --json docs/results_fig5.json --md docs/results_fig5.md \\
+        --plot docs/img/fig5_returns.png --title "Fig 5: Swimmer-Vel, N = 25"
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from pblrl_jax import plotting, rundir
+from pblrl_jax.metrics import task_returns
+
+
+def bootstrap_ci(x: np.ndarray, n: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile-bootstrap interval of the mean of x (resampling its entries)."""
+    x = np.asarray(x, np.float64)
+    if x.size < 2:
+        return float(x.mean()), float(x.mean())
+    idx = np.random.default_rng(seed).integers(0, x.size, (n, x.size))
+    means = x[idx].mean(axis=1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def run_result(run_dir: str) -> dict:
+    m, done = rundir.load_metrics(run_dir)
+    if done == 0:
+        raise SystemExit(f"{run_dir}: no metrics yet")
+    ret = task_returns(m)  # [S, T]
+    prog = rundir.read_progress(run_dir)
+    return {"seeds": int(ret.shape[0]), "tasks": int(done),
+            "return_all": ret.mean(axis=1).tolist(),
+            "return_first200": ret[:, :200].mean(axis=1).tolist(),
+            "return_last200": ret[:, -200:].mean(axis=1).tolist(),
+            "seconds": float(prog.get("run_s", 0.0)) + float(prog.get("compile_s", 0.0)),
+            "finished": prog.get("status") == "finished" and done == prog.get("tasks"),
+            "tasks_planned": int(prog.get("tasks", done))}
+
+
+def table(results: dict, title: str) -> str:
+    def cell(v):
+        v = np.asarray(v)
+        lo, hi = bootstrap_ci(v)
+        return f"{v.mean():.2f} +- {v.std():.2f} [{lo:.2f}, {hi:.2f}]"
+
+    lines = [f"### {title}", "",
+             "mean +- std over seeds [95% bootstrap interval of the mean]; a task's return is "
+             "the mean over its 20 episodes", "",
+             "| run | seeds x tasks | return, all tasks | first 200 | last 200 | seconds |",
+             "|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        done = "" if r["finished"] else f" (of {r['tasks_planned']}: unfinished)"
+        lines.append(f"| {name} | {r['seeds']} x {r['tasks']}{done} | {cell(r['return_all'])} | "
+                     f"{cell(r['return_first200'])} | {cell(r['return_last200'])} | "
+                     f"{r['seconds']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="+", metavar="NAME=DIR")
+    ap.add_argument("--json")
+    ap.add_argument("--md")
+    ap.add_argument("--plot")
+    ap.add_argument("--title", default="results")
+    a = ap.parse_args()
+    pairs = []
+    for item in a.runs:
+        name, sep, d = item.partition("=")
+        if not sep or not name or not os.path.isdir(d):
+            raise SystemExit(f"{item!r}: expected NAME=DIR with DIR a run directory")
+        pairs.append((name, d))
+    results = {name: run_result(d) for name, d in pairs}
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(results, f, indent=1)
+    text = table(results, a.title)
+    if a.md:
+        with open(a.md, "w") as f:
+            f.write(text)
+    print(text)
+    if a.plot:
+        plotting.plot_dirs([d for _, d in pairs], out=a.plot, title=a.title)
+
+
+if __name__ == "__main__":
+    main()
