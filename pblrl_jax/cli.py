@@ -192,6 +192,21 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
 
+    cmp_ = sub.add_parser("compare", help="two runs side by side: intervals over seeds and "
+                                          "the probability of improvement",
+                          description="Per run, the per-seed mean task return over all tasks "
+                                      "and over the last --last tasks (the tasks both runs have "
+                                      "done), as mean and interquartile mean (IQM) with 95% "
+                                      "percentile-bootstrap intervals over seeds, and the "
+                                      "probability that a seed of A beats a seed of B with its "
+                                      "interval (rliable's conventions, pblrl_jax/intervals.py).",
+                          formatter_class=fmt)
+    cmp_.add_argument("dir_a", metavar="DIR_A", help="run directory A")
+    cmp_.add_argument("dir_b", metavar="DIR_B", help="run directory B")
+    cmp_.add_argument("--last", type=int, default=200, metavar="K",
+                      help="the late-learning measure's last tasks (default 200)")
+    cmp_.add_argument("--json", action="store_true", help="print JSON instead of text")
+
     b = sub.add_parser("bench", help="throughput per task family: env steps, loop, compile",
                        description="Measure, per task family: bare env steps/s against a "
                                    "reference (gymnax / gymnasium) where installed; the loop's "
@@ -351,6 +366,18 @@ def _info(a) -> int:
     return 0
 
 
+def _compare(a) -> int:
+    from pblrl_jax import rundir
+    from pblrl_jax.commands import info
+    from pblrl_jax.errors import ConfigError
+
+    if a.last < 1:
+        raise ConfigError(f"--last={a.last} is invalid: allowed an integer >= 1")
+    d = info.compare(a.dir_a, a.dir_b, a.last)
+    print(rundir.to_json(d) if a.json else info.format_compare(d))
+    return 0
+
+
 def _certify(a) -> int:
     from pblrl_jax import compilation_cache, rundir
     from pblrl_jax.commands import certify
@@ -427,7 +454,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
                 "certify": _certify, "sweep": _sweep, "export": _export,
-                "bench": _bench}[a.command](a)
+                "bench": _bench, "compare": _compare}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)

@@ -47,6 +47,14 @@ def task_returns(metrics: dict) -> np.ndarray:
     return np.concatenate(parts, axis=-1).mean(axis=-1)
 
 
+def _intervals(name: str, per_seed: np.ndarray) -> dict:
+    from pblrl_jax.intervals import interval
+
+    d = interval(per_seed)
+    return {f"{name}_mean": d["mean"], f"{name}_mean_ci95": d["mean_ci95"],
+            f"{name}_iqm": d["iqm"], f"{name}_iqm_ci95": d["iqm_ci95"]}
+
+
 def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
     """A JSON-able summary: learning (first vs last 200 tasks), bounds, throughput.
 
@@ -73,6 +81,11 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
         f"mean_return_first_{w}": float(ret[:, :w].mean()),
         f"mean_return_last_{w}": float(ret[:, -w:].mean()),
         "mean_cost_all_tasks": float(m["cost"].mean()) if "cost" in m else None,
+        # Interval estimates over the seeds (intervals.py): 95% bootstrap intervals of the mean
+        # and of the interquartile mean of the per-seed mean returns.
+        **_intervals("return_all", ret.mean(axis=1)),
+        **_intervals(f"return_first{w}", ret[:, :w].mean(axis=1)),
+        **_intervals(f"return_last{w}", ret[:, -w:].mean(axis=1)),
         "wall_s": wall_s, "compile_s": compile_s, "run_s": run_s,
         "tasks_per_s": n_tasks / run_s,
         "env_steps_budget": budget, "env_steps_taken": taken,

@@ -35,6 +35,56 @@ def info_dict(run_dir: str) -> dict:
             "metrics_chunks": len(rundir.list_chunks(run_dir))}
 
 
+def _read_summary(run_dir: str):
+    try:
+        return rundir.read_json(rundir.RunPaths(run_dir).summary)
+    except (OSError, ValueError):
+        return None
+
+
+def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
+    """`pblrl compare`: per run, the per-seed mean return over all tasks and over the last
+    `last` tasks with their intervals (`intervals.interval`), and the probability that a seed
+    of A beats a seed of B (`intervals.probability_of_improvement`), read from the metrics on
+    disk (finished or not: the tasks both runs have done)."""
+    from pblrl_jax import intervals
+    from pblrl_jax.metrics import task_returns
+
+    rets = []
+    for d in (dir_a, dir_b):
+        if not rundir.is_run_dir(d):
+            raise RunDirError(f"{d} is not a pblrl run directory")
+        m, done = rundir.load_metrics(d)
+        if done == 0:
+            raise RunDirError(f"{d}: no metrics yet (no finished chunk)")
+        rets.append(task_returns(m))
+    t = min(r.shape[1] for r in rets)
+    w = min(last, t)
+    out = {"runs": [dir_a, dir_b], "tasks": t, "last": w, "measures": {}}
+    for name, sl in (("return_all", slice(0, t)), (f"return_last{w}", slice(t - w, t))):
+        a, b = (r[:, sl].mean(axis=1) for r in rets)
+        out["measures"][name] = {"a": intervals.interval(a), "b": intervals.interval(b),
+                                 "probability_of_improvement":
+                                     intervals.probability_of_improvement(a, b)}
+    return out
+
+
+def format_compare(d: dict) -> str:
+    from pblrl_jax.intervals import format_interval
+
+    a, b = d["runs"]
+    lines = [f"A: {a}", f"B: {b}",
+             f"per-seed mean task return over the first {d['tasks']} tasks (both runs have "
+             "them); 95% percentile-bootstrap intervals over seeds"]
+    for name, m in d["measures"].items():
+        poi = m["probability_of_improvement"]
+        lines += [f"{name}:",
+                  f"  A ({m['a']['n']} seeds): {format_interval(m['a'])}",
+                  f"  B ({m['b']['n']} seeds): {format_interval(m['b'])}",
+                  f"  P(A > B) = {poi['p']:.2f} [{poi['ci95'][0]:.2f}, {poi['ci95'][1]:.2f}]"]
+    return "\n".join(lines)
+
+
 def format_info(run_dir: str) -> str:
     d = info_dict(run_dir)
     p, c = d["progress"], d["config"]
@@ -66,6 +116,14 @@ def format_info(run_dir: str) -> str:
         lines.append(f"last meta:   task {lm['task']}: "
                      + (", ".join(parts) + " (mean over seeds)" if parts else "no bound (method "
                         "without a PAC-Bayes bound)"))
+    summary = _read_summary(run_dir)
+    for key, what in (("return_all", "all tasks"), ("return_last200", "last 200")):
+        if summary and f"{key}_mean_ci95" in summary:
+            lo, hi = summary[f"{key}_mean_ci95"]
+            qlo, qhi = summary[f"{key}_iqm_ci95"]
+            lines.append(f"return:      {what}: mean {summary[key + '_mean']:.2f} "
+                         f"[{lo:.2f}, {hi:.2f}], IQM {summary[key + '_iqm']:.2f} "
+                         f"[{qlo:.2f}, {qhi:.2f}] (95% bootstrap over seeds)")
     if p.get("message"):
         lines.append(f"message:     {p['message']}")
     if d["warning"]:
