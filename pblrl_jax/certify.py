@@ -439,7 +439,11 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto", sampl
                              sample_cost=c_l, sample_bound=s_b, kl=kl_div, bound=b,
                              clipped_step_fraction=float(clipped[i, n_big - n:].mean())))
         ok = [r for r in rows if r["available"]]
-        best = min(ok, key=lambda r: r["bound"])  # span N is always available
+        if not ok:  # fixed N: span N always reaches the last window's prior
+            raise ValueError(f"seed {int(seed_ids[i])}: no span length reaches a known prior "
+                             f"(oldest known from task {entries[0][0]}; candidates {list(cands)})"
+                             ": give longer-lived --span lengths, or --span off")
+        best = min(ok, key=lambda r: r["bound"])
         init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
         vac = bool(best["bound"] >= VACUOUS or (init is not None and best["bound"] >= init))
         hq = None if heldout_cost is None else float(np.asarray(heldout_cost)[i])
