@@ -442,7 +442,8 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto", sampl
         if not ok:  # fixed N: span N always reaches the last window's prior
             raise ValueError(f"seed {int(seed_ids[i])}: no span length reaches a known prior "
                              f"(oldest known from task {entries[0][0]}; candidates {list(cands)})"
-                             ": give longer-lived --span lengths, or --span off")
+                             f": give --span lengths of at most {t_end - entries[0][0]}, or "
+                             "--span off")
         best = min(ok, key=lambda r: r["bound"])
         init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
         vac = bool(best["bound"] >= VACUOUS or (init is not None and best["bound"] >= init))
