@@ -161,15 +161,69 @@ def check_unlocked(directory: str) -> None:
             RunLock(d).acquire().release()
 
 
+# What pblrl writes in a run or group directory, by name: `--overwrite` removes these and nothing
+# else. Files may also appear as their atomic-write temporaries, NAME.tmp<pid>.
+OWN_FILES = (CONFIG_FILE, PROGRESS_FILE, SUMMARY_FILE, CERTIFICATE_FILE, EXPERIMENT_FILE,
+             LOCK_FILE)
+OWN_DIRS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR)
+
+
+def _own_file(name: str) -> bool:
+    base, tmp, pid = name.partition(".tmp")
+    return base in OWN_FILES and (not tmp or pid.isdigit())
+
+
+def foreign_entries(path: str) -> list[str]:
+    """The names in directory `path` that pblrl did not write (sorted; a folder as `name/`).
+
+    Ours: the files and folders named in OWN_FILES and OWN_DIRS (a folder whole, with what is
+    in it), and, in a group directory, the folders of its runs: any folder holding only such
+    entries (DIR/pblrl/N=25/...), or empty. A symlink is never ours (pblrl writes none), nor a
+    file where pblrl writes a folder or the reverse.
+    """
+    group = os.path.isfile(os.path.join(path, EXPERIMENT_FILE))
+    out = []
+    for name in sorted(os.listdir(path)):
+        full = os.path.join(path, name)
+        if os.path.islink(full):
+            out.append(name)
+        elif os.path.isdir(full):
+            if name in OWN_DIRS:
+                continue
+            inside = os.listdir(full)
+            if (inside or not group) and (not inside or foreign_entries(full)):
+                out.append(name + "/")
+        elif not _own_file(name):
+            out.append(name)
+    return out
+
+
+def _names(names: list[str], most: int = 4) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most
+                                      else "")
+
+
 def prepare_out(out: str, overwrite: bool) -> None:
-    """Makes `out` ready for a new run or group: refuses a non-empty directory unless
-    `overwrite`, never deletes a directory that is not ours, nor one a live process writes."""
+    """Makes `out` ready for a new run or group.
+
+    A directory holding nothing, or only a `.lock` (a run killed before it wrote anything), is
+    used as it is. Any other non-empty one is refused unless `overwrite`; then only pblrl's own
+    entries (`foreign_entries`) are removed, and only when there is nothing else: a directory
+    with anything else in it is refused whole, before anything is deleted, and so is one a live
+    process writes. A symlink to a directory is followed: its target is emptied and used.
+    """
+    if os.path.islink(out) and not os.path.exists(out):
+        raise RunDirError(f"{out} is a symlink to {os.readlink(out)}, which does not exist; "
+                          "create the target or give another --out")
     if os.path.exists(out) and not os.path.isdir(out):
         raise RunDirError(f"{out} exists and is not a directory")
-    if os.path.isdir(out) and os.listdir(out):
+    entries = os.listdir(out) if os.path.isdir(out) else []
+    if entries and set(entries) != {LOCK_FILE}:
+        foreign = foreign_entries(out)
         ours = is_run_dir(out) or is_group_dir(out)
-        if ours:
-            check_unlocked(out)
+        if not ours and foreign:
+            raise RunDirError(f"{out} is not empty and is not a pblrl run directory (it holds "
+                              f"{_names(foreign)}); nothing was deleted: give another --out")
         if not overwrite:
             what = ""
             if is_run_dir(out):
@@ -180,12 +234,23 @@ def prepare_out(out: str, overwrite: bool) -> None:
                 what = f" (a {status} run, {p.get('tasks_done')}/{p.get('tasks')} tasks)"
             elif is_group_dir(out):
                 what = f" (a group of {len(find_runs(out))} runs)"
+            elif not foreign:
+                what = " (pblrl's files of a run that never started)"
             hint = f", or `pblrl resume {out}` to continue it" if ours else ""
             raise RunDirError(f"{out} already exists{what}; pass --overwrite to replace it{hint}")
-        if not ours:
-            raise RunDirError(f"{out} is not empty and is not a pblrl run directory; refusing to "
-                              "delete it even with --overwrite")
-        shutil.rmtree(out)
+        if foreign:
+            raise RunDirError(f"{out} holds files pblrl did not write ({_names(foreign)}); "
+                              "--overwrite removes only a run's own files, so nothing was "
+                              "deleted: move them out or give another --out")
+        check_unlocked(out)
+        for name in entries:
+            full = os.path.join(out, name)
+            if os.path.isdir(full):
+                shutil.rmtree(full)
+            else:
+                os.remove(full)
+    elif entries:
+        check_unlocked(out)
     try:
         os.makedirs(out, exist_ok=True)
     except OSError as e:

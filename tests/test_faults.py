@@ -238,3 +238,64 @@ def test_unwritable_out_is_a_one_line_error(files, tmp_path, capsys):
     assert "cannot create the run directory" in line
     assert cli.main(["plot", str(files[2] / "baseline"), "--out", str(blocker / "x.png")]) == 2
     assert "pblrl: error:" in _one_line(capsys.readouterr().err)
+
+
+def _tree(root):
+    return sorted(os.path.relpath(os.path.join(d, n), root)
+                  for d, dirs, names in os.walk(root) for n in dirs + names)
+
+
+def test_overwrite_never_deletes_a_users_files(files, tmp_path, capsys):
+    cfg, _, _ = files
+    out = tmp_path / "thesis"
+    (out / "photos").mkdir(parents=True)
+    (out / "photos" / "a.jpg").write_text("jpg")
+    (out / "thesis.tex").write_text("\\begin{document}")
+    shutil.copy(cfg, out / "config.yaml")
+    rundir.write_progress(str(out), {"status": "finished", "tasks_done": 8, "tasks": 8})
+    before = _tree(out)
+    for extra in ([], ["--overwrite"]):
+        assert cli.main(["run", cfg, "--out", str(out), "--quiet", *extra]) == 2
+        line = _one_line(capsys.readouterr().err)
+        if extra:
+            assert "photos/, thesis.tex" in line and "nothing was deleted" in line, line
+        assert _tree(out) == before
+    # A foreign file inside a group's run directory makes that run directory foreign.
+    group = tmp_path / "group"
+    (group / "pblrl" / "metrics").mkdir(parents=True)
+    (group / "plots").mkdir()
+    (group / "experiment.yaml").write_text("{}\n")
+    (group / "pblrl" / "config.yaml").write_text("{}\n")
+    (group / "pblrl" / "notes.txt").write_text("mine")
+    (group / "maml").mkdir()  # a run killed before it wrote anything
+    assert rundir.foreign_entries(str(group)) == ["pblrl/"]
+    with pytest.raises(rundir.RunDirError, match="nothing was deleted"):
+        rundir.prepare_out(str(group), overwrite=True)
+    assert (group / "pblrl" / "notes.txt").exists()
+    os.remove(group / "pblrl" / "notes.txt")
+    rundir.prepare_out(str(group), overwrite=True)  # only pblrl's: all of it goes
+    assert os.listdir(group) == []
+
+
+def test_overwrite_through_a_symlink(tmp_path):
+    target = tmp_path / "target"
+    (target / "checkpoints" / "0").mkdir(parents=True)
+    (target / "config.yaml").write_text("{}\n")
+    rundir.write_progress(str(target), {"status": "finished"})
+    (target / ".lock").write_text("")
+    (target / "progress.json.tmp123").write_text("")
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    rundir.prepare_out(str(link), overwrite=True)  # followed: the target is emptied
+    assert link.is_symlink() and os.listdir(target) == []
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "missing")
+    with pytest.raises(rundir.RunDirError, match="is a symlink to .*which does not exist"):
+        rundir.prepare_out(str(dangling), overwrite=True)
+    # A symlink inside a run directory is the user's: refused, the link and its target kept.
+    (target / "config.yaml").write_text("{}\n")
+    rundir.write_progress(str(target), {"status": "finished"})
+    (target / "data").symlink_to(tmp_path)
+    with pytest.raises(rundir.RunDirError, match=r"\(data\)"):
+        rundir.prepare_out(str(link), overwrite=True)
+    assert (target / "data").is_symlink() and (target / "config.yaml").exists()
