@@ -299,3 +299,37 @@ def test_overwrite_through_a_symlink(tmp_path):
     with pytest.raises(rundir.RunDirError, match=r"\(data\)"):
         rundir.prepare_out(str(link), overwrite=True)
     assert (target / "data").is_symlink() and (target / "config.yaml").exists()
+
+
+def test_unusable_cache_dir_warns_once_and_runs_uncached(env, files, tmp_path):
+    cfg, script, _ = files
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")  # a directory under a file cannot be created, even by root
+    e = dict(env, PBLRL_JAX_CACHE=str(blocker / "sub"))
+    out = str(tmp_path / "uncached")
+    p = subprocess.run([sys.executable, script, "run", cfg, "--out", out, "--no-plot",
+                        "--tasks", "2", "--chunk", "2"], env=dict(e, FAULT=""),
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    warnings = [x for x in p.stderr.splitlines() if "compilation cache" in x]
+    assert len(warnings) == 1 and "not usable" in warnings[0], p.stderr
+    assert "(no persistent cache)" in p.stderr
+    assert rundir.read_progress(out)["status"] == "finished"
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
+                    reason="root ignores directory permissions (the test above covers root)")
+def test_read_only_home_warns_and_disables_the_cache(tmp_path, monkeypatch, capsys):
+    from pblrl_jax import compilation_cache
+
+    home = tmp_path / "home"
+    home.mkdir()
+    home.chmod(0o500)
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.delenv(compilation_cache.CACHE_ENV, raising=False)
+    try:
+        assert compilation_cache.setup() is None
+    finally:
+        home.chmod(0o700)
+    line = _one_line(capsys.readouterr().err)
+    assert "pblrl-jax/jax is not usable" in line and "without a persistent cache" in line
