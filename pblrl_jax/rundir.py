@@ -81,6 +81,15 @@ def is_run_dir(path: str) -> bool:
         os.path.isfile(os.path.join(path, PROGRESS_FILE)))
 
 
+def never_started(path: str) -> bool:
+    """Whether `path` holds the config.yaml of a run killed before it wrote progress.json (as
+    runs made before progress.json was written with it could be): no progress.json, no
+    checkpoint, no metrics. `pblrl resume` starts such a run at task 0."""
+    return (os.path.isfile(os.path.join(path, CONFIG_FILE))
+            and not os.path.exists(os.path.join(path, PROGRESS_FILE))
+            and not checkpoint_steps(path) and not list_chunks(path))
+
+
 def is_group_dir(path: str) -> bool:
     return os.path.isfile(os.path.join(path, EXPERIMENT_FILE))
 
@@ -220,7 +229,7 @@ def prepare_out(out: str, overwrite: bool) -> None:
     entries = os.listdir(out) if os.path.isdir(out) else []
     if entries and set(entries) != {LOCK_FILE}:
         foreign = foreign_entries(out)
-        ours = is_run_dir(out) or is_group_dir(out)
+        ours = is_run_dir(out) or is_group_dir(out) or never_started(out)
         if not ours and foreign:
             raise RunDirError(f"{out} is not empty and is not a pblrl run directory (it holds "
                               f"{_names(foreign)}); nothing was deleted: give another --out")
@@ -234,6 +243,8 @@ def prepare_out(out: str, overwrite: bool) -> None:
                 what = f" (a {status} run, {p.get('tasks_done')}/{p.get('tasks')} tasks)"
             elif is_group_dir(out):
                 what = f" (a group of {len(find_runs(out))} runs)"
+            elif never_started(out):
+                what = " (a run stopped before its first task, 0 tasks)"
             elif not foreign:
                 what = " (pblrl's files of a run that never started)"
             hint = f", or `pblrl resume {out}` to continue it" if ours else ""

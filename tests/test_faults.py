@@ -52,6 +52,15 @@ if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
     def die(*a, **k):
         os.kill(os.getpid(), signal.SIGKILL)
     rd.write_summary = die
+if kind == "kill_at_init":  # while the first program compiles: before any checkpoint
+    import dataclasses
+    import pblrl_jax.commands.run as run_cmd
+    _make = run_cmd.make_trainer
+    def make(spec):
+        def die(*a, **k):
+            os.kill(os.getpid(), signal.SIGKILL)
+        return dataclasses.replace(_make(spec), init=die)
+    run_cmd.make_trainer = make
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -333,3 +342,23 @@ def test_read_only_home_warns_and_disables_the_cache(tmp_path, monkeypatch, caps
         home.chmod(0o700)
     line = _one_line(capsys.readouterr().err)
     assert "pblrl-jax/jax is not usable" in line and "without a persistent cache" in line
+
+
+def test_kill_during_the_first_compile_leaves_a_resumable_run(env, files, baseline, tmp_path):
+    cfg, script, d = files
+    out = str(tmp_path / "compile")
+    rc, _, _ = _cli(script, env, "kill_at_init", "run", cfg, "--out", out, "--quiet",
+                    "--no-plot")
+    assert rc == -signal.SIGKILL and not os.path.exists(os.path.join(out, "checkpoints"))
+    prog = rundir.read_progress(out)  # written with config.yaml, before compiling
+    assert rundir.is_run_dir(out) and prog["status"] == "starting" and prog["tasks_done"] == 0
+    rc, _, err = _cli(script, env, "", "run", cfg, "--out", out, "--quiet")
+    assert rc == 2 and f"pblrl resume {out}" in _one_line(err)
+    # A run directory from before progress.json was written at creation: config.yaml alone.
+    old = str(tmp_path / "config_only")
+    shutil.copytree(out, old)
+    os.remove(os.path.join(old, "progress.json"))
+    assert cli.main(["resume", old, "--quiet", "--no-plot"]) == 0
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(rundir.load_metrics(old)[0], baseline)

@@ -117,6 +117,9 @@ def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
     progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks, "seeds": spec.seeds,
                 "identity_hash": spec.identity_hash(), "started_at": time.time(), "sessions": 0,
                 "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
+    # Written now, beside config.yaml and before anything compiles (init below, run_chunk
+    # later): a kill from here on leaves a run directory that `pblrl resume` starts at task 0.
+    rundir.write_progress(run_dir, progress)
     return _Session(state=trainer.init(jnp.arange(spec.seeds)), done=0, digests={},
                     totals={"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}, progress=progress,
                     ckpt=Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep),
@@ -448,8 +451,8 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
             label = spec.name or os.path.basename(os.path.normpath(out))
             if exp.grouped:
                 label = f"[{i + 1}/{len(exp.runs)}] {label}"
-            if resume and rundir.is_run_dir(run_dir):
-                prog = rundir.read_progress(run_dir)
+            if resume and (rundir.is_run_dir(run_dir) or rundir.never_started(run_dir)):
+                prog = rundir.read_progress(run_dir) if rundir.is_run_dir(run_dir) else {}
                 if (prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks
                         and os.path.isfile(rundir.RunPaths(run_dir).summary)):
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
@@ -458,7 +461,8 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
                                         quiet=quiet, stop=stop, step=step, label=label,
                                         plot=plot))
             else:
-                if resume and os.path.isdir(run_dir) and os.listdir(run_dir):
+                if resume and os.path.isdir(run_dir) and set(os.listdir(run_dir)) - {
+                        rundir.LOCK_FILE}:  # a lone .lock: killed before it wrote anything
                     raise RunDirError(f"{run_dir} exists but is not a pblrl run directory")
                 say(quiet, f"{label}: {describe(spec)}")
                 outcomes.append(execute(run_dir, spec, fresh=True, quiet=quiet, stop=stop,
@@ -481,7 +485,7 @@ def resume(path: str, quiet: bool = False, step: Optional[int] = None,
         if step is not None:
             raise RunDirError("--step applies to one run: give that run's directory")
         return _run_all(path, rundir.read_experiment(path), quiet=quiet, plot=plot, resume=True)
-    if not rundir.is_run_dir(path):
+    if not rundir.is_run_dir(path) and not rundir.never_started(path):
         raise RunDirError(f"{path} is not a pblrl run directory (no {rundir.CONFIG_FILE} and "
                           f"{rundir.PROGRESS_FILE}, no {rundir.EXPERIMENT_FILE})")
     exp = Experiment(source=path, spec={}, runs=(rundir.read_spec(path),), grouped=False)
