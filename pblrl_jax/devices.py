@@ -10,6 +10,7 @@ from its arguments or the cluster environment), then run the same program on eve
 
 from __future__ import annotations
 
+import math
 import os
 
 import jax
@@ -65,4 +66,7 @@ def default_seed_groups(n_seeds: int) -> int:
     if n_seeds < 1 or len(jax.devices()) > 1 or jax.default_backend() != "cpu":
         return 1
     want = max(cores(), -(-n_seeds // SEEDS_PER_GROUP))
-    return min(g for g in range(1, n_seeds + 1) if n_seeds % g == 0 and (g >= want or g == n_seeds))
+    # The divisors in pairs (g, S / g) up to sqrt(S): a huge S costs sqrt(S) steps, not S.
+    divisors = {d for g in range(1, math.isqrt(n_seeds) + 1) if n_seeds % g == 0
+                for d in (g, n_seeds // g)}
+    return min(g for g in divisors if g >= want or g == n_seeds)

@@ -362,3 +362,58 @@ def test_kill_during_the_first_compile_leaves_a_resumable_run(env, files, baseli
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
     assert _same(rundir.load_metrics(out)[0], baseline)
     assert _same(rundir.load_metrics(old)[0], baseline)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--tasks", "1000000000000"], "tasks=1000000000000 would write ~"),
+    (["--seeds", "100000000"], "seeds=100000000, tasks=8, chunk=2 need ~"),
+])
+def test_runaway_sizes_are_refused_at_once(files, tmp_path, capsys, flags, message):
+    cfg, _, _ = files
+    out = tmp_path / "old_run"  # an existing run: a refused --overwrite must not touch it
+    out.mkdir()
+    shutil.copy(cfg, out / "config.yaml")
+    rundir.write_progress(str(out), {"status": "finished", "tasks_done": 8, "tasks": 8})
+    before = _tree(out)
+    t0 = time.time()
+    rc = cli.main(["run", cfg, "--out", str(out), "--overwrite", "--quiet", "--cache-dir", "off",
+                   *flags])
+    assert time.time() - t0 < 10
+    line = _one_line(capsys.readouterr().err)
+    assert rc == 2 and message in line and "allowed fewer" in line, line
+    assert ("free under" in line) if "write" in message else ("available" in line)
+    assert _tree(out) == before
+
+
+def test_runaway_resume_is_refused(env, files, baseline, tmp_path, capsys):
+    _, _, d = files
+    out = str(tmp_path / "extended")
+    shutil.copytree(str(d / "baseline"), out)
+    path = os.path.join(out, "config.yaml")
+    spec = yaml.safe_load(open(path))
+    spec["tasks"] = 10 ** 12
+    open(path, "w").write(yaml.safe_dump(spec))
+    before = _tree(out)
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "tasks=1000000000000 would write" in line, line
+    assert _tree(out) == before
+
+
+def test_footprint_admits_the_protocols_and_names_the_limit(monkeypatch):
+    from pblrl_jax import footprint, yaml_config
+    from pblrl_jax.commands.run import make_trainer
+    from pblrl_jax.errors import ConfigError
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for name, settings in (("default.yaml", {}), ("fig2a.yaml", {"seeds": 10, "tasks": 2000})):
+        exp = yaml_config.load(os.path.join(root, "experiments", name), ("method=pblrl",),
+                               settings)
+        runs = [(s, make_trainer(s), None) for s in exp.runs]
+        footprint.check(runs, "runs/x")  # fits this machine (and any with ~1 GiB free)
+        f = footprint.estimate(*runs[0][:2])
+        assert f.memory < 1 << 30 and f.disk < 100 << 20, (name, f)
+    monkeypatch.setattr(footprint, "available_memory", lambda: 100 << 20)
+    with pytest.raises(ConfigError, match=r"of memory .* more than the 100.0 MiB available: "
+                                          r"allowed fewer seeds"):
+        footprint.check(runs, "runs/x", label="fig2a")

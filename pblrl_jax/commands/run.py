@@ -18,7 +18,7 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import driver, rundir, yaml_config
+from pblrl_jax import driver, footprint, rundir, yaml_config
 from pblrl_jax.errors import CheckpointError, ConfigError, Diverged, Interrupted, RunDirError
 from pblrl_jax.yaml_config import Experiment, RunSpec
 
@@ -186,6 +186,10 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
     trainer = make_trainer(spec)
+    if not fresh:  # `pblrl run` checked its runs before preparing the directory
+        done = rundir.read_progress(run_dir).get("tasks_done") if rundir.is_run_dir(
+            run_dir) else 0
+        footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
     os.makedirs(run_dir, exist_ok=True)
     with rundir.RunLock(run_dir):
         if not fresh and not rundir.checkpoint_steps(run_dir) and not rundir.list_chunks(run_dir):
@@ -413,10 +417,13 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
           plot: bool = True) -> list[RunOutcome]:
     """`pblrl run`: validates the whole experiment, then runs each of its runs in turn."""
     exp = yaml_config.load(config_path, overrides, settings)
-    for spec in exp.runs:  # fail before running anything when a method cannot be built
-        make_trainer(spec)
+    # Fail before anything runs, or anything in `out` is replaced, when a method cannot be
+    # built or the runs cannot fit in memory or on disk.
+    runs = [(spec, make_trainer(spec), None) for spec in exp.runs]
     warn_no_meta_update(exp.runs, quiet)
     out = out or rundir.default_out(config_path)
+    footprint.check(runs, out)
+    del runs
     rundir.prepare_out(out, overwrite)
     if exp.grouped:
         rundir.write_experiment(out, exp.spec, header=(
