@@ -230,6 +230,8 @@ def prepare_out(out: str, overwrite: bool) -> None:
     if entries and set(entries) != {LOCK_FILE}:
         foreign = foreign_entries(out)
         ours = is_run_dir(out) or is_group_dir(out) or never_started(out)
+        if ours:  # a live writer's message comes first, whatever else is asked
+            check_unlocked(out)
         if not ours and foreign:
             raise RunDirError(f"{out} is not empty and is not a pblrl run directory (it holds "
                               f"{_names(foreign)}); nothing was deleted: give another --out")

@@ -57,9 +57,15 @@ if kind == "kill_at_init":  # while the first program compiles: before any check
     import pblrl_jax.commands.run as run_cmd
     _make = run_cmd.make_trainer
     def make(spec):
-        def die(*a, **k):
+        trainer = _make(spec)
+        def init(seed_ids):
+            import numpy as np
+            try:
+                np.asarray(seed_ids)  # concrete: the real init (the size check traces it)
+            except Exception:
+                return trainer.init(seed_ids)
             os.kill(os.getpid(), signal.SIGKILL)
-        return dataclasses.replace(_make(spec), init=die)
+        return dataclasses.replace(trainer, init=init)
     run_cmd.make_trainer = make
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
