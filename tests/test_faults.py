@@ -1,8 +1,8 @@
 """Faults, injected: concurrent writers, kill -9 at start-up, at random moments and after the
 final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
 newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a user's
-files or through a symlink, an unusable compilation cache, and runaway sizes. Each ends in a bit-identical recovery or a clean one-line
-refusal with the data intact."""
+files or through a symlink, an unusable compilation cache, and runaway sizes. Each ends in a
+bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
 import os
