@@ -1,7 +1,8 @@
 """Faults, injected: concurrent writers, kill -9 at start-up, at random moments and after the
 final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
-newer checkpoints, and bad files. Each ends in a bit-identical recovery or a clean one-line
-refusal with the data intact."""
+newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a user's
+files or through a symlink, an unusable compilation cache, and runaway sizes. Each ends in a
+bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
 import os
@@ -52,6 +53,21 @@ if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
     def die(*a, **k):
         os.kill(os.getpid(), signal.SIGKILL)
     rd.write_summary = die
+if kind == "kill_at_init":  # while the first program compiles: before any checkpoint
+    import dataclasses
+    import pblrl_jax.commands.run as run_cmd
+    _make = run_cmd.make_trainer
+    def make(spec):
+        trainer = _make(spec)
+        def init(seed_ids):
+            import numpy as np
+            try:
+                np.asarray(seed_ids)  # concrete: the real init (the size check traces it)
+            except Exception:
+                return trainer.init(seed_ids)
+            os.kill(os.getpid(), signal.SIGKILL)
+        return dataclasses.replace(trainer, init=init)
+    run_cmd.make_trainer = make
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -238,3 +254,173 @@ def test_unwritable_out_is_a_one_line_error(files, tmp_path, capsys):
     assert "cannot create the run directory" in line
     assert cli.main(["plot", str(files[2] / "baseline"), "--out", str(blocker / "x.png")]) == 2
     assert "pblrl: error:" in _one_line(capsys.readouterr().err)
+
+
+def _tree(root):
+    return sorted(os.path.relpath(os.path.join(d, n), root)
+                  for d, dirs, names in os.walk(root) for n in dirs + names)
+
+
+def test_overwrite_never_deletes_a_users_files(files, tmp_path, capsys):
+    cfg, _, _ = files
+    out = tmp_path / "thesis"
+    (out / "photos").mkdir(parents=True)
+    (out / "photos" / "a.jpg").write_text("jpg")
+    (out / "thesis.tex").write_text("\\begin{document}")
+    shutil.copy(cfg, out / "config.yaml")
+    rundir.write_progress(str(out), {"status": "finished", "tasks_done": 8, "tasks": 8})
+    before = _tree(out)
+    for extra in ([], ["--overwrite"]):
+        assert cli.main(["run", cfg, "--out", str(out), "--quiet", *extra]) == 2
+        line = _one_line(capsys.readouterr().err)
+        if extra:
+            assert "photos/, thesis.tex" in line and "nothing was deleted" in line, line
+        assert _tree(out) == before
+    # A foreign file inside a group's run directory makes that run directory foreign.
+    group = tmp_path / "group"
+    (group / "pblrl" / "metrics").mkdir(parents=True)
+    (group / "plots").mkdir()
+    (group / "experiment.yaml").write_text("{}\n")
+    (group / "pblrl" / "config.yaml").write_text("{}\n")
+    (group / "pblrl" / "notes.txt").write_text("mine")
+    (group / "maml").mkdir()  # a run killed before it wrote anything
+    assert rundir.foreign_entries(str(group)) == ["pblrl/"]
+    with pytest.raises(rundir.RunDirError, match="nothing was deleted"):
+        rundir.prepare_out(str(group), overwrite=True)
+    assert (group / "pblrl" / "notes.txt").exists()
+    os.remove(group / "pblrl" / "notes.txt")
+    rundir.prepare_out(str(group), overwrite=True)  # only pblrl's: all of it goes
+    assert os.listdir(group) == []
+
+
+def test_overwrite_through_a_symlink(tmp_path):
+    target = tmp_path / "target"
+    (target / "checkpoints" / "0").mkdir(parents=True)
+    (target / "config.yaml").write_text("{}\n")
+    rundir.write_progress(str(target), {"status": "finished"})
+    (target / ".lock").write_text("")
+    (target / "progress.json.tmp123").write_text("")
+    link = tmp_path / "link"
+    link.symlink_to(target)
+    rundir.prepare_out(str(link), overwrite=True)  # followed: the target is emptied
+    assert link.is_symlink() and os.listdir(target) == []
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "missing")
+    with pytest.raises(rundir.RunDirError, match="is a symlink to .*which does not exist"):
+        rundir.prepare_out(str(dangling), overwrite=True)
+    # A symlink inside a run directory is the user's: refused, the link and its target kept.
+    (target / "config.yaml").write_text("{}\n")
+    rundir.write_progress(str(target), {"status": "finished"})
+    (target / "data").symlink_to(tmp_path)
+    with pytest.raises(rundir.RunDirError, match=r"\(data\)"):
+        rundir.prepare_out(str(link), overwrite=True)
+    assert (target / "data").is_symlink() and (target / "config.yaml").exists()
+
+
+def test_unusable_cache_dir_warns_once_and_runs_uncached(env, files, tmp_path):
+    cfg, script, _ = files
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")  # a directory under a file cannot be created, even by root
+    e = dict(env, PBLRL_JAX_CACHE=str(blocker / "sub"))
+    out = str(tmp_path / "uncached")
+    p = subprocess.run([sys.executable, script, "run", cfg, "--out", out, "--no-plot",
+                        "--tasks", "2", "--chunk", "2"], env=dict(e, FAULT=""),
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    warnings = [x for x in p.stderr.splitlines() if "compilation cache" in x]
+    assert len(warnings) == 1 and "not usable" in warnings[0], p.stderr
+    assert "(no persistent cache)" in p.stderr
+    assert rundir.read_progress(out)["status"] == "finished"
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0,
+                    reason="root ignores directory permissions (the test above covers root)")
+def test_read_only_home_warns_and_disables_the_cache(tmp_path, monkeypatch, capsys):
+    from pblrl_jax import compilation_cache
+
+    home = tmp_path / "home"
+    home.mkdir()
+    home.chmod(0o500)
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.delenv(compilation_cache.CACHE_ENV, raising=False)
+    try:
+        assert compilation_cache.setup() is None
+    finally:
+        home.chmod(0o700)
+    line = _one_line(capsys.readouterr().err)
+    assert "pblrl-jax/jax is not usable" in line and "without a persistent cache" in line
+
+
+def test_kill_during_the_first_compile_leaves_a_resumable_run(env, files, baseline, tmp_path):
+    cfg, script, d = files
+    out = str(tmp_path / "compile")
+    rc, _, _ = _cli(script, env, "kill_at_init", "run", cfg, "--out", out, "--quiet",
+                    "--no-plot")
+    assert rc == -signal.SIGKILL and not os.path.exists(os.path.join(out, "checkpoints"))
+    prog = rundir.read_progress(out)  # written with config.yaml, before compiling
+    assert rundir.is_run_dir(out) and prog["status"] == "starting" and prog["tasks_done"] == 0
+    rc, _, err = _cli(script, env, "", "run", cfg, "--out", out, "--quiet")
+    assert rc == 2 and f"pblrl resume {out}" in _one_line(err)
+    # A run directory from before progress.json was written at creation: config.yaml alone.
+    old = str(tmp_path / "config_only")
+    shutil.copytree(out, old)
+    os.remove(os.path.join(old, "progress.json"))
+    assert cli.main(["resume", old, "--quiet", "--no-plot"]) == 0
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(rundir.load_metrics(old)[0], baseline)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--tasks", "1000000000000"], "tasks=1000000000000 would write ~"),
+    (["--seeds", "100000000"], "seeds=100000000, tasks=8, chunk=2 need ~"),
+])
+def test_runaway_sizes_are_refused_at_once(files, tmp_path, capsys, flags, message):
+    cfg, _, _ = files
+    out = tmp_path / "old_run"  # an existing run: a refused --overwrite must not touch it
+    out.mkdir()
+    shutil.copy(cfg, out / "config.yaml")
+    rundir.write_progress(str(out), {"status": "finished", "tasks_done": 8, "tasks": 8})
+    before = _tree(out)
+    t0 = time.time()
+    rc = cli.main(["run", cfg, "--out", str(out), "--overwrite", "--quiet", "--cache-dir", "off",
+                   *flags])
+    assert time.time() - t0 < 10
+    line = _one_line(capsys.readouterr().err)
+    assert rc == 2 and message in line and "allowed fewer" in line, line
+    assert ("free under" in line) if "write" in message else ("available" in line)
+    assert _tree(out) == before
+
+
+def test_runaway_resume_is_refused(env, files, baseline, tmp_path, capsys):
+    _, _, d = files
+    out = str(tmp_path / "extended")
+    shutil.copytree(str(d / "baseline"), out)
+    path = os.path.join(out, "config.yaml")
+    spec = yaml.safe_load(open(path))
+    spec["tasks"] = 10 ** 12
+    open(path, "w").write(yaml.safe_dump(spec))
+    before = _tree(out)
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "tasks=1000000000000 would write" in line, line
+    assert _tree(out) == before
+
+
+def test_footprint_admits_the_protocols_and_names_the_limit(monkeypatch):
+    from pblrl_jax import footprint, yaml_config
+    from pblrl_jax.commands.run import make_trainer
+    from pblrl_jax.errors import ConfigError
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for name, settings in (("default.yaml", {}), ("fig2a.yaml", {"seeds": 10, "tasks": 2000})):
+        exp = yaml_config.load(os.path.join(root, "experiments", name), ("method=pblrl",),
+                               settings)
+        runs = [(s, make_trainer(s), None) for s in exp.runs]
+        footprint.check(runs, "runs/x")  # fits this machine (and any with ~1 GiB free)
+        f = footprint.estimate(*runs[0][:2])
+        assert f.memory < 1 << 30 and f.disk < 100 << 20, (name, f)
+    monkeypatch.setattr(footprint, "available_memory", lambda: 100 << 20)
+    with pytest.raises(ConfigError, match=r"of memory .* more than the 100.0 MiB available: "
+                                          r"allowed fewer seeds"):
+        footprint.check(runs, "runs/x", label="fig2a")
