@@ -52,7 +52,8 @@ def main() -> None:
     os.symlink(os.path.join(ROOT, "experiments"), os.path.join(work, "experiments"))
     blocks = []
     try:
-        cmd = ["run", "experiments/default.yaml", "--out", "runs/default"]
+        # --overwrite: the README's first command already made runs/default.
+        cmd = ["run", "experiments/default.yaml", "--out", "runs/default", "--overwrite"]
         p = subprocess.Popen([sys.executable, "-m", "pblrl_jax.cli", *cmd], cwd=work, env=env,
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ckpt = os.path.join(work, "runs", "default", "checkpoints")
@@ -63,8 +64,8 @@ def main() -> None:
                 break
             time.sleep(0.05)
         out, err = p.communicate()
-        blocks.append(("$ pblrl run experiments/default.yaml --out runs/default   # Ctrl-C "
-                       "after a few chunks", clean(err + out)))
+        blocks.append(("$ pblrl run experiments/default.yaml --out runs/default --overwrite   "
+                       "# Ctrl-C after a few chunks", clean(err + out)))
         info = pblrl(["info", "runs/default"], work, env)
         keep = ("status:", "checkpoints:", "last meta:")
         blocks.append(("$ pblrl info runs/default            # while it runs, or after",
