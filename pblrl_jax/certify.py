@@ -148,6 +148,11 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
       span_samples: L of the span certificates.
     """
     delta = _check(trainer, n_tasks, delta, samples_per_task)
+    if spans is not None:  # checked before any rollout, so a bad value costs nothing
+        if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
+                or span_samples < 1):
+            raise ValueError(f"--span-samples={span_samples!r} must be an integer >= 1")
+        span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
     fam = trainer.family
     n_seeds = state.task_index.shape[0]
     seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
@@ -235,9 +240,6 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             window_choices=choices, statement=statement,
         ))
     if spans is not None:
-        if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
-                or span_samples < 1):
-            raise ValueError(f"--span-samples={span_samples!r} must be an integer >= 1")
         span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
                                  heldout_cost=[x["posterior_heldout_cost"] for x in out],
                                  initial_cost=initial_cost)

@@ -283,3 +283,11 @@ def test_adaptive_n_certificate_pays_for_its_window_choice():
         assert cert["test_bound_pk"] == pytest.approx(
             kl_inv(cert["window_cost"], math.log(8 / d) / n), abs=2e-5)
         assert [r["tasks"] for r in cert["span_candidates"]] == [2, 4]
+
+
+def test_span_settings_are_checked_before_any_rollout(run):
+    tr, res, _ = run
+    with pytest.raises(ValueError, match="--span-samples=0 must be an integer >= 1"):
+        certify(tr, res.state, n_tasks=10, span_samples=0)
+    with pytest.raises(ValueError, match="--span=8 is invalid"):
+        certify(tr, res.state, n_tasks=10, spans=[8])
