@@ -8,7 +8,7 @@ compiling, from progress.json). Writes
 - `--json`: {NAME: {"seeds": S, "tasks": T, "return_all": [per seed], "return_first200": [...],
   "return_last200": [...], "seconds": s, "finished": bool}}, T the tasks done so far;
 - `--md`: the table, mean +- std over seeds and a 95% percentile-bootstrap interval of the mean
-  (10,000 resamples of the seeds, numpy, seed 0);
+  (`intervals.interval`: 10,000 resamples of the seeds, numpy, seed 0);
 - `--plot`: `pblrl plot` of all the runs together (mean and +-1 std band over seeds).
 
     python experiments/figure_results.py pblrl=runs/fig5/pblrl single_task=runs/fig5/single_task \\
@@ -25,17 +25,8 @@ import os
 import numpy as np
 
 from pblrl_jax import plotting, rundir
+from pblrl_jax.intervals import interval
 from pblrl_jax.metrics import task_returns
-
-
-def bootstrap_ci(x: np.ndarray, n: int = 10_000, seed: int = 0) -> tuple[float, float]:
-    """95% percentile-bootstrap interval of the mean of x (resampling its entries)."""
-    x = np.asarray(x, np.float64)
-    if x.size < 2:
-        return float(x.mean()), float(x.mean())
-    idx = np.random.default_rng(seed).integers(0, x.size, (n, x.size))
-    means = x[idx].mean(axis=1)
-    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
 def run_result(run_dir: str) -> dict:
@@ -56,7 +47,7 @@ def run_result(run_dir: str) -> dict:
 def table(results: dict, title: str) -> str:
     def cell(v):
         v = np.asarray(v)
-        lo, hi = bootstrap_ci(v)
+        lo, hi = interval(v)["mean_ci95"]
         return f"{v.mean():.2f} +- {v.std():.2f} [{lo:.2f}, {hi:.2f}]"
 
     lines = [f"### {title}", "",
