@@ -28,12 +28,15 @@ def table(run_dir: str, title: str) -> str:
         raise SystemExit(f"{run_dir}: its certificate has no span certificates "
                          "(certify it with --span auto)")
     s0 = seeds[0]
+    # Certificates written before span_episodes existed ran cost_episodes episodes per theta.
+    episodes = s0.get("span_episodes_per_sample") or rundir.read_spec(run_dir).config.cost_episodes
     lines = [f"### {title}", "",
              f"`{os.path.basename(os.path.normpath(run_dir))}`: {s0['span_tasks_trained']} tasks "
              f"trained, N = {s0['window_tasks']}, delta = {cert['delta']:g} per seed "
              f"(span confidence {s0['span_confidence']:g}, split over "
              f"{len(s0['span_candidates'])} declared lengths), L = "
-             f"{s0['span_samples_per_task']} thetas per span task, {cert['heldout_tasks']} "
+             f"{s0['span_samples_per_task']} thetas per span task x E = {episodes} episodes each, "
+             f"{cert['heldout_tasks']} "
              f"held-out tasks, certify {cert['seconds']:.0f} s"
              + (f"; joint over {cert['joint_seeds']} seeds: all hold with probability "
                 f"{cert['joint_confidence']:g}" if cert.get("joint_seeds", 1) > 1 else ""),

@@ -63,11 +63,17 @@ SPAN_FIELDS = (
     "span_bound", "span_tasks", "span_start", "span_prior_start", "span_tasks_trained",
     "span_kl", "span_sample_cost",
     "span_sample_bound", "span_confidence", "span_delta", "span_samples_per_task",
-    "span_candidates", "span_return_guarantee", "span_heldout_below", "span_vacuous",
+    "span_episodes_per_sample", "span_candidates", "span_return_guarantee", "span_heldout_below", "span_vacuous",
 )
 SPAN_STREAM = 0x7FFF_FFFD
 # Default span lengths, in windows: declared before any data is seen (docs/GUARANTEES.md).
 SPAN_MULTIPLES = (1, 2, 5, 10, 20)
+# Span sample convergence: L fresh thetas per span task, E zero-shot episodes each. Every theta
+# is an independent [0, 1] sample given the tasks, whatever E is, so for a budget of L E
+# episodes per task E = 1 gives the most samples (n L in Hoeffding's term): 50 x 1 costs 2.5x
+# the episodes of the first release's 2 x cost_episodes(10) and has 25x its samples.
+SPAN_SAMPLES = 50
+SPAN_EPISODES = 1
 
 
 def initial_cost(metrics: dict):
@@ -129,7 +135,8 @@ def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
 
 def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = None,
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
-            initial_cost=None, spans="auto", span_samples: int = 2) -> list[dict]:
+            initial_cost=None, spans="auto", span_samples: int = SPAN_SAMPLES,
+            span_episodes: int = SPAN_EPISODES) -> list[dict]:
     """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
     for a PB-LRL `LoopState` [S].
 
@@ -145,13 +152,17 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
         a bound at or above it is marked vacuous too.
       spans: span certificates (`span_certificates`): "auto", a list of span lengths, or None
         (none: only the one-window certificate).
-      span_samples: L of the span certificates.
+      span_samples: L of the span certificates (fresh thetas per span task).
+      span_episodes: E, zero-shot episodes of each of those thetas.
     """
     delta = _check(trainer, n_tasks, delta, samples_per_task)
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
         if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
                 or span_samples < 1):
             raise ValueError(f"--span-samples={span_samples!r} must be an integer >= 1")
+        if (isinstance(span_episodes, bool) or not isinstance(span_episodes, int)
+                or span_episodes < 1):
+            raise ValueError(f"--span-episodes={span_episodes!r} must be an integer >= 1")
         span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
     fam = trainer.family
     n_seeds = state.task_index.shape[0]
@@ -170,7 +181,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             idx = np.nonzero(n_win == length)[0]
             part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
                            seed_ids[idx], batch, samples_per_task,
-                           None if init is None else init[idx], spans, span_samples)
+                           None if init is None else init[idx], spans, span_samples, span_episodes)
             for i, cert in zip(idx, part):
                 out[i] = cert
         return out
@@ -242,7 +253,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if spans is not None:
         span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
                                  heldout_cost=[x["posterior_heldout_cost"] for x in out],
-                                 initial_cost=initial_cost)
+                                 initial_cost=initial_cost, episodes=span_episodes)
         for x, sp in zip(out, span):
             x.update(sp)
             if sp["span_bound"] < x["posterior_bound"]:
@@ -387,15 +398,17 @@ def span_bound(sample_cost: float, kl_div: float, n: int, samples: int, delta: f
     return s, bounds.kl_inverse64(s, (kl_div + math.log(2.0 * math.sqrt(n) / d)) / n)
 
 
-def span_certificates(trainer: Trainer, state, delta: float, spans="auto", samples: int = 2,
-                      seed_ids=None, heldout_cost=None, initial_cost=None,
-                      task_batch: int = 10) -> list[dict]:
+def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
+                      samples: int = SPAN_SAMPLES, seed_ids=None, heldout_cost=None,
+                      initial_cost=None, task_batch: int = 10,
+                      episodes: int = SPAN_EPISODES) -> list[dict]:
     """Span certificates of each seed's current distribution Q = P_{k+1} (keys SPAN_FIELDS).
 
     For each candidate length n (`span_candidates`, fixed before looking), the span is the last
     n tasks trained, [T - n, T), and its prior the one in force at task T - n (`prior_entries`),
     a function of the tasks before T - n only. The span's tasks are re-created from their keys;
-    L = `samples` fresh thetas of Q on each (`SPAN_STREAM`) run the zero-shot episodes; each
+    L = `samples` fresh thetas of Q on each (`SPAN_STREAM`) run E = `episodes` zero-shot
+    episodes each (the n L theta costs are the independent samples); each
     candidate's bound (`span_bound`) takes delta / J for each of its two steps, so all J hold
     together with probability >= 1 - 2 delta and the smallest is reported. A candidate whose
     prior is older than the ring reaches is reported unavailable (it still counts in J).
@@ -420,7 +433,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto", sampl
     n_big, J = max(cands), len(cands)
     fam = trainer.family
     lo, hi = fam.return_bounds
-    program = _span_program(trainer, n_big, samples, min(task_batch, n_big))
+    program = _span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
     costs, clipped = map(np.asarray, program(jnp.asarray(seed_ids), state.key,
                                              jnp.full((n_seeds,), t_end - n_big, jnp.int32),
                                              ms.dist))
@@ -455,6 +468,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto", sampl
             span_prior_start=best["prior_start"], span_kl=best["kl"],
             span_sample_cost=best["sample_cost"], span_sample_bound=best["sample_bound"],
             span_confidence=1.0 - 2.0 * delta, span_delta=delta / J, span_samples_per_task=samples,
+            span_episodes_per_sample=episodes,
             span_candidates=rows, span_return_guarantee=float(lo + (1.0 - best["bound"]) * (hi - lo)),
             span_heldout_below=None if hq is None else bool(hq < best["bound"]),
             span_vacuous=vac, span_tasks_trained=t_end))
@@ -462,9 +476,10 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto", sampl
 
 
 @functools.lru_cache(maxsize=8)
-def _span_program(trainer: Trainer, n: int, L: int, batch: int):
-    """Jitted: the last n tasks before `start + n` re-created, L fresh thetas of `dist` on each:
-    (costs f32[S, n, L], clipped fractions f32[S, n, L]), vmapped over seeds."""
+def _span_program(trainer: Trainer, n: int, L: int, batch: int, episodes: int):
+    """Jitted: the last n tasks before `start + n` re-created, L fresh thetas of `dist` on each,
+    `episodes` zero-shot episodes per theta: (costs f32[S, n, L], clipped fractions
+    f32[S, n, L]), vmapped over seeds."""
     c = trainer.config
     fam, policy = trainer.family, trainer.context.policy
 
@@ -473,7 +488,7 @@ def _span_program(trainer: Trainer, n: int, L: int, batch: int):
 
         def one_task(t):
             params = fam.sample_params(task_keys(loop_key, t)[0])
-            return jax.vmap(lambda k: _episodes(trainer, k, dist, params))(
+            return jax.vmap(lambda k: _episodes(trainer, k, dist, params, episodes))(
                 jax.random.split(jax.random.fold_in(root, t), L))
 
         return jax.lax.map(one_task, start + jnp.arange(n), batch_size=batch)
@@ -481,12 +496,13 @@ def _span_program(trainer: Trainer, n: int, L: int, batch: int):
     return jax.jit(jax.vmap(costs))
 
 
-def _episodes(trainer: Trainer, key, dist, params):
-    """(mean cost of `cost_episodes` zero-shot episodes of one theta ~ dist on a task, the
-    fraction of their steps clipped)."""
+def _episodes(trainer: Trainer, key, dist, params, episodes: int | None = None):
+    """(mean cost of `episodes` (default `cost_episodes`) zero-shot episodes of one theta ~ dist
+    on a task, the fraction of their steps clipped)."""
     c = trainer.config
+    episodes = c.cost_episodes if episodes is None else episodes
     fam, policy = trainer.family, trainer.context.policy
     k_theta, k_roll = jax.random.split(key)
     theta, _ = sample(k_theta, dist)
-    traj = rollout(k_roll, theta, fam.env, params, policy, c.cost_episodes, c.horizon)
+    traj = rollout(k_roll, theta, fam.env, params, policy, episodes, c.horizon)
     return jnp.mean(trajectory_costs(traj, fam)), clipped_fraction(traj, fam)

@@ -148,8 +148,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="span certificates: the last n tasks against the prior in force before "
                         "them, for each n declared here (default auto: N, 2N, 5N, 10N, 20N that "
                         "fit the run), the union paid over them; off: one window only")
-    c.add_argument("--span-samples", type=int, default=2, metavar="L",
-                   help="fresh thetas of the learned distribution per span task (default 2)")
+    c.add_argument("--span-samples", type=int, default=None, metavar="L",
+                   help="fresh thetas of the learned distribution per span task (default 50)")
+    c.add_argument("--span-episodes", type=int, default=None, metavar="E",
+                   help="zero-shot episodes of each of those thetas (default 1: for a budget "
+                        "of L x E episodes, one per theta gives the most independent samples)")
     c.add_argument("--joint", action="store_true",
                    help="all seeds together (each at delta / S, S = seeds): the S statements "
                         "(x K windows with --all --union) hold together at the stated confidence")
@@ -275,7 +278,7 @@ examples:
   pblrl certify runs/default --step 100 --json    # an older checkpoint
   pblrl certify runs/default --all --tasks 200    # every kept checkpoint, same held-out tasks
   pblrl certify runs/default --all --union        # ... each at delta / K: all hold together
-  pblrl certify runs/protocol --span 500,1000 --span-samples 5   # spans of your choice
+  pblrl certify runs/protocol --span 500,1000 --span-samples 100  # spans of your choice
   pblrl certify runs/protocol --joint             # all seeds in one statement
 
 Writes DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json (one per
@@ -389,7 +392,7 @@ def _certify(a) -> int:
         raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
     spans = certify.parse_spans(a.span)
     opts = dict(n_tasks=a.tasks, delta=a.delta, samples=a.samples, spans=spans,
-                span_samples=a.span_samples, joint=a.joint)
+                span_samples=a.span_samples, span_episodes=a.span_episodes, joint=a.joint)
     if a.all:
         certs = certify.certify_all(a.dir, union=a.union, **opts)
     else:

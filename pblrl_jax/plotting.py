@@ -261,9 +261,10 @@ def plot_spans(span_runs: list, out: str, head: str, dpi: int = 120) -> str:
                                f"(probability {conf:g} for all lengths at once)", 90),
                  fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7)
+    # Below the axes: with several runs the entries would cover the curves.
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=1)
     fig.tight_layout()
-    fig.savefig(out, dpi=dpi)
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return out
 

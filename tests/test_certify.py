@@ -1,6 +1,7 @@
 """Certificates: the posterior certificate of the learned distribution equals an independent
 recomputation from its ingredients, on the very tasks of the window; vacuity is reported."""
 
+import functools
 import math
 
 import jax
@@ -115,8 +116,12 @@ def test_vacuous_certificates_are_reported_as_such(run):
     tr, res, certs = run
     # Three tasks per window: the bound says nothing, and the certificate says so.
     for cert in certs:
-        assert cert["posterior_bound"] >= 0.99
-        assert cert["vacuous"] and "VACUOUS" in cert["statement"]
+        assert cert["posterior_bound"] >= 0.99 and cert["vacuous"]
+        # The statement leads with the span certificate when it is tighter; whichever leads,
+        # it says VACUOUS exactly when that one is.
+        lead_vacuous = (cert["span_vacuous"] if cert["span_bound"] < cert["posterior_bound"]
+                        else cert["vacuous"])
+        assert ("VACUOUS" in cert["statement"]) == lead_vacuous
     # Below 0.99 but above the initial policy's cost is vacuous too.
     again = certify(tr, res.state, n_tasks=10, samples_per_task=4, delta=0.999,
                     initial_cost=np.zeros(2))
@@ -167,18 +172,20 @@ def test_span_bound_equals_an_independent_float64_recomputation(run, prefixes):
         cands = cert["span_candidates"]
         assert [r["tasks"] for r in cands] == [3, 6]  # N, 2N (5N = 15 > 7 tasks)
         J, L, d = len(cands), cert["span_samples_per_task"], cert["delta"]
-        assert L == 2 and cert["span_delta"] == pytest.approx(d / J)
+        E = cert["span_episodes_per_sample"]
+        assert (L, E) == (50, 1) and cert["span_delta"] == pytest.approx(d / J)
         assert cert["span_confidence"] == pytest.approx(1 - 2 * d)
         q = jax.tree.map(lambda x: np.asarray(x[i], np.float64), state.method.dist)
         root = jax.random.fold_in(seed_key(c.seed, i), SPAN_STREAM)
         dist = jax.tree.map(lambda x: x[i], state.method.dist)
 
         @jax.jit
+        @functools.partial(jax.vmap, in_axes=(None, 0))
         def one(t, k):
             params = fam.sample_params(jax.random.split(jax.random.fold_in(state.key[i], t))[0])
             k_theta, k_roll = jax.random.split(k)
             theta, _ = sample(k_theta, dist)
-            traj = rollout(k_roll, theta, fam.env, params, pol, c.cost_episodes, c.horizon)
+            traj = rollout(k_roll, theta, fam.env, params, pol, E, c.horizon)
             return jnp.mean(trajectory_costs(traj, fam))
 
         for r in cands:
@@ -187,8 +194,9 @@ def test_span_bound_equals_an_independent_float64_recomputation(run, prefixes):
             p0 = jax.tree.map(lambda x: np.asarray(x[i], np.float64), prefixes[j].method.prior)
             kl = _kl64(q, p0)
             assert r["kl"] == pytest.approx(kl, rel=1e-9, abs=1e-9)
-            vals = [float(one(t, k)) for t in range(j, 7)
-                    for k in jax.random.split(jax.random.fold_in(root, t), L)]
+            vals = np.concatenate([np.asarray(one(t, jax.random.split(jax.random.fold_in(root, t), L)))
+                                   for t in range(j, 7)])
+            assert vals.shape == (n * L,)
             c_l = float(np.mean(vals))
             assert r["sample_cost"] == pytest.approx(c_l, abs=1e-6)
             s = kl_inv(c_l, math.log(J / d) / (n * L))
@@ -289,5 +297,7 @@ def test_span_settings_are_checked_before_any_rollout(run):
     tr, res, _ = run
     with pytest.raises(ValueError, match="--span-samples=0 must be an integer >= 1"):
         certify(tr, res.state, n_tasks=10, span_samples=0)
+    with pytest.raises(ValueError, match="--span-episodes=0 must be an integer >= 1"):
+        certify(tr, res.state, n_tasks=10, span_episodes=0)
     with pytest.raises(ValueError, match="--span=8 is invalid"):
         certify(tr, res.state, n_tasks=10, spans=[8])

@@ -76,8 +76,14 @@ def statement_delta(base: float, union_windows: int = 1, seeds: int = 1,
 
 def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
                 step: Optional[int] = None, samples: int = 10, union_k: int = 1,
-                spans="auto", span_samples: int = 2, joint: bool = False) -> dict:
-    from pblrl_jax.certify import certify
+                spans="auto", span_samples: Optional[int] = None,
+                span_episodes: Optional[int] = None, joint: bool = False) -> dict:
+    """Certify one checkpoint of `run_dir` and write its certificate files. `span_samples` and
+    `span_episodes` default to `certify.SPAN_SAMPLES` / `SPAN_EPISODES`."""
+    from pblrl_jax.certify import SPAN_EPISODES, SPAN_SAMPLES, certify
+
+    span_samples = SPAN_SAMPLES if span_samples is None else span_samples
+    span_episodes = SPAN_EPISODES if span_episodes is None else span_episodes
 
     spec, trainer, state, done = load_checkpoint(run_dir, step)
     if spec.config.method != "pblrl":
@@ -89,7 +95,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     try:
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
                         initial_cost=_initial_cost(run_dir, spec.seeds), spans=spans,
-                        span_samples=span_samples)
+                        span_samples=span_samples, span_episodes=span_episodes)
     except ValueError as e:
         raise ConfigError(f"{run_dir}: {e}") from None
     for s in seeds:
@@ -106,6 +112,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         # all windows with --union) holds at once; without either, each seed's alone.
         "joint_confidence": 1.0 - 2.0 * each * together,
         "spans": spans, "span_samples_per_task": span_samples if spans is not None else None,
+        "span_episodes_per_sample": span_episodes if spans is not None else None,
         "seconds": time.perf_counter() - t0,
         "all_heldout_below_bound_klinv": all(s["heldout_below_bound_klinv"] for s in seeds),
         "all_posterior_heldout_below": all(s["posterior_heldout_below"] for s in seeds),
@@ -117,7 +124,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 
 
 def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
-                samples: int = 10, union: bool = False, spans="auto", span_samples: int = 2,
+                samples: int = 10, union: bool = False, spans="auto",
+                span_samples: Optional[int] = None, span_episodes: Optional[int] = None,
                 joint: bool = False) -> list[dict]:
     """`certify_dir` for every kept checkpoint that follows a meta update, oldest first.
 
@@ -133,7 +141,8 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
                               f"{spec.config.N}); checkpoints: {rundir.checkpoint_steps(run_dir)}")
     k = len(steps) if union else 1
     return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k,
-                        spans=spans, span_samples=span_samples, joint=joint)
+                        spans=spans, span_samples=span_samples, span_episodes=span_episodes,
+                        joint=joint)
             for s in steps]
 
 
