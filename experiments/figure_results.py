@@ -14,6 +14,9 @@ compiling, from progress.json). Writes
     python experiments/figure_results.py pblrl=runs/fig5/pblrl single_task=runs/fig5/single_task \\
         maml=runs/fig5/maml --json docs/results_fig5.json --md docs/results_fig5.md \\
         --plot docs/img/fig5_returns.png --title "Fig 5: Swimmer-Vel, N = 25"
+    python experiments/figure_results.py N=25=runs/fig5/pblrl N=50=runs/fig6c/N=50 \
+        N=100=runs/fig6c/N=100 --json docs/results_fig6c.json --md docs/results_fig6c.md \
+        --plot docs/img/fig6c_returns.png --title "Fig 6(c): Swimmer-Vel, PB-LRL"
 """
 
 from __future__ import annotations
@@ -74,10 +77,14 @@ def main() -> None:
     a = ap.parse_args()
     pairs = []
     for item in a.runs:
-        name, sep, d = item.partition("=")
-        if not sep or not name or not os.path.isdir(d):
+        # Both sides may hold "=" ("N=25=runs/fig6c/N=25"): NAME ends at the first "=" whose
+        # right side is a directory.
+        cuts = [i for i, ch in enumerate(item) if ch == "="]
+        split = next(((item[:i], item[i + 1:]) for i in cuts
+                      if i > 0 and os.path.isdir(item[i + 1:])), None)
+        if split is None:
             raise SystemExit(f"{item!r}: expected NAME=DIR with DIR a run directory")
-        pairs.append((name, d))
+        pairs.append(split)
     results = {name: run_result(d) for name, d in pairs}
     if a.json:
         with open(a.json, "w") as f:
