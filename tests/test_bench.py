@@ -95,6 +95,23 @@ def test_plan_sizes_and_config():
     assert q.spec["method"] == "single_task"
 
 
+def test_plan_keeps_parallel_tasks_blocks_whole():
+    # Fig 5's config runs tasks in blocks of parallel_tasks = 25: the sizes are whole blocks
+    # (the compile runs are one block), and a --tasks or --chunk that splits one is refused.
+    fig5 = os.path.join(EXPERIMENTS, "fig5.yaml")
+    s = bench.make_plan(None, config_path=fig5, method="pblrl").families[0]
+    assert (s.env, s.unit, s.tasks, s.chunk) == ("swimmer-vel", 25, 25, 25)
+    q = bench.make_plan(None, config_path=fig5, method="pblrl", quick=True,
+                        overrides=["parallel_tasks=5"]).families[0]
+    assert (q.unit, q.tasks, q.chunk) == (5, 5, 5)
+    assert bench.make_plan(None, config_path=fig5, method="pblrl", tasks=50,
+                           chunk=25).families[0].tasks == 50
+    for flag in ("tasks", "chunk"):
+        with pytest.raises(ConfigError, match=f"--{flag}=10 is invalid for swimmer-vel: the "
+                                              "config's parallel_tasks=25 needs a multiple of 25"):
+            bench.make_plan(None, config_path=fig5, method="pblrl", **{flag: 10})
+
+
 def test_helpers():
     assert bench.split_names(["a,b", "b", " c "]) == ["a", "b", "c"]
     assert bench.groups_for(2, 10) == 2 and bench.groups_for(2, 1) == 1

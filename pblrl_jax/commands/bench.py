@@ -8,11 +8,12 @@ Per family it measures
   2. the lifelong loop at each seed count, each in a fresh subprocess so that its peak RSS and
      CPU% are its own: env steps/s (steps taken / run seconds, `experiment.summarize`'s
      `env_steps_per_s_taken`) and tasks/s (tasks of one seed per second, S seeds together);
-  3. compile time, cold and warm: the smallest config (fewest seeds, one chunk of one task) in two
+  3. compile time, cold and warm: the smallest config (fewest seeds, one chunk of one task, or
+     of one block of `parallel_tasks` tasks) in two
      fresh subprocesses sharing a persistent compilation cache in a fresh temporary directory;
      the first compiles (cold), the second loads (warm). For the warm one also the wall time
      from its launch to its first task finished (interpreter start, imports, trainer build,
-     cache load, one chunk of one task): the "warm start to first task" figure, whose target is
+     cache load, that one chunk): the "warm start to first task" figure, whose target is
      <= 5 s for the default config.
 
 The config is `Config`'s defaults with `--method`, or an experiment YAML (`--config`, as
@@ -91,6 +92,7 @@ class FamilyPlan:
     seeds: tuple
     tasks: int
     chunk: int
+    unit: int = 1  # the config's parallel_tasks: tasks and chunks are multiples of it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -219,13 +221,21 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
     fams = []
     for name in names:
         fs = family_spec(spec, name)
-        spec_config(fs, f"{source} [env={name}]")
+        unit = spec_config(fs, f"{source} [env={name}]").config.parallel_tasks
         sz = sizes(name, quick, given)
+        # parallel_tasks B runs tasks in blocks of B: a family's default task count and chunk
+        # are rounded up to blocks; a --tasks or --chunk that is not a multiple is refused.
+        for flag, v in (("--tasks", tasks), ("--chunk", chunk)):
+            if v is not None and v % unit:
+                raise ConfigError(f"{flag}={v} is invalid for {name}: the config's "
+                                  f"parallel_tasks={unit} needs a multiple of {unit}")
+        n_tasks = -(-sz["tasks"] // unit) * unit
         fams.append(FamilyPlan(env=name, spec=fs, env_batch=sz["env_batch"],
                                env_steps=sz["env_steps"], reps=sz["reps"],
                                gym_steps=sz["gym_steps"], seeds=tuple(sz["seeds"]),
-                               tasks=sz["tasks"],
-                               chunk=min(chunk or (1 if quick else sz["tasks"]), sz["tasks"])))
+                               tasks=n_tasks,
+                               chunk=min(chunk or (unit if quick else n_tasks), n_tasks),
+                               unit=unit))
     return Plan(families=tuple(fams), source=source, seed_groups=groups, cache_dir=cache_dir,
                 quick=quick)
 
@@ -430,18 +440,20 @@ def loop_runs(fp: FamilyPlan, plan: Plan, cache_dir: Optional[str],
 
 def compile_runs(fp: FamilyPlan, plan: Plan, cache_dir: str,
                  say: Callable[[str], None]) -> dict:
-    """Cold then warm: the fewest seeds, one chunk of one task, twice, sharing the persistent
+    """Cold then warm: the fewest seeds, one chunk of one task (one block of parallel_tasks),
+    twice, sharing the persistent
     compilation cache `cache_dir` (empty before the cold run)."""
     n = min(fp.seeds)
-    payload = {"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": 1, "chunk": 1,
-               "seed_groups": groups_for(plan.seed_groups, n), "cache_dir": cache_dir}
-    say(f"{fp.env}: compile, cold ({n} seed(s), one chunk of 1 task, empty cache)")
+    payload = {"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": fp.unit,
+               "chunk": fp.unit, "seed_groups": groups_for(plan.seed_groups, n),
+               "cache_dir": cache_dir}
+    say(f"{fp.env}: compile, cold ({n} seed(s), one chunk of {fp.unit} task(s), empty cache)")
     cold = spawn(payload)
     say(f"{fp.env}: compile, warm (the same, cache filled)")
     warm = spawn(payload)
     keep = ("compile_s", "start_to_first_task_s", "interpreter_s", "import_s", "build_s",
             "peak_rss_mib")
-    return {"seeds": n, "tasks": 1, "chunk": 1,
+    return {"seeds": n, "tasks": fp.unit, "chunk": fp.unit,
             "cold_s": cold["compile_s"], "warm_s": warm["compile_s"],
             "cold_start_to_first_task_s": cold["start_to_first_task_s"],
             "warm_start_to_first_task_s": warm["start_to_first_task_s"],
@@ -551,7 +563,7 @@ def family_rows(name: str, fam: dict) -> list:
                  (f"loop CPU (run phase), {who}", f"{r['cpu_percent']:.0f}%", "-")]
     c = fam["compile"]
     target = f"target <= {c['target_s']:g} s" if c["target_s"] is not None else "-"
-    rows += [(f"compile, cold ({c['seeds']} seed(s), chunk of 1 task)", f"{c['cold_s']:.1f} s",
+    rows += [(f"compile, cold ({c['seeds']} seed(s), chunk of {c['chunk']} task(s))", f"{c['cold_s']:.1f} s",
               "-"),
              ("compile, warm (persistent cache)", f"{c['warm_s']:.1f} s", "-"),
              ("warm start to first task", f"{c['warm_start_to_first_task_s']:.1f} s", target)]
