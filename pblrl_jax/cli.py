@@ -116,8 +116,9 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--ema", type=float, default=None, metavar="W",
                     help="EMA weight, 0 <= W < 1 (default: the paper's 0.99, lowered for runs "
                          "under 1000 tasks to 1 - 10/T so the curve does not lag; 0 = raw)")
-    pl.add_argument("--band", choices=("std", "0.1std", "none"), default="std",
-                    help="band across seeds: +-std (default), the paper's +-0.1 std, or none")
+    pl.add_argument("--band", choices=("ci95", "std", "0.1std", "none"), default="ci95",
+                    help="band across seeds: the 95%% bootstrap interval of the mean over seeds "
+                         "(default), +-std, the paper's +-0.1 std, or none")
     pl.add_argument("--title", help="figure title (default: env and task arguments)")
 
     c = sub.add_parser("certify", help="certify the distribution a PB-LRL run learned",

@@ -13,6 +13,8 @@ fixed numpy seed, so a report is reproducible.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 RESAMPLES = 10_000
@@ -50,6 +52,29 @@ def interval(x, resamples: int = RESAMPLES, seed: int = SEED) -> dict:
     boot = x[idx]
     return {"mean": float(x.mean()), "mean_ci95": _percentile_ci(boot.mean(axis=1)),
             "iqm": iqm(x), "iqm_ci95": _percentile_ci(_iqm_rows(boot)), "n": int(x.size)}
+
+
+def mean_band(x, resamples: int = 2000, seed: int = SEED) -> tuple:
+    """(lo f[T], hi f[T]): per column of f[S, T] (seeds x tasks), the 95% percentile-bootstrap
+    interval of the mean over seeds, every column resampled with the same seed draws (a curve's
+    band; 2000 resamples keep [resamples, T] small for long runs); NaN entries are left out of
+    each resample's mean. One seed: lo = hi = x[0]."""
+    x = np.asarray(x, np.float64)
+    if x.ndim != 2 or x.shape[0] == 0:
+        raise ValueError(f"mean_band needs f[S, T] with S >= 1, got shape {x.shape}")
+    if x.shape[0] == 1:
+        return x[0].copy(), x[0].copy()
+    idx = np.random.default_rng(seed).integers(0, x.shape[0], (resamples, x.shape[0]))
+    # Mean of each resample as a weight matrix product: [B, S] counts @ [S, T].
+    counts = np.zeros((resamples, x.shape[0]))
+    np.add.at(counts, (np.arange(resamples)[:, None], idx), 1.0)
+    # NaN (a seed without a value there: adaptive N's meta updates) is left out of the mean.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = (counts @ np.nan_to_num(x)) / (counts @ np.isfinite(x).astype(np.float64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column stays NaN
+        lo, hi = np.nanpercentile(means, [2.5, 97.5], axis=0)
+    return lo, hi
 
 
 def probability_of_improvement(a, b, resamples: int = RESAMPLES, seed: int = SEED) -> dict:

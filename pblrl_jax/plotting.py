@@ -3,9 +3,11 @@
 `plot_dirs(dirs, "fig.png")` writes
   - fig.png: task return (`metrics.task_returns`: the mean over all of a task's episodes)
     against task index, one curve per run, each seed EMA-smoothed (debiased, weight 0.99 as
-    in the paper), the mean over seeds with a band of +-std (or the paper's +-0.1 std);
+    in the paper), the mean over seeds with a band: by default the 95% bootstrap interval of
+    the mean over seeds at each task (`intervals.mean_band`), or +-std, the paper's +-0.1 std;
   - fig_bounds.png: bound_sqrt, bound_klinv, window_cost and KL(P||P0) at each meta update
-    (metrics where is_meta), mean over seeds +- std, against the task index of the update;
+    (metrics where is_meta), mean over seeds and the same band, against the task index of the
+    update;
   - fig_meta.png, for runs with the PB-LRL options (docs/EXTENSIONS.md): the window length N
     each seed chose (`adaptive_n`) and the effective sample size of the importance weights and
     the meta steps taken per update (`meta_steps > 1`).
@@ -21,7 +23,10 @@ from typing import Optional
 
 import numpy as np
 
-BANDS = ("std", "0.1std", "none")
+BANDS = ("ci95", "std", "0.1std", "none")
+# The square-root form is not clipped to [0, 1] (above 1 it says nothing); the others are.
+BOUND_UNITS = {"bound_sqrt": "bound on the cost (above 1: vacuous)",
+               "bound_klinv": "cost in [0, 1]", "window_cost": "cost in [0, 1]", "kl": "nats"}
 BOUND_KEYS = (("bound_sqrt", "bound, square-root form (eq. 5)"),
               ("bound_klinv", "bound, kl-inverse form"),
               ("window_cost", "window mean cost"),
@@ -64,10 +69,14 @@ def _labels(dirs: list[str]) -> list[tuple[str, str]]:
 
 
 def _name(label: str, cfg: dict) -> str:
+    from pblrl_jax.methods import USES_N
+
     if cfg.get("adaptive_n"):
         a = cfg["adaptive_n"]
         return f"{label} (adaptive N in [{a.get('n_min')}, {a.get('n_max')}])"
-    return label if "N=" in label else f"{label} (N={cfg.get('N')})"
+    if "N=" in label or cfg.get("method", "pblrl") not in USES_N:
+        return label
+    return f"{label} (N={cfg.get('N')})"
 
 
 def _title(configs: list[dict]) -> str:
@@ -93,7 +102,7 @@ def default_ema(n_tasks: int) -> float:
 
 
 def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[float] = None,
-              band: str = "std", title: Optional[str] = None, dpi: int = 120) -> list[str]:
+              band: str = "ci95", title: Optional[str] = None, dpi: int = 120) -> list[str]:
     """Plots the runs at or below each of `dirs`; returns the paths written.
 
     `out` defaults to DIR/plots/returns.png for one DIR; `ema_weight` to `default_ema` of the
@@ -132,20 +141,18 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     if ema_weight is None:
         ema_weight = default_ema(max(m["steps"].shape[1] for _, m, _ in runs))
-    scale = {"std": 1.0, "0.1std": 0.1, "none": 0.0}[band]
-    band_txt = {"std": "±1 std", "0.1std": "±0.1 std", "none": "no band"}[band]
+    band_txt = {"ci95": "95% bootstrap CI of the mean", "std": "±1 std",
+                "0.1std": "±0.1 std", "none": "no band"}[band]
     head = title or _title([c for _, _, c in runs])
     seeds = sorted({m["steps"].shape[0] for _, m, _ in runs})
 
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for label, m, cfg in runs:
         ret = ema(task_returns(m), ema_weight)  # [S, T]
-        mean, std = ret.mean(axis=0), ret.std(axis=0)
+        mean = ret.mean(axis=0)
         x = np.arange(1, ret.shape[1] + 1)
         (line,) = ax.plot(x, mean, label=_name(label, cfg), lw=1.5)
-        if scale > 0 and ret.shape[0] > 1:
-            ax.fill_between(x, mean - scale * std, mean + scale * std, alpha=0.2,
-                            color=line.get_color(), lw=0)
+        _band(ax, x, ret, mean, band, line.get_color())
     ax.set_xlabel("task index")
     ax.set_ylabel("task return (mean over its episodes)")
     # Long task descriptions (LunarLander-Goal's kwargs) would run off the figure: wrap them.
@@ -172,12 +179,10 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
                 # Tasks where any seed updated (adaptive N: the seeds' windows end apart).
                 idx = np.nonzero(np.any(m["is_meta"], axis=0))[0]
                 v = np.asarray(m[key][:, idx], np.float64)  # [S, M], NaN where a seed did not
-                mean, std = np.nanmean(v, axis=0), np.nanstd(v, axis=0)
+                mean = np.nanmean(v, axis=0)
                 (line,) = ax.plot(idx + 1, mean, label=label, lw=1.2, marker="." if
                                   len(idx) < 40 else None)
-                if scale > 0 and v.shape[0] > 1:
-                    ax.fill_between(idx + 1, mean - scale * std, mean + scale * std,
-                                    alpha=0.2, color=line.get_color(), lw=0)
+                _band(ax, idx + 1, v, mean, band, line.get_color())
                 if certs and key in ("bound_sqrt", "bound_klinv", "window_cost"):
                     # `pblrl certify`: held-out zero-shot cost of each certified window's P, at
                     # the meta update that closed the window (older certificates: the last).
@@ -186,26 +191,26 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
                     ax.errorbar(xs, [v.mean() for v in h],
                                 yerr=[v.std() for v in h] if len(h[0]) > 1 else None,
                                 fmt="x", ms=8, capsize=3, color=line.get_color(),
-                                label=f"{label}: held-out cost of P_k ({certs[-1]['heldout_tasks']} "
-                                      "tasks)")
+                                label=f"{label}: held-out cost of $P_k$ "
+                                      f"({certs[-1]['heldout_tasks']} tasks)")
                     post = [c for c in certs if c["seeds"] and "posterior_bound" in c["seeds"][0]]
                     if post and key == "bound_klinv":
                         # The learned P_{k+1}: its certified bound and its held-out cost.
                         xp = [c["last_meta_task"] for c in post]
-                        for field, fmt, what in (("posterior_bound", "^", "posterior bound"),
+                        for field, fmt, what in (("posterior_bound", "^",
+                                                  "posterior bound of $P_{k+1}$"),
                                                  ("posterior_heldout_cost", "v",
-                                                  "held-out cost of P_k+1")):
+                                                  "held-out cost of $P_{k+1}$")):
                             ax.plot(xp, [np.mean([x[field] for x in c["seeds"]]) for c in post],
                                     fmt, ms=7, color=line.get_color(), mfc="none",
                                     label=f"{label}: {what}")
-                    if key != "window_cost":
-                        ax.legend(fontsize=6)
             ax.set_title(desc, fontsize=9)
-            ax.set_ylabel("nats" if key == "kl" else "cost in [0, 1]", fontsize=8)
+            ax.set_ylabel(BOUND_UNITS[key], fontsize=8)
             ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:  # every panel's markers are named
+                ax.legend(fontsize=6)
         for ax in axes[1]:
             ax.set_xlabel("task index of the meta update")
-        axes[0, 0].legend(fontsize=7)
         fig.suptitle(textwrap.fill(f"{head}: PAC-Bayes bound at each meta update (mean over "
                                    f"seeds, {band_txt})", 110), fontsize=10)
         fig.tight_layout()
@@ -249,7 +254,7 @@ def plot_spans(span_runs: list, out: str, head: str, dpi: int = 120) -> str:
             ax.plot(ns, row, lw=0.6, alpha=0.35, color=line.get_color())
         held = np.array([s["posterior_heldout_cost"] for s in seeds])
         ax.axhspan(held.min(), held.max(), color=line.get_color(), alpha=0.15,
-                   label=f"{label}: held-out cost of P_{{k+1}} (min to max over seeds)")
+                   label=f"{label}: held-out cost of $P_{{k+1}}$ (min to max over seeds)")
         ax.plot([seeds[0]["window_tasks"]], [np.mean([s["posterior_bound"] for s in seeds])],
                 "^", ms=9, mfc="none", color=line.get_color(),
                 label=f"{label}: one-window posterior bound")
@@ -267,6 +272,21 @@ def plot_spans(span_runs: list, out: str, head: str, dpi: int = 120) -> str:
     fig.savefig(out, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return out
+
+
+def _band(ax, x, v, mean, band: str, color) -> None:
+    """The band of f[S, len(x)] around its `mean` (NaN entries left out): `BANDS`."""
+    if band == "none" or v.shape[0] < 2:
+        return
+    if band == "ci95":
+        from pblrl_jax.intervals import mean_band
+
+        lo, hi = mean_band(v)
+    else:
+        scale = {"std": 1.0, "0.1std": 0.1}[band]
+        std = np.nanstd(v, axis=0)
+        lo, hi = mean - scale * std, mean + scale * std
+    ax.fill_between(x, lo, hi, alpha=0.2, color=color, lw=0)
 
 
 def _forward_fill(v: np.ndarray) -> np.ndarray:

@@ -289,3 +289,17 @@ def test_help(command, capsys):
     assert e.value.code == 0
     out = capsys.readouterr().out
     assert "examples:" in out and f"pblrl {command}" in out
+
+
+def test_run_header_shows_a_task_spec_as_written_and_n_only_where_read():
+    from pblrl_jax import yaml_config
+    from pblrl_jax.commands.run import describe
+
+    spec = yaml_config.parse({"env": "gymnax/Pendulum-v1", "method": "single_task",
+                              "env_kwargs": {"task": {"m": {"uniform": [0.5, 1.5], "min": 0.1}}}},
+                             source="t").runs[0]
+    text = describe(spec)
+    assert "task={m: {min: 0.1, uniform: [0.5, 1.5]}}" in text or \
+        "task={m: {uniform: [0.5, 1.5], min: 0.1}}" in text, text
+    assert "((" not in text and " N=" not in text
+    assert " N=10," in describe(yaml_config.parse({"method": "pblrl", "N": 10}, source="t").runs[0])

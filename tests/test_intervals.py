@@ -83,3 +83,25 @@ def test_compare_and_summary_intervals(tmp_path, capsys):
     assert "IQM 13.00" in capsys.readouterr().out
     assert cli.main(["compare", a, str(tmp_path)]) == 2
     assert "is not a pblrl run directory" in capsys.readouterr().err
+
+
+def test_mean_band_is_the_per_task_interval_of_the_mean():
+    x = np.random.default_rng(3).normal(size=(7, 4))
+    lo, hi = intervals.mean_band(x, resamples=500)
+    for j in range(4):
+        ref = intervals.interval(x[:, j], resamples=500)["mean_ci95"]
+        assert lo[j] == pytest.approx(ref[0], rel=1e-12) and hi[j] == pytest.approx(ref[1], rel=1e-12)
+    # scipy's percentile bootstrap of the mean agrees to resampling noise.
+    from scipy.stats import bootstrap
+    r = bootstrap((x[:, 0],), np.mean, n_resamples=20000, method="percentile",
+                  random_state=np.random.default_rng(0)).confidence_interval
+    assert lo[0] == pytest.approx(r.low, abs=0.1) and hi[0] == pytest.approx(r.high, abs=0.1)
+    # NaN is left out; a single seed is a zero-width band; bad shapes are refused.
+    y = x.copy()
+    y[0, 1] = np.nan
+    lo_n, _ = intervals.mean_band(y, resamples=500)
+    assert np.isfinite(lo_n).all()
+    one = intervals.mean_band(x[:1])
+    assert np.array_equal(one[0], x[0]) and np.array_equal(one[1], x[0])
+    with pytest.raises(ValueError, match="f\\[S, T\\]"):
+        intervals.mean_band(np.zeros(3))

@@ -62,11 +62,26 @@ class StopFlag:
         return False
 
 
+def _value_text(v) -> str:
+    """A frozen config value as the user wrote it: pairs as {k: v}, sequences as [a, b]
+    (a gymnax family's task spec is a tuple of (field, ((dist, args), ...)) pairs)."""
+    if isinstance(v, tuple) and v and all(isinstance(p, tuple) and len(p) == 2
+                                          and isinstance(p[0], str) for p in v):
+        return "{" + ", ".join(f"{k}: {_value_text(x)}" for k, x in v) + "}"
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_value_text(x) for x in v) + "]"
+    if isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool)):
+        return f"{v:g}"
+    return str(v)
+
+
 def describe(spec: RunSpec) -> str:
+    from pblrl_jax.methods import USES_N
+
     c = spec.config
-    kw = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
-                   for k, v in c.env_kwargs)
-    return (f"{c.env}({kw}) method={c.method} N={c.N}, {spec.seeds} seeds x {spec.tasks} "
+    kw = ", ".join(f"{k}={_value_text(v)}" for k, v in c.env_kwargs)
+    n = f" N={c.N}" if c.method in USES_N else ""
+    return (f"{c.env}({kw}) method={c.method}{n}, {spec.seeds} seeds x {spec.tasks} "
             f"tasks, {c.cost_episodes}+{c.finetune_episodes} episodes/task, horizon "
             f"{c.horizon}")
 
@@ -372,9 +387,11 @@ def _plot(quiet: bool, label: str, run_or_group: str) -> None:
     try:
         from pblrl_jax import plotting
 
-        plotting.plot_dirs([run_or_group])
+        written = plotting.plot_dirs([run_or_group])
     except Exception as e:  # plots are a convenience: never fail a finished run on them
         say(quiet, f"{label}: plotting failed: {e}")
+        return
+    say(quiet, f"{label}: plots: {', '.join(written)}")
 
 
 def _chunk_stats(m: dict, dt: float) -> dict:

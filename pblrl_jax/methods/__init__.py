@@ -39,6 +39,9 @@ class Method:
 
 
 BUILTIN = tuple(REGISTRY)
+# The built-in methods that read N (a meta update every N tasks): labels and headers name N for
+# these only (single-task ignores it; a plug-in's use of it is unknown).
+USES_N = ("pblrl", "maml")
 
 
 def names() -> list[str]:
