@@ -94,6 +94,7 @@ def _parser() -> argparse.ArgumentParser:
                         "call; G > 1 equals it up to float rounding)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (otherwise refused)")
+    _logger_flag(r)
     _common(r)
 
     s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
@@ -103,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("dir", metavar="DIR", help="run or group directory")
     s.add_argument("--step", type=int, metavar="TASKS",
                    help="resume from the checkpoint taken after TASKS tasks (default: latest)")
+    _logger_flag(s, resume=True)
     _common(s)
 
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
@@ -301,6 +303,14 @@ points (run as given, not crossed); --grid axes are crossed with each of them.
 """
 
 
+def _logger_flag(p: argparse.ArgumentParser, resume: bool = False) -> None:
+    p.add_argument("--logger", nargs="+", metavar="NAME",
+                   help="experiment tracking into DIR/tracking/: tensorboard, wandb (offline "
+                        "unless WANDB_MODE says otherwise), csv; "
+                        + ("replaces the run's own logger: for this session" if resume else
+                           "overrides the YAML's logger:"))
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.add_argument("--cache-dir", metavar="DIR",
@@ -311,7 +321,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _settings(a) -> dict:
     """The typed run flags, passed to the config as they are (no string round trip)."""
-    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups")
+    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups", "logger")
     out = {k: getattr(a, k, None) for k in keys}
     if out.get("chunk") is not None and out.get("checkpoint_every") is None:
         out["checkpoint_every"] = out["chunk"]
@@ -334,7 +344,7 @@ def _resume(a) -> int:
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
-    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot)
+    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot, logger=a.logger)
     _report(outs, a.quiet)
     return 0
 

@@ -47,6 +47,7 @@ CERTIFICATES_DIR = "certificates"
 METRICS_DIR = "metrics"
 CHECKPOINT_DIR = "checkpoints"
 PLOTS_DIR = "plots"
+TRACKING_DIR = "tracking"  # the loggers' files (tracking.py): event files, scalars.csv, wandb
 _NOT_RUNS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR)
 
 
@@ -65,6 +66,11 @@ class RunPaths:
     @property
     def checkpoints(self) -> str:
         return os.path.join(self.root, CHECKPOINT_DIR)
+
+    @property
+    def tracking(self) -> str:
+        """tracking/: what the run's loggers write (`tracking.py`)."""
+        return os.path.join(self.root, TRACKING_DIR)
 
     @property
     def returns_plot(self) -> str:
@@ -174,7 +180,7 @@ def check_unlocked(directory: str) -> None:
 # else. Files may also appear as their atomic-write temporaries, NAME.tmp<pid>.
 OWN_FILES = (CONFIG_FILE, PROGRESS_FILE, SUMMARY_FILE, CERTIFICATE_FILE, EXPERIMENT_FILE,
              LOCK_FILE)
-OWN_DIRS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR)
+OWN_DIRS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR, TRACKING_DIR)
 
 
 def _own_file(name: str) -> bool:

@@ -23,6 +23,8 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
   preset            "default" (Config's defaults) or "paper" (config.PAPER: the paper's SGD,
                     lr 1e-4, sum reduction, standard-normal init); explicit keys win
   description       free text, kept in the run's config.yaml
+  logger            [tensorboard, wandb, csv]: experiment tracking, written from the driver's
+                    chunk hook into DIR/tracking/ (`tracking.py`); not part of the identity
   plugins           [module, ./file.py, ...]: a user's modules imported first, so the methods
                     and families they register can be named (docs/EXTENDING.md)
   task, reward_range  short for env_kwargs.task / env_kwargs.reward_range (gymnax/<id> envs)
@@ -55,7 +57,8 @@ RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": N
                 "seed_groups": "auto"}
 # Run keys whose default changed after runs were made: what a stored file lacking them means.
 RUN_LEGACY = {"seed_groups": 1}
-EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range")
+EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range",
+              "logger")
 ENV_KWARG_KEYS = ("task", "reward_range")  # top-level shorthands for env_kwargs.<key>
 ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
 EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
@@ -119,12 +122,15 @@ class RunSpec:
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
     plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
+    logger: tuple = ()  # tracking.LOGGERS names; how a run is watched, not what it computes
 
     def to_dict(self) -> dict:
         """The resolved, flat mapping written to a run's config.yaml."""
         d = {"description": self.description} if self.description else {}
         if self.plugins:
             d["plugins"] = list(self.plugins)
+        if self.logger:
+            d["logger"] = list(self.logger)
         d.update(self.config.to_dict())
         d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
@@ -357,6 +363,9 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     description = spec.get("description", "")
     if not isinstance(description, str):
         raise _bad(source, "description", description, "a string")
+    from pblrl_jax.tracking import check_loggers
+
+    logger = check_loggers(spec.get("logger"), source)
 
     episodes = spec.get("episodes")
     if episodes is not None:
@@ -437,7 +446,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
             runs.append(RunSpec(config=config, seeds=seeds, tasks=tasks,
                                 chunk=chunk, checkpoint_every=ckpt, keep=keep,
                                 seed_groups=groups, name=name,
-                                description=description, plugins=plugins))
+                                description=description, plugins=plugins, logger=logger))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)
 

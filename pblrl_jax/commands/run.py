@@ -250,9 +250,16 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
                           pid=os.getpid(), host=socket.gethostname(), **s.totals, **extra)
         rundir.write_progress(run_dir, s.progress)
 
+    tracker = None
     try:
         s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
         write_progress("running")
+        if spec.logger:
+            from pblrl_jax.tracking import Tracker
+
+            tracker = Tracker(spec.logger, rundir.RunPaths(run_dir).tracking, s.done,
+                              name=os.path.basename(os.path.abspath(run_dir)),
+                              config=spec.to_dict())
         if s.fresh:
             save(0)
         if s.done >= spec.tasks:
@@ -304,6 +311,8 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
                 save(b)
                 last_ckpt = b
             write_progress("running", **extra)
+            if tracker is not None:
+                tracker.log_chunk(a, m, stats)
             bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
                                 f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
             bar.update(b - a)
@@ -339,6 +348,9 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
     except BaseException:
         s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
         raise
+    finally:
+        if tracker is not None:
+            tracker.close()
 
 
 def _fail_checkpoint(run_dir: str, step: int, intact: int, e: BaseException) -> CheckpointError:
@@ -501,19 +513,31 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
 
 
 def resume(path: str, quiet: bool = False, step: Optional[int] = None,
-           plot: bool = True) -> list[RunOutcome]:
-    """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint."""
+           plot: bool = True, logger=None) -> list[RunOutcome]:
+    """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint.
+    `logger` (names, `tracking.LOGGERS`) replaces the stored config's for this session."""
+    from pblrl_jax.tracking import check_loggers
+
     if not os.path.isdir(path):
         raise RunDirError(f"{path}: no such run directory")
+    loggers = None if logger is None else check_loggers(logger, "--logger")
+
+    def watched(exp: Experiment) -> Experiment:
+        if loggers is None:
+            return exp
+        return dataclasses.replace(exp, runs=tuple(dataclasses.replace(r, logger=loggers)
+                                                   for r in exp.runs))
+
     if rundir.is_group_dir(path):
         if step is not None:
             raise RunDirError("--step applies to one run: give that run's directory")
-        return _run_all(path, rundir.read_experiment(path), quiet=quiet, plot=plot, resume=True)
+        return _run_all(path, watched(rundir.read_experiment(path)), quiet=quiet, plot=plot,
+                        resume=True)
     if not rundir.is_run_dir(path) and not rundir.never_started(path):
         raise RunDirError(f"{path} is not a pblrl run directory (no {rundir.CONFIG_FILE} and "
                           f"{rundir.PROGRESS_FILE}, no {rundir.EXPERIMENT_FILE})")
     exp = Experiment(source=path, spec={}, runs=(rundir.read_spec(path),), grouped=False)
-    return _run_all(path, exp, quiet=quiet, plot=plot, resume=True, step=step)
+    return _run_all(path, watched(exp), quiet=quiet, plot=plot, resume=True, step=step)
 
 
 def load_checkpoint(run_dir: str, step: Optional[int] = None):
