@@ -29,7 +29,7 @@ import os
 import numpy as np
 
 from pblrl_jax import plotting, rundir
-from pblrl_jax.intervals import interval
+from pblrl_jax.intervals import interval, probability_of_improvement
 from pblrl_jax.metrics import task_returns
 
 
@@ -45,18 +45,28 @@ def run_result(run_dir: str) -> dict:
             "return_last200": ret[:, -200:].mean(axis=1).tolist(),
             "seconds": float(prog.get("run_s", 0.0)) + float(prog.get("compile_s", 0.0)),
             "finished": prog.get("status") == "finished" and done == prog.get("tasks"),
-            "tasks_planned": int(prog.get("tasks", done))}
+            "tasks_planned": int(prog.get("tasks", done)),
+            "episodes_per_task": int(sum(m[k].shape[2] for k in ("cost_returns",
+                                                                  "finetune_returns") if k in m))}
 
 
-def table(results: dict, title: str) -> str:
+def table(results: dict, title: str, reference: str | None = None) -> str:
+    """The markdown table: per run, mean +- std [95% CI of the mean] and IQM [95% CI] over
+    seeds; then the probability that `reference` (default: the first run) improves on each
+    other run, P(X_ref > X_other) over seed pairs with its 95% interval."""
     def cell(v):
+        iv = interval(v)
         v = np.asarray(v)
-        lo, hi = interval(v)["mean_ci95"]
-        return f"{v.mean():.2f} +- {v.std():.2f} [{lo:.2f}, {hi:.2f}]"
+        (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
+        return (f"{v.mean():.2f} +- {v.std():.2f} [{lo:.2f}, {hi:.2f}]; "
+                f"IQM {iv['iqm']:.2f} [{qlo:.2f}, {qhi:.2f}]")
 
+    episodes = {r.get("episodes_per_task") for r in results.values()} - {None}
+    per = f"the mean over its {episodes.pop()} episodes" if len(episodes) == 1 else \
+        "the mean over its episodes"
     lines = [f"### {title}", "",
-             "mean +- std over seeds [95% bootstrap interval of the mean]; a task's return is "
-             "the mean over its 20 episodes", "",
+             "mean +- std over seeds [95% bootstrap interval of the mean]; IQM (interquartile "
+             f"mean) [95% bootstrap interval]; a task's return is {per}", "",
              "| run | seeds x tasks | return, all tasks | first 200 | last 200 | seconds |",
              "|---|---|---|---|---|---|"]
     for name, r in results.items():
@@ -64,6 +74,18 @@ def table(results: dict, title: str) -> str:
         lines.append(f"| {name} | {r['seeds']} x {r['tasks']}{done} | {cell(r['return_all'])} | "
                      f"{cell(r['return_first200'])} | {cell(r['return_last200'])} | "
                      f"{r['seconds']:.0f} |")
+    ref = reference or next(iter(results))
+    others = [n for n in results if n != ref]
+    if others:
+        lines += ["", f"Probability of improvement of {ref} over each run (P(X_{ref} > X_other) "
+                      "+ P(=)/2 over seed pairs [95% bootstrap interval]; 0.5 = no difference):",
+                  "", "| over | return, all tasks | first 200 | last 200 |", "|---|---|---|---|"]
+        for n in others:
+            cells = []
+            for key in ("return_all", "return_first200", "return_last200"):
+                p = probability_of_improvement(results[ref][key], results[n][key])
+                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -75,6 +97,8 @@ def main() -> None:
     ap.add_argument("--md")
     ap.add_argument("--plot")
     ap.add_argument("--title", default="results")
+    ap.add_argument("--reference", help="the run whose probability of improvement over each "
+                                        "other is reported (default: the first NAME)")
     a = ap.parse_args()
     pairs = []
     for item in a.runs:
@@ -90,7 +114,9 @@ def main() -> None:
     if a.json:
         with open(a.json, "w") as f:
             json.dump(results, f, indent=1)
-    text = table(results, a.title)
+    if a.reference is not None and a.reference not in results:
+        raise SystemExit(f"--reference {a.reference!r}: not one of {list(results)}")
+    text = table(results, a.title, a.reference)
     if a.md:
         with open(a.md, "w") as f:
             f.write(text)
