@@ -2,7 +2,10 @@
 
 For each setting and method: S seeds x T tasks through the same jitted loop; prints and writes a
 markdown table of the mean per-task training return (mean over all of a task's episodes) over
-all tasks and over the last 200 tasks, mean +- std across seeds, and wall time.
+all tasks and over the last 200 tasks: mean +- std across seeds with the 95% bootstrap interval
+of the mean, the IQM with its interval (`pblrl_jax.intervals`), wall time; then per setting the
+probability of improvement of PB-LRL over each baseline. The .json beside the table keeps the
+per-seed values.
 
     python experiments/compare_methods.py --seeds 10 --tasks 2000 --out docs/results_methods.md
     python experiments/compare_methods.py --seeds 2 --tasks 100 --settings goal-0.1   # quick look
@@ -19,6 +22,7 @@ import numpy as np
 
 from pblrl_jax import experiment
 from pblrl_jax.config import Config
+from pblrl_jax.intervals import interval, probability_of_improvement
 
 SETTINGS = {
     # The authors' published PB-LRL reference protocol (their logs: PB-LRL 41.8 +- 12.0,
@@ -44,8 +48,8 @@ def main() -> None:
     a = ap.parse_args()
 
     rows = []
-    header = ("| setting | N | method | return, all tasks | return, last 200 | wall s |\n"
-              "|---|---|---|---|---|---|")
+    header = ("| setting | N | method | return, all tasks: mean +- std [95% CI]; IQM [95% CI] "
+              "| last 200 | wall s |\n|---|---|---|---|---|---|")
     print(header, flush=True)
     for name in a.settings:
         env, kw, n = SETTINGS[name]
@@ -60,26 +64,57 @@ def main() -> None:
             row = dict(setting=name, env=env, env_kwargs=kw, N=n, method=method,
                        seeds=a.seeds, tasks=a.tasks,
                        all_mean=float(all_s.mean()), all_std=float(all_s.std()),
-                       last_mean=float(last_s.mean()), last_std=float(last_s.std()), wall_s=wall)
+                       last_mean=float(last_s.mean()), last_std=float(last_s.std()), wall_s=wall,
+                       return_all=all_s.tolist(), return_last200=last_s.tolist())
             rows.append(row)
-            print(f"| {name} | {n} | {method} | {row['all_mean']:.1f} +- {row['all_std']:.1f} | "
-                  f"{row['last_mean']:.1f} +- {row['last_std']:.1f} | {wall:.0f} |", flush=True)
+            print(_row(row), flush=True)
             if a.out:  # rewritten after every row, so an interrupted sweep keeps what it made
                 _write(a, header, rows)
 
 
+def _cell(v) -> str:
+    iv = interval(v)
+    (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
+    return (f"{np.mean(v):.1f} +- {np.std(v):.1f} [{lo:.1f}, {hi:.1f}]; "
+            f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
+
+
+def _row(row) -> str:
+    return (f"| {row['setting']} | {row['N']} | {row['method']} | {_cell(row['return_all'])} | "
+            f"{_cell(row['return_last200'])} | {row['wall_s']:.0f} |")
+
+
+def improvement_table(rows) -> str:
+    """Per setting, P(X_pblrl > X_baseline) + P(=)/2 over seed pairs, with its 95% interval."""
+    lines = ["| setting | PB-LRL over | all tasks | last 200 |", "|---|---|---|---|"]
+    for setting in dict.fromkeys(r["setting"] for r in rows):
+        here = {r["method"]: r for r in rows if r["setting"] == setting}
+        if "pblrl" not in here:
+            continue
+        for m, r in here.items():
+            if m == "pblrl":
+                continue
+            cells = []
+            for key in ("return_all", "return_last200"):
+                p = probability_of_improvement(here["pblrl"][key], r[key])
+                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            lines.append(f"| {setting} | {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 def _write(a, header, rows) -> None:
-    if True:
-        os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-        with open(a.out, "w") as f:
-            f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config\n\n")
-            f.write(header + "\n")
-            for row in rows:
-                f.write(f"| {row['setting']} | {row['N']} | {row['method']} | "
-                        f"{row['all_mean']:.1f} +- {row['all_std']:.1f} | "
-                        f"{row['last_mean']:.1f} +- {row['last_std']:.1f} | {row['wall_s']:.0f} |\n")
-        with open(os.path.splitext(a.out)[0] + ".json", "w") as f:
-            json.dump(rows, f, indent=1)
+    os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
+    with open(a.out, "w") as f:
+        f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config\n\n")
+        f.write(header + "\n")
+        for row in rows:
+            f.write(_row(row) + "\n")
+        imp = improvement_table(rows)
+        if imp:
+            f.write("\nProbability of improvement (P(X_PB-LRL > X_baseline) + P(=)/2 over seed "
+                    "pairs [95% bootstrap interval]; 0.5 = no difference):\n\n" + imp + "\n")
+    with open(os.path.splitext(a.out)[0] + ".json", "w") as f:
+        json.dump(rows, f, indent=1)
 
 
 if __name__ == "__main__":
