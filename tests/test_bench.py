@@ -50,6 +50,11 @@ def test_quick_json_has_every_figure(env, capsys):
     # The table is made from the same mapping.
     text = bench.format_report(r)
     assert "warm start to first task" in text and "gymnax CartPole-v1" in text
+    # A target is said to be met or missed, whichever holds.
+    verdict = "met" if c["meets_target"] else "MISSED"
+    assert f"target <= {bench.TARGET_WARM_START_S:g} s: {verdict}" in text
+    c["meets_target"] = not c["meets_target"]
+    assert f"s: {'MISSED' if verdict == 'met' else 'met'}" in bench.format_report(r)
 
 
 @pytest.mark.parametrize("argv, says", [

@@ -562,7 +562,10 @@ def family_rows(name: str, fam: dict) -> list:
                  (f"loop peak RSS, {who}", f"{r['peak_rss_mib']:.0f} MiB", "-"),
                  (f"loop CPU (run phase), {who}", f"{r['cpu_percent']:.0f}%", "-")]
     c = fam["compile"]
-    target = f"target <= {c['target_s']:g} s" if c["target_s"] is not None else "-"
+    target = "-"
+    if c["target_s"] is not None:  # a miss is said, not left for the reader to compare
+        target = (f"target <= {c['target_s']:g} s: "
+                  + ("met" if c["meets_target"] else "MISSED"))
     rows += [(f"compile, cold ({c['seeds']} seed(s), chunk of {c['chunk']} task(s))", f"{c['cold_s']:.1f} s",
               "-"),
              ("compile, warm (persistent cache)", f"{c['warm_s']:.1f} s", "-"),
