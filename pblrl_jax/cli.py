@@ -29,6 +29,7 @@ examples:
   pblrl resume runs/default             # continue from the latest checkpoint
   pblrl resume runs/fig2a               # a group: every unfinished run, in order
   pblrl resume runs/default --step 100  # from an older checkpoint (metrics past it dropped)
+  pblrl resume runs/default --repair    # recompute damaged or missing metrics chunks
 
 DIR/config.yaml is checked against the checkpoint: any changed Config field or seeds is
 refused (exit 2). tasks, chunk, checkpoint_every and keep may be edited, e.g. raise tasks
@@ -103,6 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("dir", metavar="DIR", help="run or group directory")
     s.add_argument("--step", type=int, metavar="TASKS",
                    help="resume from the checkpoint taken after TASKS tasks (default: latest)")
+    s.add_argument("--repair", action="store_true",
+                   help="recompute damaged, missing or doubled metrics chunks from the last "
+                        "checkpoint before the damage (bit-identical), then continue")
     _common(s)
 
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
@@ -330,7 +334,8 @@ def _resume(a) -> int:
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
-    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot)
+    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot,
+                      repair=a.repair)
     _report(outs, a.quiet)
     return 0
 
@@ -362,7 +367,12 @@ def _plot(a) -> int:
 def _info(a) -> int:
     from pblrl_jax.commands import info
 
-    print(info.info(a.dir, as_json=a.json))
+    from pblrl_jax.errors import RunDirError
+
+    text, damage = info.report(a.dir, as_json=a.json)
+    print(text, flush=True)
+    if damage:  # the report is printed whole; the damage is the error
+        raise RunDirError(damage[0])
     return 0
 
 

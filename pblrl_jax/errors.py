@@ -17,6 +17,20 @@ class RunDirError(PblrlError):
     """A run directory that exists (without --overwrite), is missing, or is not a pblrl run."""
 
 
+class DamagedMetrics(RunDirError):
+    """A metrics chunk that is damaged (its bytes differ from its recorded SHA-256, or cannot
+    be read), missing, doubled by an overlapping file, or not written by the run.
+
+    `path` is the file (or the metrics folder, for a gap), `first_task` the first task whose
+    metrics cannot be trusted (`pblrl resume --repair` recomputes from a checkpoint at or
+    before it), `kind` one of damaged / missing / overlap / stray / index.
+    """
+
+    def __init__(self, message: str, path: str, first_task: int, kind: str):
+        super().__init__(message)
+        self.path, self.first_task, self.kind = path, int(first_task), kind
+
+
 class CheckpointError(PblrlError):
     """A missing, corrupted or mismatched checkpoint."""
 

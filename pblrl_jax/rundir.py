@@ -8,6 +8,8 @@ A run directory holds:
     metrics/chunk_AAAAAAAA_BBBBBBBB.npz
                                  metrics of tasks [A, B) (arrays [S, B-A, ...], see
                                  metrics.METRIC_DOCS), one file per chunk, written atomically
+    metrics/index.jsonl          the SHA-256 of each chunk as written (one JSON line per chunk);
+                                 every reader checks the chunks against it and for coverage
     checkpoints/<tasks_done>/    orbax checkpoints (checkpoint.py), the last `keep` kept
     summary.json                 metrics.summarize() of the whole run (when it stops)
     certificate.json, certificates/<tasks>.json
@@ -35,7 +37,7 @@ from typing import Optional
 import numpy as np
 
 from pblrl_jax import yaml_config
-from pblrl_jax.errors import CheckpointError, RunDirError
+from pblrl_jax.errors import DamagedMetrics, RunDirError
 
 LOCK_FILE = ".lock"
 CONFIG_FILE = "config.yaml"
@@ -378,6 +380,17 @@ def checkpoint_steps(run_dir: str) -> list[int]:
 
 # ----------------------------------------------------------------------------------------------
 # Metrics chunks
+#
+# metrics/index.jsonl records the SHA-256 of every chunk when it is written, one JSON line per
+# chunk ({"file": name, "sha256": hex}), appended after the chunk is renamed into place and
+# before progress.json counts its tasks. Appending keeps a chunk's cost O(1) (a rewritten
+# index would cost O(chunks) per chunk). A later line for the same file wins (a recomputed
+# chunk); a torn last line (a kill mid-append) is ignored: its chunk lies past progress.json's
+# tasks_done, which `pblrl resume` drops. Run directories from before the index have none:
+# their chunks are checked for coverage and readability only, and `resume` writes the index
+# from the checkpoint's digests.
+
+METRICS_INDEX = "index.jsonl"
 
 
 def _chunk_name(start: int, end: int) -> str:
@@ -399,18 +412,161 @@ def list_chunks(run_dir: str) -> list[tuple[int, int, str]]:
     return sorted(out)
 
 
+def read_index(run_dir: str) -> Optional[dict]:
+    """{chunk file name: SHA-256} from metrics/index.jsonl; None when the run has no index
+    (written before it existed). Raises DamagedMetrics when a complete line is not valid."""
+    path = os.path.join(run_dir, METRICS_DIR, METRICS_INDEX)
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8", errors="replace")
+    except FileNotFoundError:
+        return None
+    lines = text.split("\n")
+    out = {}
+    for i, line in enumerate(lines[:-1]):  # the last piece has no newline: torn, or empty
+        try:
+            entry = json.loads(line)
+            out[str(entry["file"])] = str(entry["sha256"])
+        except (ValueError, KeyError, TypeError):
+            raise DamagedMetrics(
+                f"{path} is damaged (line {i + 1} is not a chunk record)", path, 0,
+                "index") from None
+    return out
+
+
+def _append_index(run_dir: str, name: str, digest: str) -> None:
+    path = os.path.join(run_dir, METRICS_DIR, METRICS_INDEX)
+    with open(path, "a") as f:
+        f.write(json.dumps({"file": name, "sha256": digest}) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def write_index(run_dir: str, digests: dict) -> None:
+    """Replaces metrics/index.jsonl (atomically) by `digests` ({file name: SHA-256})."""
+    d = os.path.join(run_dir, METRICS_DIR)
+    os.makedirs(d, exist_ok=True)
+    path = os.path.join(d, METRICS_INDEX)
+    tmp = os.path.join(d, f".{METRICS_INDEX}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.writelines(json.dumps({"file": n, "sha256": digests[n]}) + "\n"
+                     for n in sorted(digests))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _progress_tasks(run_dir: str) -> Optional[int]:
+    try:
+        return int(read_json(os.path.join(run_dir, PROGRESS_FILE))["tasks_done"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _damaged(run_dir: str, path: str, what: str, first_task: int,
+             kind: str) -> "DamagedMetrics":
+    return DamagedMetrics(f"{path} {what}: {repair_hint(run_dir, first_task)}", path,
+                          first_task, kind)
+
+
+def repair_hint(run_dir: str, first_task: int) -> str:
+    """The remedy for metrics damaged from task `first_task` on: `resume --repair` from the
+    last checkpoint at or before it (task 0 is always reproducible: a fresh start)."""
+    if not os.path.isdir(os.path.join(run_dir, CHECKPOINT_DIR)):
+        return ("this run has no checkpoints to recompute it from (a sweep point or a saved "
+                "API run): run it again")
+    before = [s for s in checkpoint_steps(run_dir) if s <= first_task]
+    frm = f"the checkpoint at task {before[-1]}" if before else "task 0"
+    return f"`pblrl resume {run_dir} --repair` recomputes it from {frm}"
+
+
+def _load_chunk(run_dir: str, a: int, b: int, path: str, digests: Optional[dict]) -> dict:
+    """The arrays of one chunk, read once: checked against its recorded SHA-256 (when the run
+    has an index) and for the shape [S, b - a, ...]."""
+    import hashlib
+    import io
+    import zipfile
+
+    name = os.path.basename(path)
+    with open(path, "rb") as f:
+        data = f.read()
+    if digests is not None and hashlib.sha256(data).hexdigest() != digests[name]:
+        raise _damaged(run_dir, path, f"is damaged (its SHA-256 differs from the one recorded "
+                                      f"in {METRICS_DIR}/{METRICS_INDEX} when it was written)",
+                       a, "damaged")
+    try:
+        with np.load(io.BytesIO(data)) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as e:
+        raise _damaged(run_dir, path, f"is damaged (unreadable: {type(e).__name__})", a,
+                       "damaged") from None
+    if not arrays or any(v.ndim < 2 or v.shape[1] != b - a for v in arrays.values()):
+        raise _damaged(run_dir, path, f"is damaged (its arrays do not hold tasks {a}-{b})", a,
+                       "damaged")
+    return arrays
+
+
+def checked_chunks(run_dir: str, tasks_done: Optional[int] = None,
+                   load: bool = True) -> list[tuple[int, int, str, Optional[dict]]]:
+    """The chunks that make up tasks [0, tasks_done), each checked: [(start, end, path,
+    arrays)] (arrays None unless `load`; the digest is checked only when loading).
+
+    `tasks_done` defaults to progress.json's (None there: every contiguous chunk). Chunks
+    starting at or past it are the chunk in flight, or a killed session's leftovers that
+    `pblrl resume` drops: not read. Raises DamagedMetrics, naming the file and the remedy, for
+    a gap (a missing chunk, also at the end), an overlap, a chunk not in the index (a stray
+    file), or a chunk whose bytes differ from its recorded SHA-256 or cannot be read.
+    """
+    if tasks_done is None:
+        tasks_done = _progress_tasks(run_dir)
+    digests = read_index(run_dir)
+    d = os.path.join(run_dir, METRICS_DIR)
+    chunks = [c for c in list_chunks(run_dir) if tasks_done is None or c[0] < tasks_done]
+    if digests is not None:  # name the stray file, not the genuine chunk it overlaps
+        for a, b, path in chunks:
+            if os.path.basename(path) not in digests:
+                raise DamagedMetrics(
+                    f"{path} was not written by this run (it is not in {METRICS_DIR}/"
+                    f"{METRICS_INDEX}; a stray copy?): move it out of {d}", path, a, "stray")
+    out, end, prev = [], 0, None
+    for a, b, path in chunks:
+        if a > end:
+            raise _damaged(run_dir, d, f"has no chunk for tasks {end}-{a} (missing before "
+                                       f"{os.path.basename(path)})", end, "missing")
+        if a < end or b <= a:
+            raise _damaged(run_dir, path, f"overlaps {os.path.basename(prev)} (tasks "
+                                          f"{a}-{min(b, end)} twice)", a, "overlap")
+        out.append((a, b, path, _load_chunk(run_dir, a, b, path, digests) if load else None))
+        end, prev = b, path
+    if tasks_done is not None and end < tasks_done:
+        raise _damaged(run_dir, d, f"has no chunk for tasks {end}-{tasks_done} (progress.json "
+                                   f"counts {tasks_done} tasks done)", end, "missing")
+    return out
+
+
+def check_metrics(run_dir: str) -> int:
+    """Raises DamagedMetrics if the run's metrics are damaged; returns the tasks covered."""
+    chunks = checked_chunks(run_dir)
+    return chunks[-1][1] if chunks else 0
+
+
+def first_damaged_task(run_dir: str, tasks_done: Optional[int] = None) -> Optional[int]:
+    """The first task whose metrics are damaged, missing or doubled; None when intact."""
+    try:
+        checked_chunks(run_dir, tasks_done)
+    except DamagedMetrics as e:
+        return e.first_task
+    return None
+
+
 def load_metrics(run_dir: str) -> tuple[dict, int]:
-    """(metrics concatenated over the contiguous chunks from task 0, tasks covered)."""
-    parts, end = [], 0
-    for a, b, path in list_chunks(run_dir):
-        if a != end:
-            break
-        with np.load(path) as z:
-            parts.append({k: z[k] for k in z.files})
-        end = b
+    """(metrics concatenated over the chunks of tasks [0, tasks done), tasks covered), every
+    chunk checked (`checked_chunks`): damage is a one-line DamagedMetrics, never a part."""
+    parts = checked_chunks(run_dir)
     if not parts:
         return {}, 0
-    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}, end
+    arrays = [p[3] for p in parts]
+    return {k: np.concatenate([p[k] for p in arrays], axis=1) for k in arrays[0]}, parts[-1][1]
 
 
 def file_digest(path: str) -> str:
@@ -424,7 +580,8 @@ def file_digest(path: str) -> str:
 
 
 def write_chunk(run_dir: str, start: int, end: int, metrics: dict) -> tuple[str, str]:
-    """Writes the metrics of tasks [start, end) atomically; returns (file name, SHA-256)."""
+    """Writes the metrics of tasks [start, end) atomically and records its SHA-256 in the
+    index; returns (file name, SHA-256)."""
     d = os.path.join(run_dir, METRICS_DIR)
     os.makedirs(d, exist_ok=True)
     name = _chunk_name(start, end)
@@ -434,18 +591,49 @@ def write_chunk(run_dir: str, start: int, end: int, metrics: dict) -> tuple[str,
         np.savez(f, **metrics)
         f.flush()
         os.fsync(f.fileno())
+    digest = file_digest(tmp)
     os.replace(tmp, path)
-    return name, file_digest(path)
+    _append_index(run_dir, name, digest)
+    return name, digest
 
 
 def reconcile_metrics(run_dir: str, tasks_done: int, expected: dict, say=None) -> dict:
     """Makes the metrics files match a checkpoint at `tasks_done` whose recorded files are
-    `expected` ({name: sha256}): drops chunks past it and half-written files, checks the rest."""
+    `expected` ({name: sha256}): `verify_metrics`, then `drop_metrics_after`."""
+    verify_metrics(run_dir, tasks_done, expected)
+    return drop_metrics_after(run_dir, tasks_done, expected, say)
+
+
+def verify_metrics(run_dir: str, tasks_done: int, expected: dict) -> None:
+    """Checks the chunks up to a checkpoint at `tasks_done` against the files it recorded
+    (`expected`, {name: sha256}); raises DamagedMetrics, touching nothing."""
+    present = {os.path.basename(p): p for a, b, p in list_chunks(run_dir) if b <= tasks_done}
+    missing = sorted(set(expected) - set(present))
+    extra = sorted(set(present) - set(expected))
+    if missing or extra:
+        first = min(int(n[len("chunk_"):].split("_")[0]) for n in missing + extra)
+        raise DamagedMetrics(
+            f"{run_dir}: the metrics files do not match the checkpoint at task {tasks_done} "
+            f"(missing: {missing[:3]}, unexpected: {extra[:3]}): "
+            f"{repair_hint(run_dir, first)}", os.path.join(run_dir, METRICS_DIR), first,
+            "missing" if missing else "stray")
+    for name, digest in sorted(expected.items()):
+        if file_digest(present[name]) != digest:
+            first = int(name[len("chunk_"):].split("_")[0])
+            raise DamagedMetrics(
+                f"{present[name]} changed since the checkpoint at task {tasks_done} (SHA-256 "
+                f"mismatch): {repair_hint(run_dir, first)}", present[name], first, "damaged")
+
+
+def drop_metrics_after(run_dir: str, tasks_done: int, expected: dict, say=None) -> dict:
+    """Drops the chunks past a checkpoint at `tasks_done` (and half-written files) and writes
+    the index of the chunks it recorded (`expected`); returns a copy of `expected`. Called
+    only once the checkpoint and the chunks before it are known good."""
     d = os.path.join(run_dir, METRICS_DIR)
     if os.path.isdir(d):
         for name in os.listdir(d):
-            if name.startswith(".chunk_"):  # a write killed half-way
-                os.remove(os.path.join(d, name))
+            if name.startswith(".chunk_") or name.startswith(f".{METRICS_INDEX}.tmp"):
+                os.remove(os.path.join(d, name))  # a write killed half-way
     dropped = []
     for a, b, path in list_chunks(run_dir):
         if b > tasks_done:
@@ -454,18 +642,7 @@ def reconcile_metrics(run_dir: str, tasks_done: int, expected: dict, say=None) -
     if dropped and say is not None:
         say(f"  dropped {len(dropped)} metrics chunk(s) past the checkpoint at task "
             f"{tasks_done}: {dropped[0]}{' ...' if len(dropped) > 1 else ''}")
-    present = {os.path.basename(p): p for _, _, p in list_chunks(run_dir)}
-    missing = sorted(set(expected) - set(present))
-    extra = sorted(set(present) - set(expected))
-    if missing or extra:
-        raise CheckpointError(
-            f"{run_dir}: the metrics files do not match the checkpoint at task {tasks_done} "
-            f"(missing: {missing[:3]}, unexpected: {extra[:3]}); the run directory was "
-            "changed by hand")
-    for name, digest in expected.items():
-        if file_digest(present[name]) != digest:
-            raise CheckpointError(f"{run_dir}: metrics file {name} changed since the "
-                                  f"checkpoint at task {tasks_done} (SHA-256 mismatch)")
+    write_index(run_dir, expected)
     return dict(expected)
 
 

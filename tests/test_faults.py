@@ -1,7 +1,8 @@
 """Faults, injected: concurrent writers, kill -9 at start-up, at random moments and after the
 final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
 newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a user's
-files or through a symlink, an unusable compilation cache, and runaway sizes. Each ends in a
+files or through a symlink, an unusable compilation cache, runaway sizes, and damaged
+metrics (flipped, truncated, deleted or stray chunks, with and without the index). Each ends in a
 bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
@@ -424,3 +425,71 @@ def test_footprint_admits_the_protocols_and_names_the_limit(monkeypatch):
     with pytest.raises(ConfigError, match=r"of memory .* more than the 100.0 MiB available: "
                                           r"allowed fewer seeds"):
         footprint.check(runs, "runs/x", label="fig2a")
+
+
+def _damage(run, how):
+    """Damages chunk 2-4 of a copy of the baseline run (8 tasks in chunks of 2)."""
+    d = os.path.join(run, "metrics")
+    chunk = os.path.join(d, "chunk_00000002_00000004.npz")
+    data = open(chunk, "rb").read()
+    if how == "legacy":  # a run from before the index: coverage and readability still checked
+        os.remove(os.path.join(d, "index.jsonl"))
+    if how == "flipped":
+        data = data[:300] + bytes([data[300] ^ 0xFF]) + data[301:]
+    if how in ("truncated", "legacy"):
+        data = data[:len(data) // 2]
+    if how == "deleted":
+        os.remove(chunk)
+    elif how == "stray":  # a copy under a name that overlaps chunk 4-6
+        shutil.copy(chunk, os.path.join(d, "chunk_00000002_00000006.npz"))
+    else:
+        open(chunk, "wb").write(data)
+
+
+def _snapshot(root):
+    return {p: open(os.path.join(root, p), "rb").read() for p in _tree(root)
+            if os.path.isfile(os.path.join(root, p))}
+
+
+@pytest.mark.parametrize("how, says", [
+    ("flipped", "chunk_00000002_00000004.npz is damaged (its SHA-256 differs"),
+    ("truncated", "chunk_00000002_00000004.npz is damaged (its SHA-256 differs"),
+    ("legacy", "chunk_00000002_00000004.npz is damaged (unreadable: BadZipFile)"),
+    ("deleted", "metrics has no chunk for tasks 2-4 (missing before chunk_00000004_00000006"),
+    ("stray", "chunk_00000002_00000006.npz was not written by this run"),
+])
+def test_damaged_metrics_are_refused_by_every_reader_then_repaired(env, files, baseline,
+                                                                   tmp_path, capsys, how, says):
+    _, _, d = files
+    out = str(tmp_path / how)
+    shutil.copytree(str(d / "baseline"), out)
+    _damage(out, how)
+    before = _snapshot(out)
+    remedy = "move it out of" if how == "stray" else (
+        f"`pblrl resume {out} --repair` recomputes it from the checkpoint at task 0")
+    for cmd in (["info", out], ["plot", out, "--out", str(tmp_path / "x.png")],
+                ["export", out, "--csv", str(tmp_path / "x.csv")],
+                ["certify", out, "--tasks", "2", "--samples", "1"],
+                ["resume", out, "--quiet", "--no-plot"]):
+        assert cli.main(cmd) == 2, cmd
+        line = _one_line(capsys.readouterr().err)
+        assert says in line and remedy in line, (cmd, line)
+    assert _snapshot(out) == before  # no refused command deleted (or changed) anything
+    assert not os.path.exists(tmp_path / "x.csv") and not os.path.exists(tmp_path / "x.png")
+    assert cli.main(["resume", out, "--repair", "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert cli.main(["info", out]) == 0
+    assert rundir.read_index(out) is not None  # a repaired legacy run has its index
+
+
+def test_legacy_metrics_without_an_index_still_read(env, files, baseline, tmp_path):
+    _, _, d = files
+    out = str(tmp_path / "legacy")
+    shutil.copytree(str(d / "baseline"), out)
+    os.remove(os.path.join(out, "metrics", "index.jsonl"))
+    assert rundir.read_index(out) is None
+    assert _same(rundir.load_metrics(out)[0], baseline)
+    # A chunk past progress.json's tasks (a kill before it was counted) is not read.
+    shutil.copy(os.path.join(out, "metrics", "chunk_00000006_00000008.npz"),
+                os.path.join(out, "metrics", "chunk_00000008_00000010.npz"))
+    assert rundir.load_metrics(out)[1] == TINY["tasks"]

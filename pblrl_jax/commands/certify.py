@@ -79,6 +79,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
                 spans="auto", span_samples: int = 2, joint: bool = False) -> dict:
     from pblrl_jax.certify import certify
 
+    if rundir.is_run_dir(run_dir):  # damaged metrics: one line, before any compute
+        rundir.check_metrics(run_dir)
     spec, trainer, state, done = load_checkpoint(run_dir, step)
     if spec.config.method != "pblrl":
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "

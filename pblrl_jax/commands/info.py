@@ -7,7 +7,7 @@ import os
 import socket
 
 from pblrl_jax import rundir
-from pblrl_jax.errors import ConfigError, RunDirError
+from pblrl_jax.errors import ConfigError, DamagedMetrics, RunDirError
 
 
 def _pid_alive(pid) -> bool:
@@ -32,7 +32,17 @@ def info_dict(run_dir: str) -> dict:
     return {"run_dir": run_dir, "status": status, "progress": prog, "config": cfg,
             "warning": rundir.config_edited(run_dir),
             "checkpoints": rundir.checkpoint_steps(run_dir),
-            "metrics_chunks": len(rundir.list_chunks(run_dir))}
+            "metrics_chunks": len(rundir.list_chunks(run_dir)),
+            "metrics_damage": _metrics_damage(run_dir)}
+
+
+def _metrics_damage(run_dir: str):
+    """The one-line message of the run's damaged metrics (rundir.checked_chunks), or None."""
+    try:
+        rundir.check_metrics(run_dir)
+    except DamagedMetrics as e:
+        return str(e)
+    return None
 
 
 def _read_summary(run_dir: str):
@@ -85,8 +95,8 @@ def format_compare(d: dict) -> str:
     return "\n".join(lines)
 
 
-def format_info(run_dir: str) -> str:
-    d = info_dict(run_dir)
+def format_info(run_dir: str, d: dict = None) -> str:
+    d = d or info_dict(run_dir)
     p, c = d["progress"], d["config"]
     done, total = p.get("tasks_done", 0), p.get("tasks", 0)
     lines = [f"run:         {run_dir}",
@@ -128,6 +138,8 @@ def format_info(run_dir: str) -> str:
         lines.append(f"message:     {p['message']}")
     if d["warning"]:
         lines.append(f"WARNING:     {d['warning']}")
+    if d["metrics_damage"]:
+        lines.append(f"DAMAGED:     {d['metrics_damage']}")
     lines.append("config:")
     for k, v in c.items():
         lines.append(f"  {k}: {json.dumps(v) if isinstance(v, (dict, list)) else v}")
@@ -135,9 +147,17 @@ def format_info(run_dir: str) -> str:
 
 
 def info(path: str, as_json: bool = False) -> str:
+    return report(path, as_json)[0]
+
+
+def report(path: str, as_json: bool = False) -> tuple[str, list[str]]:
+    """(`pblrl info`'s text or JSON, the messages of the runs whose metrics are damaged): the
+    command prints the report whole, then fails on the first damage (exit 2)."""
     runs = rundir.find_runs(path)
     if not runs:
         raise RunDirError(f"{path}: no pblrl run directories found")
+    dicts = [info_dict(r) for r in runs]
+    damage = [d["metrics_damage"] for d in dicts if d["metrics_damage"]]
     if as_json:
-        return rundir.to_json([info_dict(r) for r in runs])
-    return "\n\n".join(format_info(r) for r in runs)
+        return rundir.to_json(dicts), damage
+    return "\n\n".join(format_info(r, d) for r, d in zip(runs, dicts)), damage

@@ -165,12 +165,17 @@ def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: b
         ckpt.close(quiet=True)
         raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below the "
                           f"{done} tasks already done")
+    expected = meta.get("metrics_files", {})
+    try:  # everything checked before anything is deleted: a refused resume leaves it all
+        rundir.verify_metrics(run_dir, done, expected)
+    except BaseException:
+        ckpt.close(quiet=True)
+        raise
     newer = [s for s in ckpt.steps() if s > done]
     if newer:  # resume --step K: the later checkpoints would collide with the new ones
         say(quiet, f"{label}: discarding the checkpoints after task {done}: {newer}")
         ckpt.delete(newer)
-    digests = rundir.reconcile_metrics(run_dir, done, meta.get("metrics_files", {}),
-                                       say=lambda m: say(quiet, m))
+    digests = rundir.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
     totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
     progress["tasks"] = spec.tasks
     say(quiet, f"{label}: resuming from the checkpoint at task {done}/{spec.tasks}")
@@ -180,9 +185,10 @@ def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: b
 
 def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
             stop: Optional[StopFlag] = None, step: Optional[int] = None, label: str = "",
-            plot: bool = True) -> RunOutcome:
+            plot: bool = True, repair: bool = False) -> RunOutcome:
     """Runs (fresh=True) or resumes one run in `run_dir` up to `spec.tasks` tasks, holding the
-    directory's lock throughout."""
+    directory's lock throughout. `repair`: resume from the last checkpoint at or before the
+    first damaged metrics chunk (`repair_step`), recomputing every chunk from there."""
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
     trainer = make_trainer(spec)
@@ -192,6 +198,11 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
         footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
     os.makedirs(run_dir, exist_ok=True)
     with rundir.RunLock(run_dir):
+        if repair:
+            fresh, step = repair_step(run_dir, quiet, label)
+            if fresh:  # no checkpoint before the damage: task 0 is the one reproducible start
+                for d in (rundir.METRICS_DIR, rundir.CHECKPOINT_DIR):
+                    shutil.rmtree(os.path.join(run_dir, d), ignore_errors=True)
         if not fresh and not rundir.checkpoint_steps(run_dir) and not rundir.list_chunks(run_dir):
             # Killed before its first checkpoint was committed: nothing to lose, start over.
             say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): starting "
@@ -200,6 +211,20 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
             fresh = True
         return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop, step=step,
                         label=label, plot=plot)
+
+
+def repair_step(run_dir: str, quiet: bool, label: str) -> tuple[bool, Optional[int]]:
+    """(fresh, step) of `resume --repair`: the loop is deterministic, so the chunks from the
+    last checkpoint at or before the first damaged task on are recomputed bit for bit (fresh
+    from task 0 when no kept checkpoint is that early). Intact metrics: a plain resume."""
+    first = rundir.first_damaged_task(run_dir)
+    if first is None:
+        say(quiet, f"{label}: metrics intact, nothing to repair")
+        return False, None
+    before = [s for s in rundir.checkpoint_steps(run_dir) if s <= first]
+    say(quiet, f"{label}: metrics damaged from task {first}: recomputing from "
+               + (f"the checkpoint at task {before[-1]}" if before else "task 0"))
+    return (False, before[-1]) if before else (True, None)
 
 
 def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -> RunOutcome:
@@ -442,15 +467,16 @@ def warn_no_meta_update(specs, quiet: bool) -> None:
 
 
 def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
-             step: Optional[int] = None) -> list[RunOutcome]:
+             step: Optional[int] = None, repair: bool = False) -> list[RunOutcome]:
+    kw = dict(quiet=quiet, plot=plot, resume=resume, step=step, repair=repair)
     if exp.grouped:
         with rundir.RunLock(out):
-            return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
-    return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
+            return _run_group(out, exp, **kw)
+    return _run_group(out, exp, **kw)
 
 
 def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
-               step: Optional[int] = None) -> list[RunOutcome]:
+               step: Optional[int] = None, repair: bool = False) -> list[RunOutcome]:
     outcomes = []
     with StopFlag(quiet) as stop:
         for i, spec in enumerate(exp.runs):
@@ -461,12 +487,14 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
             if resume and (rundir.is_run_dir(run_dir) or rundir.never_started(run_dir)):
                 prog = rundir.read_progress(run_dir) if rundir.is_run_dir(run_dir) else {}
                 if (prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks
-                        and os.path.isfile(rundir.RunPaths(run_dir).summary)):
+                        and os.path.isfile(rundir.RunPaths(run_dir).summary) and step is None
+                        and not (repair and rundir.first_damaged_task(run_dir) is not None)):
+                    rundir.check_metrics(run_dir)  # damaged: refused, with --repair's hint
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
                     continue
                 outcomes.append(execute(run_dir, rundir.read_spec(run_dir), fresh=False,
                                         quiet=quiet, stop=stop, step=step, label=label,
-                                        plot=plot))
+                                        plot=plot, repair=repair))
             else:
                 if resume and os.path.isdir(run_dir) and set(os.listdir(run_dir)) - {
                         rundir.LOCK_FILE}:  # a lone .lock: killed before it wrote anything
@@ -484,19 +512,24 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
 
 
 def resume(path: str, quiet: bool = False, step: Optional[int] = None,
-           plot: bool = True) -> list[RunOutcome]:
-    """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint."""
+           plot: bool = True, repair: bool = False) -> list[RunOutcome]:
+    """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint;
+    `repair`: first recomputes damaged, missing or doubled metrics chunks (`repair_step`)."""
     if not os.path.isdir(path):
         raise RunDirError(f"{path}: no such run directory")
+    if step is not None and repair:
+        raise ConfigError("--step and --repair exclude each other (--repair picks the "
+                          "checkpoint before the damage)")
     if rundir.is_group_dir(path):
         if step is not None:
             raise RunDirError("--step applies to one run: give that run's directory")
-        return _run_all(path, rundir.read_experiment(path), quiet=quiet, plot=plot, resume=True)
+        return _run_all(path, rundir.read_experiment(path), quiet=quiet, plot=plot, resume=True,
+                        repair=repair)
     if not rundir.is_run_dir(path) and not rundir.never_started(path):
         raise RunDirError(f"{path} is not a pblrl run directory (no {rundir.CONFIG_FILE} and "
                           f"{rundir.PROGRESS_FILE}, no {rundir.EXPERIMENT_FILE})")
     exp = Experiment(source=path, spec={}, runs=(rundir.read_spec(path),), grouped=False)
-    return _run_all(path, exp, quiet=quiet, plot=plot, resume=True, step=step)
+    return _run_all(path, exp, quiet=quiet, plot=plot, resume=True, step=step, repair=repair)
 
 
 def load_checkpoint(run_dir: str, step: Optional[int] = None):
