@@ -33,10 +33,24 @@ def _quiet_orbax() -> None:
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
+class _NoOrbaxErrors(logging.Filter):
+    """Drops the ERROR records orbax's background threads log with a traceback when a save
+    fails: the same failure reaches the runner as an exception, which reports it in one
+    line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno >= logging.ERROR and f"{os.sep}orbax{os.sep}"
+                    in (record.pathname or ""))
+
+
 def _ocp():
     import orbax.checkpoint as ocp
 
     _quiet_orbax()
+    absl = logging.getLogger("absl")
+    if not any(isinstance(f, _NoOrbaxErrors) for f in absl.filters):
+        absl.addFilter(_NoOrbaxErrors())
+    mute_closed_loop_noise()
     return ocp
 
 
@@ -204,6 +218,33 @@ class Checkpointer:
             return ""
         return (f"; older checkpoints exist at tasks {older}: `pblrl resume "
                 f"{os.path.dirname(os.path.dirname(self.directory + os.sep))} --step {older[-1]}` continues from one (metrics past it are dropped)")
+
+
+# orbax writes a step into NAME.orbax-checkpoint-tmp... and renames it when complete.
+_TMP_MARK = ".orbax-checkpoint-tmp"
+
+
+def committed_steps(directory: str) -> list[int]:
+    """The checkpoints complete on disk (tasks done, oldest first), read from the directory
+    itself, never from a manager's memory: an asynchronous save that was started may still
+    fail (a full disk), so only a step directory orbax renamed into place, holding both
+    items' metadata, counts."""
+    if not os.path.isdir(directory):
+        return []
+    return sorted(int(n) for n in os.listdir(directory) if n.isdigit() and all(
+        os.path.isfile(os.path.join(directory, n, *f))
+        for f in (("meta", "metadata"), ("state", "_METADATA"))))
+
+
+def remove_partial(directory: str) -> None:
+    """Removes the temporary directories of saves that never completed (a full disk, a
+    kill): orbax's own half-written files, never a checkpoint."""
+    import shutil
+
+    if os.path.isdir(directory):
+        for n in os.listdir(directory):
+            if _TMP_MARK in n:
+                shutil.rmtree(os.path.join(directory, n), ignore_errors=True)
 
 
 def _optional_filler(path: str):

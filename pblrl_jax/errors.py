@@ -31,6 +31,23 @@ class DamagedMetrics(RunDirError):
         self.path, self.first_task, self.kind = path, int(first_task), kind
 
 
+class DiskFull(RunDirError):
+    """A write to the run directory failed for lack of space (ENOSPC); the message names the
+    checkpoint really on disk, from which `pblrl resume` continues once space is freed."""
+
+
+def is_disk_full(e: BaseException) -> bool:
+    """Whether `e` (or what it was raised from) is a full disk: an OSError with errno ENOSPC,
+    or orbax/tensorstore's RESOURCE_EXHAUSTED / "No space left on device" text."""
+    import errno
+
+    while e is not None:
+        if getattr(e, "errno", None) == errno.ENOSPC or "No space left on device" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
 class CheckpointError(PblrlError):
     """A missing, corrupted or mismatched checkpoint."""
 

@@ -307,11 +307,52 @@ def to_json(data) -> str:
     return json.dumps(_finite(plain), indent=2, allow_nan=False)
 
 
+def _discard(tmp: str) -> None:
+    """Removes a temporary file a failed write left (on a full disk it holds the space the
+    error message's own progress.json update needs)."""
+    try:
+        os.remove(tmp)
+    except OSError:
+        pass
+
+
+def _named(e: OSError, path: str) -> OSError:
+    """`e` with the file it was writing (a failed write() names none): a full disk's message
+    says which file."""
+    if e.filename is None:
+        e.filename = path
+    return e
+
+
 def write_json(path: str, data) -> None:
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        f.write(to_json(data) + "\n")
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(to_json(data) + "\n")
+        os.replace(tmp, path)
+    except OSError as e:
+        _discard(tmp)
+        raise _named(e, path)
+    except BaseException:
+        _discard(tmp)
+        raise
+
+
+def _rewrite_in_place(path: str, text: str) -> bool:
+    """Overwrites `path` in the blocks it already holds, when `text` fits in them: on a full
+    disk a new file cannot be written, but these blocks can. Not atomic (a kill in the middle
+    would tear it), so only a last resort. Returns whether it was done."""
+    try:
+        if len(text.encode()) > os.stat(path).st_blocks * 512:
+            return False
+        with open(path, "r+") as f:
+            f.write(text)
+            f.truncate()
+            f.flush()
+            os.fsync(f.fileno())
+        return True
+    except OSError:
+        return False
 
 
 def read_json(path: str):
@@ -353,7 +394,16 @@ def read_progress(run_dir: str) -> dict:
 
 
 def write_progress(run_dir: str, progress: dict) -> None:
-    write_json(os.path.join(run_dir, PROGRESS_FILE), progress)
+    """progress.json, atomically; on a full disk, in the blocks the old one holds if it fits
+    (so that a run stopped by a full disk can still say so)."""
+    import errno
+
+    path = os.path.join(run_dir, PROGRESS_FILE)
+    try:
+        write_json(path, progress)
+    except OSError as e:
+        if e.errno != errno.ENOSPC or not _rewrite_in_place(path, to_json(progress) + "\n"):
+            raise
 
 
 def config_edited(run_dir: str) -> Optional[str]:
@@ -436,10 +486,13 @@ def read_index(run_dir: str) -> Optional[dict]:
 
 def _append_index(run_dir: str, name: str, digest: str) -> None:
     path = os.path.join(run_dir, METRICS_DIR, METRICS_INDEX)
-    with open(path, "a") as f:
-        f.write(json.dumps({"file": name, "sha256": digest}) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        with open(path, "a") as f:
+            f.write(json.dumps({"file": name, "sha256": digest}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        raise _named(e, path)
 
 
 def write_index(run_dir: str, digests: dict) -> None:
@@ -448,12 +501,16 @@ def write_index(run_dir: str, digests: dict) -> None:
     os.makedirs(d, exist_ok=True)
     path = os.path.join(d, METRICS_INDEX)
     tmp = os.path.join(d, f".{METRICS_INDEX}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.writelines(json.dumps({"file": n, "sha256": digests[n]}) + "\n"
-                     for n in sorted(digests))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.writelines(json.dumps({"file": n, "sha256": digests[n]}) + "\n"
+                         for n in sorted(digests))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        _discard(tmp)
+        raise
 
 
 def _progress_tasks(run_dir: str) -> Optional[int]:
@@ -587,12 +644,19 @@ def write_chunk(run_dir: str, start: int, end: int, metrics: dict) -> tuple[str,
     name = _chunk_name(start, end)
     path = os.path.join(d, name)
     tmp = os.path.join(d, f".{name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        np.savez(f, **metrics)
-        f.flush()
-        os.fsync(f.fileno())
-    digest = file_digest(tmp)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, **metrics)
+            f.flush()
+            os.fsync(f.fileno())
+        digest = file_digest(tmp)
+        os.replace(tmp, path)
+    except OSError as e:
+        _discard(tmp)
+        raise _named(e, path)
+    except BaseException:
+        _discard(tmp)
+        raise
     _append_index(run_dir, name, digest)
     return name, digest
 
@@ -651,13 +715,18 @@ def drop_metrics_after(run_dir: str, tasks_done: int, expected: dict, say=None) 
 
 
 def write_summary(run_dir: str, config, wall_s: float, compile_s: float,
-                  extra: Optional[dict] = None) -> Optional[dict]:
-    """summary.json from the metrics on disk (None when there are none yet)."""
+                  extra: Optional[dict] = None, drop_seeds=()) -> Optional[dict]:
+    """summary.json from the metrics on disk (None when there are none yet), over the seeds
+    not in `drop_seeds` (those that diverged: `extra` names them)."""
     from pblrl_jax.metrics import summarize
 
     metrics, covered = load_metrics(run_dir)
     if not covered:
         return None
+    if drop_seeds:
+        metrics = {k: np.delete(v, list(drop_seeds), axis=0) for k, v in metrics.items()}
+        if not next(iter(metrics.values())).shape[0]:
+            return None
     s = summarize(config, metrics, wall_s=wall_s, compile_s=compile_s)
     s.update(extra or {})
     write_json(os.path.join(run_dir, SUMMARY_FILE), s)

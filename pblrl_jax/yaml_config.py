@@ -13,6 +13,9 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
   chunk             int >= 1, tasks per jitted call (results do not depend on it) (default min(tasks, 50))
   checkpoint_every  int >= 1, a multiple of chunk                                (default chunk)
   keep              int >= 1, checkpoints kept                                   (default 3)
+  on_diverge        stop | continue: when a seed's state leaves the finite numbers, stop
+                    the run (keeping every seed's metrics up to the stop) or mark that seed
+                    diverged and go on with the others                           (default stop)
   episodes          {cost: int, finetune: int, per_update: int}: short names for
                     cost_episodes, finetune_episodes, episodes_per_update
   method            a method name, or a list of them (each runs into DIR/<method>)
@@ -52,7 +55,8 @@ from pblrl_jax.errors import ConfigError
 
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
 RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
-                "seed_groups": "auto"}
+                "seed_groups": "auto", "on_diverge": "stop"}
+ON_DIVERGE = ("stop", "continue")
 # Run keys whose default changed after runs were made: what a stored file lacking them means.
 RUN_LEGACY = {"seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range")
@@ -62,7 +66,8 @@ EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
                 "per_update": "episodes_per_update"}
 PRESETS = ("default", "paper")
 # Keys that change results: a resume refuses a config.yaml whose values differ from the
-# checkpoint's here. tasks / chunk / checkpoint_every / keep / description may change.
+# checkpoint's here. tasks / chunk / checkpoint_every / keep / on_diverge / description may
+# change.
 IDENTITY_RUN_KEYS = ("seeds",)
 DEFAULT_CHUNK = 50
 
@@ -116,6 +121,7 @@ class RunSpec:
     checkpoint_every: int
     keep: int
     seed_groups: int = 1
+    on_diverge: str = "stop"  # ON_DIVERGE; how the runner treats a diverged seed, not results
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
     plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
@@ -130,6 +136,8 @@ class RunSpec:
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
         if self.seed_groups != 1:
             d["seed_groups"] = self.seed_groups
+        if self.on_diverge != "stop":  # written only when used: older files stay as they were
+            d["on_diverge"] = self.on_diverge
         return d
 
     def identity(self) -> dict:
@@ -415,6 +423,9 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
         raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
     if ckpt % chunk:
         raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
+    on_diverge = spec.get("on_diverge", RUN_DEFAULTS["on_diverge"])
+    if on_diverge not in ON_DIVERGE:
+        raise _bad(source, "on_diverge", on_diverge, " or ".join(ON_DIVERGE))
 
     runs = []
     for m in methods:
@@ -436,7 +447,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                     raise _bad(where, key, v, f"a multiple of parallel_tasks={b}")
             runs.append(RunSpec(config=config, seeds=seeds, tasks=tasks,
                                 chunk=chunk, checkpoint_every=ckpt, keep=keep,
-                                seed_groups=groups, name=name,
+                                seed_groups=groups, on_diverge=on_diverge, name=name,
                                 description=description, plugins=plugins))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)
@@ -500,11 +511,18 @@ def load_run_spec(path: str, stored: bool = False) -> RunSpec:
 def dump_yaml(data: dict, path: str, header: str = "") -> None:
     """Writes `data` as YAML atomically (tmp file + rename)."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        if header:
-            f.write("".join(f"# {line}\n" for line in header.splitlines()))
-        yaml.safe_dump(data, f, sort_keys=False, default_flow_style=None)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            if header:
+                f.write("".join(f"# {line}\n" for line in header.splitlines()))
+            yaml.safe_dump(data, f, sort_keys=False, default_flow_style=None)
+        os.replace(tmp, path)
+    except BaseException as e:
+        if os.path.exists(tmp):  # a full disk: the temporary holds space, and is no file of ours
+            os.remove(tmp)
+        if isinstance(e, OSError) and e.filename is None:
+            e.filename = path
+        raise
 
 
 def diff_identity(a: dict, b: dict) -> list:

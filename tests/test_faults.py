@@ -2,7 +2,9 @@
 final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
 newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a user's
 files or through a symlink, an unusable compilation cache, runaway sizes, and damaged
-metrics (flipped, truncated, deleted or stray chunks, with and without the index). Each ends in a
+metrics (flipped, truncated, deleted or stray chunks, with and without the index), and a real
+full disk (a small tmpfs or loop image), and one diverging seed (on_diverge: stop or
+continue). Each ends in a
 bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
@@ -69,6 +71,15 @@ if kind == "kill_at_init":  # while the first program compiles: before any check
             os.kill(os.getpid(), signal.SIGKILL)
         return dataclasses.replace(trainer, init=init)
     run_cmd.make_trainer = make
+if kind == "nan_seed":  # seed ARG's method state made NaN before the loop runs: it diverges
+    import jax, jax.numpy as jnp
+    import pblrl_jax.commands.run as run_cmd
+    _run = run_cmd.driver.run_chunks
+    def run_chunks(trainer, state, *a, **k):
+        poison = lambda x: (x.at[int(arg)].set(jnp.nan)
+                            if jnp.issubdtype(x.dtype, jnp.floating) else x)
+        return _run(trainer, state.replace(method=jax.tree.map(poison, state.method)), *a, **k)
+    run_cmd.driver.run_chunks = run_chunks
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -187,8 +198,10 @@ def test_disk_full_during_a_checkpoint(env, files, baseline):
     rc, _, err = _cli(script, env, "enospc_at:4", "run", cfg, "--out", out, "--quiet",
                       "--no-plot")
     line = _one_line(err)
-    assert rc == 2 and "disk full" in line and "the last checkpoint, at task 0, is intact" in line
+    assert rc == 2 and "disk full writing the checkpoint at task 4" in line, line
+    assert "the latest checkpoint on disk is at task 0" in line, line
     assert rundir.checkpoint_steps(out) == [0]
+    assert rundir.read_progress(out)["status"] == "failed: disk full"
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
     assert _same(rundir.load_metrics(out)[0], baseline)
 
@@ -205,8 +218,12 @@ def test_divergence_stops_with_the_last_finite_checkpoint(env, files, tmp_path, 
     assert prog["status"] == "diverged" and "diverged" in prog["message"]
     metrics, covered = rundir.load_metrics(out)
     assert covered == prog["tasks_done"] < TINY["tasks"]
-    assert covered == 0 or metrics["finite"].all()  # nothing non-finite was kept
-    assert rundir.checkpoint_steps(out)[-1] == covered
+    # Every seed's metrics up to the stop are kept, the diverged tasks marked by `finite`; the
+    # last checkpoint holds finite numbers, so it is before the chunk that diverged.
+    first = {int(k): v for k, v in prog["diverged_seeds"].items()}
+    for seed, t in first.items():
+        assert metrics["finite"][seed, :t].all() and not metrics["finite"][seed, t]
+    assert rundir.checkpoint_steps(out)[-1] <= min(first.values()) < covered
     for name in os.listdir(out):  # every JSON file is valid, NaN-free JSON
         if name.endswith(".json"):
             json.loads(open(os.path.join(out, name)).read(),
@@ -493,3 +510,94 @@ def test_legacy_metrics_without_an_index_still_read(env, files, baseline, tmp_pa
     shutil.copy(os.path.join(out, "metrics", "chunk_00000006_00000008.npz"),
                 os.path.join(out, "metrics", "chunk_00000008_00000010.npz"))
     assert rundir.load_metrics(out)[1] == TINY["tasks"]
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """A real, size-limited file system: a 4 MiB tmpfs, else an ext4 loop image; skipped
+    where neither can be mounted (not root, or a container without the privilege)."""
+    mnt = tmp_path / "small_fs"
+    mnt.mkdir()
+    attempts = [["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)]]
+    image = tmp_path / "small_fs.img"
+    attempts.append(["sh", "-c", f"truncate -s 8M {image} && mkfs.ext4 -q {image} && "
+                                 f"mount -o loop {image} {mnt}"])
+    why = []
+    for cmd in attempts:
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode == 0:
+            break
+        why.append(f"{cmd[0]} {cmd[2] if cmd[0] == 'mount' else 'loop image'}: "
+                   f"{(p.stderr.strip() or 'failed').splitlines()[-1]}")
+    else:
+        pytest.skip("cannot mount a small file system: " + "; ".join(why))
+    yield str(mnt)
+    subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("leave", [0, 30_000, 150_000])
+def test_a_real_full_disk_is_one_true_line_and_resumes_bit_identically(env, files, baseline,
+                                                                       small_fs, leave):
+    """The run writes into a small file system that a filler file fills (`leave` bytes left)
+    once the first checkpoint is on disk: whichever write fails (a metrics chunk, a
+    checkpoint, progress.json), the last line names the checkpoint really on disk."""
+    cfg, script, _ = files
+    out = os.path.join(small_fs, "run")
+    p = _cli(script, env, "slow:0.5", "run", cfg, "--out", out, "--quiet", wait=False)
+    t0 = time.time()
+    while not os.path.isdir(os.path.join(out, "checkpoints", "0")):
+        assert p.poll() is None and time.time() - t0 < 120, p.communicate()
+        time.sleep(0.02)
+    time.sleep(0.2)
+    st = os.statvfs(small_fs)
+    filler = os.path.join(small_fs, "filler")
+    with open(filler, "wb") as f:
+        try:
+            f.write(b"\0" * max(st.f_bavail * st.f_frsize - leave, 0))
+        except OSError:
+            pass
+    _, err = p.communicate(timeout=300)
+    line = _one_line(err)
+    assert p.returncode == 2 and "disk full writing " in line, err
+    on_disk = sorted(int(n) for n in os.listdir(os.path.join(out, "checkpoints")))
+    assert on_disk and f"checkpoint on disk is at task {on_disk[-1]}:" in line, (line, on_disk)
+    assert "(progress.json could not be updated)" in line or (
+        rundir.read_progress(out)["status"] == "failed: disk full")
+    os.remove(filler)
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+@pytest.mark.parametrize("on_diverge", ["stop", "continue"])
+def test_one_diverging_seed_keeps_the_healthy_seeds_data(env, files, baseline, tmp_path,
+                                                         on_diverge):
+    """Seed 1's state is made NaN before the first task: `stop` ends the run after the first
+    chunk with seed 0's metrics of it kept; `continue` runs seed 0 to the end, bit-identical
+    to the baseline's seed 0, and marks seed 1 in progress.json, summary.json and info."""
+    cfg, script, _ = files
+    out = str(tmp_path / on_diverge)
+    rc, _, err = _cli(script, env, "nan_seed:1", "run", cfg, "--out", out, "--quiet",
+                      "--no-plot", "--set", f"on_diverge={on_diverge}")
+    prog = rundir.read_progress(out)
+    assert prog["diverged_seeds"] == {"1": 0}
+    metrics, covered = rundir.load_metrics(out)
+    assert not metrics["finite"][1].any()
+    healthy = {k: v[:1] for k, v in baseline.items()}
+    if on_diverge == "stop":
+        line = _one_line(err)
+        assert rc == 3 and "diverged: seed 1, task 0: non-finite method." in line, err
+        assert "on_diverge: continue runs the other seeds on" in line
+        assert prog["status"] == "diverged" and covered == TINY["chunk"]
+        assert _same({k: v[:1] for k, v in metrics.items()},
+                     {k: v[:, :covered] for k, v in healthy.items()})
+        return
+    assert rc == 0 and "Traceback" not in err, err
+    assert "warning:" in err and "seed 1, task 0" in err and "marked diverged" in err, err
+    assert prog["status"] == "finished" and covered == TINY["tasks"]
+    assert _same({k: v[:1] for k, v in metrics.items()}, healthy)
+    summary = rundir.read_json(os.path.join(out, "summary.json"))
+    assert summary["diverged_seeds"] == {"1": 0} and summary["n_seeds"] == 1
+    from pblrl_jax.commands import info
+
+    assert "diverged:    seeds 1 (task 0)" in info.format_info(out)

@@ -134,6 +134,10 @@ def format_info(run_dir: str, d: dict = None) -> str:
             lines.append(f"return:      {what}: mean {summary[key + '_mean']:.2f} "
                          f"[{lo:.2f}, {hi:.2f}], IQM {summary[key + '_iqm']:.2f} "
                          f"[{qlo:.2f}, {qhi:.2f}] (95% bootstrap over seeds)")
+    if p.get("diverged_seeds"):
+        seeds = ", ".join(f"{k} (task {v})" for k, v in p["diverged_seeds"].items())
+        lines.append(f"diverged:    seeds {seeds}; their metrics are marked by `finite`, and "
+                     "left out of summary.json's statistics")
     if p.get("message"):
         lines.append(f"message:     {p['message']}")
     if d["warning"]:

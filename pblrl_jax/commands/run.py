@@ -19,7 +19,8 @@ import time
 from typing import Optional
 
 from pblrl_jax import driver, footprint, rundir, yaml_config
-from pblrl_jax.errors import CheckpointError, ConfigError, Diverged, Interrupted, RunDirError
+from pblrl_jax.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
+                              RunDirError, is_disk_full)
 from pblrl_jax.yaml_config import Experiment, RunSpec
 
 
@@ -101,6 +102,7 @@ class _Session:
     progress: dict
     ckpt: object
     fresh: bool
+    diverged: dict = dataclasses.field(default_factory=dict)  # seed -> first non-finite task
 
 
 def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
@@ -176,11 +178,14 @@ def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: b
         say(quiet, f"{label}: discarding the checkpoints after task {done}: {newer}")
         ckpt.delete(newer)
     digests = rundir.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
+    diverged = {}  # on_diverge=continue: the seeds marked so far, from the metrics on disk
+    for a, _, _, m in rundir.checked_chunks(run_dir, done):
+        diverged.update(diverged_seeds(m, a, diverged))
     totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
     progress["tasks"] = spec.tasks
     say(quiet, f"{label}: resuming from the checkpoint at task {done}/{spec.tasks}")
     return _Session(state=state, done=done, digests=digests, totals=totals, progress=progress,
-                    ckpt=ckpt, fresh=False)
+                    ckpt=ckpt, fresh=False, diverged=diverged)
 
 
 def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
@@ -231,8 +236,13 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
     import jax
     from tqdm.auto import tqdm
 
-    s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
-                                                             quiet, label)
+    try:
+        s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
+                                                                 quiet, label)
+    except OSError as e:
+        if is_disk_full(e):
+            raise _disk_full(run_dir, spec, e) from None
+        raise
     identity, ident_hash = spec.identity(), spec.identity_hash()
     last_ckpt = s.done
 
@@ -247,13 +257,19 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         try:
             s.ckpt.save(step, s.state, ckpt_meta())
         except Exception as e:  # orbax raises many kinds
-            raise _fail_checkpoint(run_dir, step, last_ckpt, e) from None
+            if is_disk_full(e):  # this save's own failure (an earlier async one: below)
+                s.ckpt.close(quiet=True)
+                raise _disk_full(run_dir, spec, e, write_progress,
+                                 what=f"the checkpoint at task {step}") from None
+            raise _fail_checkpoint(run_dir, step, e) from None
 
     def close() -> None:
         try:
             s.ckpt.close()  # waits for the async saves
         except Exception as e:
-            raise _fail_checkpoint(run_dir, s.done, last_ckpt, e) from None
+            if is_disk_full(e):
+                raise
+            raise _fail_checkpoint(run_dir, s.done, e) from None
 
     def write_progress(status: str, **extra) -> None:
         s.progress.update(status=status, tasks_done=s.done, updated_at=time.time(),
@@ -272,7 +288,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             # Killed after its final checkpoint: the summary and plots may be missing.
             wall = s.totals["run_s"] + s.totals["compile_s"]
             rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                                 _summary_extra(spec))
+                                 _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
             if plot and not os.path.isfile(rundir.RunPaths(run_dir).returns_plot):
                 _plot(quiet, label, run_dir)
             return RunOutcome(run_dir, "already_finished", s.done, s.totals["run_s"],
@@ -299,17 +315,33 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         def on_chunk(state, ran: int, m: dict, dt: float) -> None:
             nonlocal last_ckpt
             a, b = s.done, start + ran
-            _check_finite(run_dir, state, m, a, last_ckpt, write_progress)
+            newly = diverged_seeds(m, a, s.diverged)
+            # Every seed's metrics are kept, the diverged ones' too: the `finite` flag marks
+            # their tasks from the divergence on.
             name, digest = rundir.write_chunk(run_dir, a, b, m)
             s.digests[name] = digest
-            stats = _chunk_stats(m, dt)
+            healthy = _healthy(m, {**s.diverged, **newly})
+            stats = _chunk_stats(m, dt, healthy)
             s.totals["run_s"] += dt
             s.totals["env_steps"] += stats["env_steps"]
-            s.state, s.done = state, b
+            s.done = b
             extra = {"last_chunk": dict(stats, start=a, end=b)}
-            meta_stats = _last_meta(m, a)
+            meta_stats = _last_meta(m, a, healthy)
             if meta_stats:
                 extra["last_meta"] = meta_stats
+            if newly:
+                msg = _diverge_message(state, newly, last_ckpt,
+                                       len(s.diverged) + len(newly) < spec.seeds)
+                s.diverged.update(newly)
+                if spec.on_diverge == "stop" or len(s.diverged) == spec.seeds:
+                    # No checkpoint of the non-finite state: the last one holds finite numbers.
+                    write_progress("diverged", message=msg, **extra, **_diverged_extra(s))
+                    raise Diverged(f"{run_dir}: {msg}")
+                # Printed under --quiet too: the run's data changed meaning.
+                say(False, f"pblrl: warning: {label}: {msg.split('; the last')[0]}; "
+                           "on_diverge=continue: marked diverged, the other seeds go on")
+            s.state = state
+            extra.update(_diverged_extra(s))
             if b - last_ckpt >= spec.checkpoint_every or b == spec.tasks:
                 save(b)
                 last_ckpt = b
@@ -334,7 +366,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             name = signal.Signals(stop.signum).name
             write_progress("interrupted", message=f"stopped by {name}")
             rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                                 _summary_extra(spec))
+                                 _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
             raise Interrupted(
                 f"{label}: stopped by {name} after {s.done}/{spec.tasks} tasks; checkpoint saved "
                 f"at task {s.done}. Continue with: pblrl resume {run_dir}", stop.signum)
@@ -342,54 +374,142 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         close()
         write_progress("finished")
         rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                             _summary_extra(spec))
+                             _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
         if plot:
             _plot(quiet, label, run_dir)
         return RunOutcome(run_dir, "finished", s.done, s.totals["run_s"], s.totals["compile_s"])
-    except BaseException:
+    except BaseException as e:
         s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
+        if isinstance(e, Exception) and not isinstance(e, PblrlError) and is_disk_full(e):
+            raise _disk_full(run_dir, spec, e, write_progress) from None
+        if isinstance(e, KeyboardInterrupt):  # a second signal: not "killed?" in `pblrl info`
+            try:
+                write_progress("aborted", message="aborted by a second signal")
+            except Exception:
+                pass
         raise
 
 
-def _fail_checkpoint(run_dir: str, step: int, intact: int, e: BaseException) -> CheckpointError:
-    import errno
+def _on_disk(run_dir: str) -> list[int]:
+    """The checkpoints complete on disk (never the runner's memory of the saves it started)."""
+    from pblrl_jax.checkpoint import committed_steps
 
+    return committed_steps(rundir.RunPaths(run_dir).checkpoints)
+
+
+def _fail_checkpoint(run_dir: str, step: int, e: BaseException) -> CheckpointError:
     from pblrl_jax.checkpoint import short_error
 
-    text = short_error(e)
-    full = "disk full: " if ("No space left" in str(e) or getattr(e, "errno", None)
-                             == errno.ENOSPC) else ""
+    steps = [k for k in _on_disk(run_dir) if k != step]
+    intact = (f"the latest checkpoint on disk is at task {steps[-1]}" if steps
+              else "no checkpoint is on disk")
     return CheckpointError(
         f"{rundir.RunPaths(run_dir).checkpoints}: writing the checkpoint at task {step} failed "
-        f"({full}{text}); the last checkpoint, at task {intact}, is intact: free the space and "
-        f"`pblrl resume {run_dir}`")
+        f"({short_error(e)}); {intact}: fix the cause and `pblrl resume {run_dir}`")
 
 
-def _check_finite(run_dir: str, state, m: dict, start: int, last_ckpt: int,
-                  write_progress) -> None:
-    """Stops a diverged run: the loop flags each task whose method state left the finite
-    numbers (`finite` metric); the chunk is not written and no checkpoint taken, so the last
-    checkpoint holds finite numbers."""
-    import jax
+def _failed_write(run_dir: str, e: BaseException) -> str:
+    """What a write that failed for lack of space was writing, named as the run directory's
+    file (a temporary as the file it was to become)."""
+    import re
+
+    m = re.search(r"checkpoints/(\d+)\.orbax-checkpoint-tmp", str(e))
+    if m:
+        return f"the checkpoint at task {m.group(1)}"
+    named = e
+    while named is not None and not getattr(named, "filename", None):
+        named = named.__cause__ or named.__context__
+    if named is None:  # orbax/tensorstore name no file in some of their errors
+        return "a checkpoint" if not isinstance(e, OSError) else "a file of the run"
+    rel = os.path.relpath(os.path.abspath(named.filename), os.path.abspath(run_dir))
+    head, name = os.path.split(rel)
+    name = re.sub(r"\.tmp\d+$", "", name[1:] if name.startswith(".chunk_") else name)
+    return os.path.join(head, name)
+
+
+def _disk_full(run_dir: str, spec: RunSpec, e: BaseException, write_progress=None,
+               what: Optional[str] = None):
+    """The one line of a write that failed for lack of space, true to the disk: the partial
+    checkpoint is removed (orbax's temporary, freeing its space), the checkpoints complete on
+    disk are listed, and progress.json records "failed: disk full" if it can still be
+    written."""
+    from pblrl_jax.checkpoint import remove_partial
+    from pblrl_jax.errors import DiskFull
+
+    remove_partial(rundir.RunPaths(run_dir).checkpoints)
+    steps = _on_disk(run_dir)
+    if steps and steps[-1] >= spec.tasks:
+        where = (f"the run's last checkpoint (task {steps[-1]}) is on disk: free space, then "
+                 f"`pblrl resume {run_dir}` writes what is missing")
+    elif steps:
+        where = (f"the latest checkpoint on disk is at task {steps[-1]}: free space, then "
+                 f"`pblrl resume {run_dir}` continues from it")
+    else:
+        where = (f"no checkpoint is on disk yet: free space, then `pblrl resume {run_dir}` "
+                 "starts it at task 0")
+    msg = f"{run_dir}: disk full writing {what or _failed_write(run_dir, e)}; {where}"
+    if write_progress is not None:
+        try:
+            write_progress("failed: disk full", message=msg)
+        except Exception:
+            msg += " (progress.json could not be updated)"
+    return DiskFull(msg)
+
+
+def diverged_seeds(m: dict, start: int, known: dict) -> dict:
+    """{seed: first task} of the seeds whose method state left the finite numbers in the
+    chunk of tasks [start, ...) (the loop's `finite` metric), leaving out those in `known`."""
     import numpy as np
 
     ok = np.asarray(m.get("finite", True))
     if ok.all():
-        return
-    seed, t = (int(v[0]) for v in np.nonzero(~ok))
+        return {}
+    out = {}
+    for seed in np.nonzero(~ok.all(axis=1))[0]:
+        if int(seed) not in known:
+            out[int(seed)] = start + int(np.argmin(ok[seed]))
+    return out
+
+
+def _healthy(m: dict, diverged: dict):
+    """bool[S]: the seeds not diverged; None (all seeds) when every seed diverged."""
+    import numpy as np
+
+    n = next(iter(m.values())).shape[0]
+    ok = np.array([i not in diverged for i in range(n)])
+    return ok if ok.any() else None  # all diverged: the statistics of all, for the record
+
+
+def _diverge_message(state, newly: dict, last_ckpt: int, others: bool) -> str:
+    """One line on the first newly diverged seed: its task and non-finite state leaves."""
+    import jax
+    import numpy as np
+
+    seed, t = min(newly.items(), key=lambda kv: (kv[1], kv[0]))
     bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(
         jax.tree.map(lambda a: a[seed], state.method))[0]
         if not np.all(np.isfinite(np.asarray(x, np.float64)))]
     what = ", ".join(f"method{b}" for b in bad[:4]) + (" ..." if len(bad) > 4 else "")
-    msg = (f"diverged: seed {seed}, task {start + t}: non-finite {what or 'state'}; the last "
-           f"finite checkpoint is at task {last_ckpt} (lower alpha/beta and start again, or "
-           f"`pblrl resume --step` from an earlier checkpoint)")
-    write_progress("diverged", message=msg)
-    raise Diverged(f"{run_dir}: {msg}")
+    more = f" (and seeds {sorted(set(newly) - {seed})})" if len(newly) > 1 else ""
+    return (f"diverged: seed {seed}, task {t}: non-finite {what or 'state'}{more}; the last "
+            f"finite checkpoint is at task {last_ckpt} (lower alpha/beta and start again, or "
+            f"`pblrl resume --step` from an earlier checkpoint"
+            + ("; on_diverge: continue runs the other seeds on)" if others else
+               "; every seed diverged)"))
 
 
-def _summary_extra(spec: RunSpec) -> dict:
-    return {"tasks_planned": spec.tasks, "identity_hash": spec.identity_hash()}
+def _diverged_extra(s) -> dict:
+    """progress.json's record of the diverged seeds ({seed: first non-finite task})."""
+    if not s.diverged:
+        return {}
+    return {"diverged_seeds": {str(k): v for k, v in sorted(s.diverged.items())}}
+
+
+def _summary_extra(spec: RunSpec, diverged: Optional[dict] = None) -> dict:
+    out = {"tasks_planned": spec.tasks, "identity_hash": spec.identity_hash()}
+    if diverged:
+        out["diverged_seeds"] = {str(k): v for k, v in sorted(diverged.items())}
+    return out
 
 
 def _plot(quiet: bool, label: str, run_or_group: str) -> None:
@@ -399,16 +519,22 @@ def _plot(quiet: bool, label: str, run_or_group: str) -> None:
 
         plotting.plot_dirs([run_or_group])
     except Exception as e:  # plots are a convenience: never fail a finished run on them
+        if is_disk_full(e):
+            raise  # ... unless the disk is full: then nothing else will be written either
         say(quiet, f"{label}: plotting failed: {e}")
 
 
-def _chunk_stats(m: dict, dt: float) -> dict:
+def _chunk_stats(m: dict, dt: float, healthy=None) -> dict:
+    """The chunk's mean return and cost over the `healthy` seeds (bool[S]; all by default),
+    its env steps over all of them (they were all taken)."""
     import numpy as np
 
     from pblrl_jax.metrics import task_returns
 
-    ret = task_returns(m)
     steps = int(np.sum(m["steps"])) if "steps" in m else 0
+    if healthy is not None:
+        m = {k: v[healthy] for k, v in m.items()}
+    ret = task_returns(m)
     out = {"mean_return": float(ret.mean()), "env_steps": steps,
            "env_steps_per_s": steps / max(dt, 1e-9), "tasks_per_s": ret.shape[1] / max(dt, 1e-9)}
     if "cost" in m:
@@ -416,11 +542,13 @@ def _chunk_stats(m: dict, dt: float) -> dict:
     return out
 
 
-def _last_meta(m: dict, offset: int) -> Optional[dict]:
+def _last_meta(m: dict, offset: int, healthy=None) -> Optional[dict]:
     import numpy as np
 
     from pblrl_jax.metrics import META_KEYS, last_meta_index
 
+    if healthy is not None:
+        m = {k: v[healthy] for k, v in m.items()}
     if "is_meta" not in m or not np.all(np.any(m["is_meta"], axis=1)):
         return None
     j = last_meta_index(m["is_meta"])
