@@ -140,3 +140,52 @@ def make_train(config: Config) -> Trainer:
 
     return Trainer(config=config, family=family, context=ctx, init=init, run_chunk=run_chunk,
                    run_chunk_grid=run_chunk_grid, task=task)
+
+
+def _shape(x) -> str:
+    return f"{jnp.dtype(x.dtype).name}{list(x.shape)}"
+
+
+def check_step(trainer: Trainer) -> None:
+    """Raises ValueError, in one line naming the field, the expected and the actual shape, when
+    one task step of the trainer's method returns a state unlike the one its init gives (the
+    loop's scan needs the same pytree, shapes and dtypes), or metrics unlike their declared
+    shapes (`metrics.STEP_METRICS`), or lacks a required metric. Traced with `jax.eval_shape`:
+    nothing is allocated or run."""
+    from pblrl_jax import metrics as metrics_mod
+
+    cfg = traced(trainer.config)
+    state = jax.eval_shape(lambda c: jax.tree.map(lambda x: x[0], trainer.init(jnp.arange(1))),
+                           0)
+    try:
+        after, metrics = jax.eval_shape(trainer.task, state, cfg)
+    except Exception as e:  # the user's step does not trace: its own first line says why
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise ValueError(f"task_step cannot be traced: {type(e).__name__}: {first}") from None
+    want = dict(jax.tree_util.tree_flatten_with_path(state.method)[0])
+    got = dict(jax.tree_util.tree_flatten_with_path(after.method)[0])
+    names = lambda d: sorted(jax.tree_util.keystr(p) for p in d)  # noqa: E731
+    if jax.tree.structure(state.method) != jax.tree.structure(after.method):
+        raise ValueError(f"task_step returns a state of another structure than init's: leaves "
+                         f"{names(got)[:4]}, expected {names(want)[:4]}")
+    for path, x in want.items():
+        y = got[path]
+        if (x.shape, x.dtype) != (y.shape, y.dtype):
+            raise ValueError(f"task_step returns state field state{jax.tree_util.keystr(path)} "
+                             f"of shape {_shape(y)}, expected {_shape(x)} (as init gives it)")
+    for key in metrics_mod.STEP_REQUIRED:
+        if key not in metrics:
+            raise ValueError(f"task_step returns no metric {key!r} (required: "
+                             f"{list(metrics_mod.STEP_REQUIRED)} and one of "
+                             f"{list(metrics_mod.STEP_RETURNS)})")
+    if not any(k in metrics for k in metrics_mod.STEP_RETURNS):
+        raise ValueError(f"task_step returns neither of {list(metrics_mod.STEP_RETURNS)}")
+    for key, (kind, rank) in metrics_mod.STEP_METRICS.items():
+        if key not in metrics:
+            continue
+        x = metrics[key]
+        if x.ndim != rank or jnp.dtype(x.dtype).kind not in {"f": "f", "i": "iu", "b": "b"}[kind]:
+            want_s = {"f": "float32", "i": "int32", "b": "bool"}[kind] + (
+                "[E]" if rank else "[]")
+            raise ValueError(f"task_step returns metric {key!r} of shape {_shape(x)}, "
+                             f"expected {want_s} (one task of one seed; metrics.STEP_METRICS)")

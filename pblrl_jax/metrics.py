@@ -31,6 +31,15 @@ OPTION_METRIC_DOCS = {
     "meta_is_cost": "f32[S, T] meta_steps > 1: importance-sampled window cost there",
 }
 META_KEYS = ("window_cost", "kl", "bound_sqrt", "bound_klinv")
+# The declared shape of one task's metric, as a method's task_step returns it (one seed; the
+# loop stacks them into [S, T, ...]): (dtype kind, rank). "f" float, "i" integer, "b" bool;
+# episode returns are f32[E], E the method's own episode count. Checked before a plug-in
+# method runs (`loop.check_step`).
+STEP_METRICS = {"cost_returns": ("f", 1), "finetune_returns": ("f", 1), "steps": ("i", 0),
+                "is_meta": ("b", 0), **{k: ("f", 0) for k in ("cost",) + META_KEYS},
+                **{k: ("f", 0) for k in OPTION_METRIC_DOCS}}
+STEP_RETURNS = ("cost_returns", "finetune_returns")  # at least one of them
+STEP_REQUIRED = ("steps",)
 
 
 def last_meta_index(is_meta: np.ndarray) -> np.ndarray:

@@ -4,7 +4,8 @@ newer checkpoints, bad files, a kill during the first compile, `--overwrite` bes
 files or through a symlink, an unusable compilation cache, runaway sizes, and damaged
 metrics (flipped, truncated, deleted or stray chunks, with and without the index), and a real
 full disk (a small tmpfs or loop image), and one diverging seed (on_diverge: stop or
-continue). Each ends in a
+continue), and plug-in methods whose step returns a wrongly shaped state or metric. Each ends
+in a
 bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
@@ -601,3 +602,56 @@ def test_one_diverging_seed_keeps_the_healthy_seeds_data(env, files, baseline, t
     from pblrl_jax.commands import info
 
     assert "diverged:    seeds 1 (task 0)" in info.format_info(out)
+
+
+BAD_PLUGIN = '''
+import jax.numpy as jnp
+from pblrl_jax.methods import register_method
+
+def init(ctx, cfg, key):
+    return {"mu": jnp.zeros(3), "count": jnp.int32(0)}
+
+def bad_state(ctx, state, key, env_params, task_index, cfg):
+    return dict(state, mu=jnp.zeros(4)), {"steps": jnp.int32(0), "finetune_returns": jnp.zeros(2)}
+
+def bad_metric(ctx, state, key, env_params, task_index, cfg):
+    return state, {"steps": jnp.zeros(2, jnp.int32), "finetune_returns": jnp.zeros(2)}
+
+def no_steps(ctx, state, key, env_params, task_index, cfg):
+    return state, {"finetune_returns": jnp.zeros(2)}
+
+for f in (bad_state, bad_metric, no_steps):
+    register_method("plugin_" + f.__name__, init, f, overwrite=True)
+'''
+
+
+@pytest.mark.parametrize("method, message", [
+    ("plugin_bad_state", "task_step returns state field state['mu'] of shape float32[4], "
+                         "expected float32[3] (as init gives it)"),
+    ("plugin_bad_metric", "task_step returns metric 'steps' of shape int32[2], expected int32[]"),
+    ("plugin_no_steps", "task_step returns no metric 'steps'"),
+])
+def test_a_plugin_methods_shapes_are_checked_before_the_run(files, tmp_path, capsys, method,
+                                                            message):
+    cfg, _, _ = files
+    plugin = tmp_path / f"{method}.py"  # a file per case: a plug-in is imported once
+    plugin.write_text(BAD_PLUGIN)
+    exp = tmp_path / "plugged.yaml"
+    exp.write_text(yaml.safe_dump(dict(TINY, method=method, plugins=[str(plugin)])))
+    out = tmp_path / "out"
+    assert cli.main(["run", str(exp), "--out", str(out), "--quiet", "--cache-dir", "off"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"method={method!r}" in line and message in line, line
+    assert not out.exists()  # refused before the run directory is made
+
+
+def test_the_builtin_methods_pass_the_step_check():
+    """The check is skipped for them at run time (its tracing costs ~1 s a run): here it holds."""
+    from pblrl_jax import methods
+    from pblrl_jax.config import Config
+    from pblrl_jax.loop import check_step, make_train
+
+    for name in methods.BUILTIN:
+        check_step(make_train(Config(env="cartpole-goal", method=name, horizon=20,
+                                     cost_episodes=2, finetune_episodes=2,
+                                     episodes_per_update=2)))

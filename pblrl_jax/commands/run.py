@@ -73,10 +73,16 @@ def describe(spec: RunSpec) -> str:
 
 
 def make_trainer(spec: RunSpec):
-    from pblrl_jax.loop import make_train
+    """The run's Trainer; a plug-in method's step is first checked against its declared shapes
+    (`loop.check_step`, ~1 s of tracing, so not for the built-in methods: their tests do)."""
+    from pblrl_jax import methods
+    from pblrl_jax.loop import check_step, make_train
 
     try:
-        return make_train(spec.config)
+        trainer = make_train(spec.config)
+        if spec.config.method not in methods.BUILTIN:
+            check_step(trainer)
+        return trainer
     except ValueError as e:
         raise ConfigError(f"method={spec.config.method!r} with env={spec.config.env!r} "
                           f"cannot be built: {e}") from None
