@@ -475,11 +475,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except OSError:
             pass
         return 0
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # a second signal (commands.run.Abort), or Ctrl-C outside
+        import signal
+
         _quiet_teardown()
-        print("pblrl: aborted (the last checkpoint is intact; `pblrl resume` continues)",
-              file=sys.stderr)
-        return 130
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"pblrl: aborted by {signal.Signals(signum).name} (the last checkpoint is intact; "
+              "`pblrl resume` continues)", file=sys.stderr)
+        return 128 + signum
     except OSError as e:  # an unwritable --out, a read-only plot path, ...
         _quiet_teardown()
         print(f"pblrl: error: {_os_message(e)}", file=sys.stderr)

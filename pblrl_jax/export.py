@@ -98,22 +98,38 @@ def write(path: str, out: str, fmt: str = "csv") -> int:
     """Writes `metrics_frame(path)` to `out` ("-": stdout, CSV only); returns the rows."""
     if fmt not in FORMATS:
         raise RunDirError(f"export format {fmt!r} is invalid: allowed one of {list(FORMATS)}")
-    df = metrics_frame(path)
     if fmt == "parquet":
         if out == "-":
             raise RunDirError("--parquet needs a file name, not '-'")
-        try:
-            df.to_parquet(out, index=False)
-        except ImportError as e:
-            raise RunDirError(f"--parquet needs pyarrow (pip install pyarrow): {e}") from None
-    else:
+        if not any(_importable(m) for m in ("pyarrow", "fastparquet")):
+            raise RunDirError("--parquet needs pyarrow: pip install pyarrow (or use --csv)")
+    df = metrics_frame(path)
+    if out == "-":
         # pandas prints float32 values in their shortest exact form and float64 ones exactly.
-        text = df.to_csv(index=False)
-        if out == "-":
-            print(text, end="")
-        else:
-            tmp = f"{out}.tmp{os.getpid()}"
-            with open(tmp, "w") as f:
-                f.write(text)
-            os.replace(tmp, out)
+        print(df.to_csv(index=False), end="")
+    elif fmt == "parquet":
+        _atomic(out, lambda tmp: df.to_parquet(tmp, index=False))
+    else:
+        _atomic(out, lambda tmp: df.to_csv(tmp, index=False))
     return len(df)
+
+
+def _importable(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def _atomic(out: str, write) -> None:
+    """`write(tmp)`, then tmp renamed to `out`: a failed write leaves neither a partial `out`
+    nor the temporary, and its error names `out`."""
+    tmp = os.path.join(os.path.dirname(out) or ".", f".{os.path.basename(out)}.tmp{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, out)
+    except BaseException as e:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        if isinstance(e, OSError):
+            raise RunDirError(f"{out}: cannot write the export: {e.strerror or e}") from None
+        raise

@@ -44,6 +44,7 @@ CONFIG_FILE = "config.yaml"
 PROGRESS_FILE = "progress.json"
 SUMMARY_FILE = "summary.json"
 EXPERIMENT_FILE = "experiment.yaml"
+SWEEP_FILE = "sweep.json"  # `pblrl sweep`'s record of its points and timings
 CERTIFICATE_FILE = "certificate.json"
 CERTIFICATES_DIR = "certificates"
 METRICS_DIR = "metrics"
@@ -175,7 +176,7 @@ def check_unlocked(directory: str) -> None:
 # What pblrl writes in a run or group directory, by name: `--overwrite` removes these and nothing
 # else. Files may also appear as their atomic-write temporaries, NAME.tmp<pid>.
 OWN_FILES = (CONFIG_FILE, PROGRESS_FILE, SUMMARY_FILE, CERTIFICATE_FILE, EXPERIMENT_FILE,
-             LOCK_FILE)
+             SWEEP_FILE, LOCK_FILE)
 OWN_DIRS = (METRICS_DIR, CHECKPOINT_DIR, PLOTS_DIR, CERTIFICATES_DIR)
 
 
@@ -731,6 +732,15 @@ def write_summary(run_dir: str, config, wall_s: float, compile_s: float,
     s.update(extra or {})
     write_json(os.path.join(run_dir, SUMMARY_FILE), s)
     return s
+
+
+def read_summary(run_dir: str) -> Optional[dict]:
+    """summary.json, or None when it is missing or not valid JSON (then rewritten by resume)."""
+    try:
+        s = read_json(os.path.join(run_dir, SUMMARY_FILE))
+    except (OSError, ValueError):
+        return None
+    return s if isinstance(s, dict) else None
 
 
 def write_finished_run(run_dir: str, spec: "yaml_config.RunSpec", metrics: dict, wall_s: float,

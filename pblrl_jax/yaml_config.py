@@ -525,10 +525,21 @@ def dump_yaml(data: dict, path: str, header: str = "") -> None:
         raise
 
 
+def _implied(k: str):
+    """What an identity lacking key `k` means: identities leave out the options added later
+    while they hold the value of a run made before them (`Config.to_dict`, `RunSpec.identity`),
+    so a message shows that value, not a placeholder."""
+    implied = {**config_mod.OPTIONAL, **config_mod.LEGACY, "seed_groups": 1}
+    return implied.get(k, "<absent>")
+
+
 def diff_identity(a: dict, b: dict) -> list:
-    """Keys whose values differ between two identity dicts: [(key, a_value, b_value)]."""
+    """Keys whose values differ between two identity dicts: [(key, a_value, b_value)], a key
+    one of them lacks shown at the value its absence means."""
     out = []
     for k in sorted(set(a) | set(b)):
-        if json.dumps(a.get(k), sort_keys=True) != json.dumps(b.get(k), sort_keys=True):
-            out.append((k, a.get(k, "<absent>"), b.get(k, "<absent>")))
+        va, vb = a.get(k, _implied(k)), b.get(k, _implied(k))
+        if json.dumps(va, sort_keys=True, default=str) != json.dumps(vb, sort_keys=True,
+                                                                     default=str):
+            out.append((k, va, vb))
     return out

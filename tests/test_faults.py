@@ -632,8 +632,12 @@ for f in (bad_state, bad_metric, no_steps):
     ("plugin_no_steps", "task_step returns no metric 'steps'"),
 ])
 def test_a_plugin_methods_shapes_are_checked_before_the_run(files, tmp_path, capsys, method,
-                                                            message):
-    cfg, _, _ = files
+                                                            message, monkeypatch):
+    from pblrl_jax import methods, plugins
+
+    # Registrations are process-global: leave the tables as they were for later modules.
+    monkeypatch.setattr(methods, "REGISTRY", dict(methods.REGISTRY))
+    monkeypatch.setattr(plugins, "_LOADED", dict(plugins._LOADED))
     plugin = tmp_path / f"{method}.py"  # a file per case: a plug-in is imported once
     plugin.write_text(BAD_PLUGIN)
     exp = tmp_path / "plugged.yaml"
@@ -655,3 +659,69 @@ def test_the_builtin_methods_pass_the_step_check():
         check_step(make_train(Config(env="cartpole-goal", method=name, horizon=20,
                                      cost_episodes=2, finetune_episodes=2,
                                      episodes_per_update=2)))
+
+
+def test_an_identity_key_added_later_is_shown_at_its_implied_value():
+    from pblrl_jax.yaml_config import diff_identity
+
+    diffs = diff_identity({"N": 2}, {"N": 2, "kernels": "fused", "seed_groups": 2})
+    assert diffs == [("kernels", "reference", "fused"), ("seed_groups", 1, 2)]
+
+
+def test_export_failures_are_one_line_and_leave_no_temporary(files, baseline, tmp_path, capsys):
+    run = str(files[2] / "baseline")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert cli.main(["export", run, "--csv", str(blocker / "x.csv")]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"{blocker / 'x.csv'}: cannot write the export" in line and ".tmp" not in line, line
+    target = tmp_path / "x.csv"
+    target.write_text("")
+    target.chmod(0o444)  # root writes it anyway; the temporary must still never remain
+    cli.main(["export", run, "--csv", str(target)])
+    assert sorted(os.listdir(tmp_path)) == ["a_file", "x.csv"]
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        assert cli.main(["export", run, "--parquet", str(tmp_path / "x.parquet")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--parquet needs pyarrow: pip install pyarrow" in err
+
+
+def test_resume_step_on_a_finished_run_and_a_corrupt_summary(env, files, baseline, tmp_path,
+                                                             capsys):
+    _, _, d = files
+    out = str(tmp_path / "finished")
+    shutil.copytree(str(d / "baseline"), out)
+    open(os.path.join(out, "summary.json"), "w").write('{"n_tasks": 8, "trunc')
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0  # rewrites the summary
+    assert rundir.read_summary(out)["n_tasks"] == TINY["tasks"]
+    assert cli.main(["resume", out, "--step", "4", "--no-plot"]) == 0  # not ignored
+    err = capsys.readouterr().err
+    assert "resuming from the checkpoint at task 4/8" in err, err
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+def test_a_second_sigterm_aborts_with_143_and_says_so(env, files, tmp_path):
+    cfg, script, _ = files
+    out = str(tmp_path / "aborted")
+    p = _cli(script, env, "slow:3", "run", cfg, "--out", out, "--quiet", "--no-plot",
+             wait=False)
+    t0 = time.time()
+    while not rundir.list_chunks(out):
+        assert p.poll() is None and time.time() - t0 < 120
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 143 and "aborted by SIGTERM" in _one_line(err), err
+    assert rundir.read_progress(out)["status"] == "aborted"
+
+
+def test_a_sweep_directory_is_pblrls_own(tmp_path):
+    group = tmp_path / "sweep"
+    group.mkdir()
+    (group / "experiment.yaml").write_text("{}\n")
+    (group / "sweep.json").write_text("{}\n")
+    assert rundir.foreign_entries(str(group)) == []

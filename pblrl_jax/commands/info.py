@@ -45,13 +45,6 @@ def _metrics_damage(run_dir: str):
     return None
 
 
-def _read_summary(run_dir: str):
-    try:
-        return rundir.read_json(rundir.RunPaths(run_dir).summary)
-    except (OSError, ValueError):
-        return None
-
-
 def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
     """`pblrl compare`: per run, the per-seed mean return over all tasks and over the last
     `last` tasks with their intervals (`intervals.interval`), and the probability that a seed
@@ -126,7 +119,7 @@ def format_info(run_dir: str, d: dict = None) -> str:
         lines.append(f"last meta:   task {lm['task']}: "
                      + (", ".join(parts) + " (mean over seeds)" if parts else "no bound (method "
                         "without a PAC-Bayes bound)"))
-    summary = _read_summary(run_dir)
+    summary = rundir.read_summary(run_dir)
     for key, what in (("return_all", "all tasks"), ("return_last200", "last 200")):
         if summary and f"{key}_mean_ci95" in summary:
             lo, hi = summary[f"{key}_mean_ci95"]

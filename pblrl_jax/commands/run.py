@@ -29,6 +29,14 @@ def say(quiet: bool, msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+class Abort(KeyboardInterrupt):
+    """A second SIGINT/SIGTERM: stop at once; the exit status is 128 + `signum` (130 / 143)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
 class StopFlag:
     """Within `with StopFlag():`, SIGINT/SIGTERM ask the loop to stop after the current chunk.
 
@@ -45,7 +53,7 @@ class StopFlag:
         if self.signum is not None:
             for s, h in self._old.items():
                 signal.signal(s, h)
-            raise KeyboardInterrupt
+            raise Abort(signum)
         self.signum = signum
         print(f"\npblrl: got {signal.Signals(signum).name}: stopping after the current chunk "
               "and checkpointing (send it again to abort now)", file=sys.stderr, flush=True)
@@ -390,7 +398,8 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             raise _disk_full(run_dir, spec, e, write_progress) from None
         if isinstance(e, KeyboardInterrupt):  # a second signal: not "killed?" in `pblrl info`
             try:
-                write_progress("aborted", message="aborted by a second signal")
+                name = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
+                write_progress("aborted", message=f"aborted by a second {name}")
             except Exception:
                 pass
         raise
@@ -621,7 +630,7 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
             if resume and (rundir.is_run_dir(run_dir) or rundir.never_started(run_dir)):
                 prog = rundir.read_progress(run_dir) if rundir.is_run_dir(run_dir) else {}
                 if (prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks
-                        and os.path.isfile(rundir.RunPaths(run_dir).summary) and step is None
+                        and rundir.read_summary(run_dir) is not None and step is None
                         and not (repair and rundir.first_damaged_task(run_dir) is not None)):
                     rundir.check_metrics(run_dir)  # damaged: refused, with --repair's hint
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")

@@ -57,8 +57,18 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
         say(quiet, f"{out}: {done}/{tasks} tasks ({dt:.1f} s for the last "
                    f"{m['steps'].shape[2]})")
 
-    res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer,
-                      on_chunk=progress)
+    try:
+        res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer,
+                          on_chunk=progress)
+    except KeyboardInterrupt:  # not checkpointed: say so, rather than a checkpoint's message
+        import signal
+
+        from pblrl_jax.errors import Interrupted
+
+        raise Interrupted(f"{out}: sweep stopped by SIGINT before it completed; a sweep is "
+                          "one call, not checkpointed, so nothing was written: run it again "
+                          "(or `pblrl run` it point by point, checkpointed)",
+                          signal.SIGINT) from None
     wall = res.run_s + res.compile_s
     rundir.write_experiment(out, raw, header=(
         f"Sweep from {config_path}: {len(specs)} points in one vmapped call (no checkpoints)."))
@@ -81,7 +91,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
         plotting.plot_dirs([out])
     info = {"out": out, "points": [s.name for s in specs], "dirs": dirs, "wall_s": wall,
             "compile_s": res.compile_s}
-    rundir.write_json(os.path.join(out, "sweep.json"), info)
+    rundir.write_json(os.path.join(out, rundir.SWEEP_FILE), info)
     if not quiet:
         print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call: "
               f"{wall:.1f} s ({res.compile_s:.1f} s compiling)")
