@@ -1,11 +1,10 @@
 """Faults, injected: concurrent writers, kill -9 at start-up, at random moments and after the
-final checkpoint, a full disk during a checkpoint, non-finite parameters, `resume --step` with
-newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a user's
-files or through a symlink, an unusable compilation cache, runaway sizes, and damaged
-metrics (flipped, truncated, deleted or stray chunks, with and without the index), and a real
-full disk (a small tmpfs or loop image), and one diverging seed (on_diverge: stop or
-continue), and plug-in methods whose step returns a wrongly shaped state or metric. Each ends
-in a
+final checkpoint, a full disk during a checkpoint and a real one (a small tmpfs or loop image),
+non-finite parameters and one diverging seed (on_diverge: stop or continue), `resume --step`
+with newer checkpoints, bad files, a kill during the first compile, `--overwrite` beside a
+user's files or through a symlink, an unusable compilation cache, runaway sizes, damaged
+metrics (flipped, truncated, deleted or stray chunks, with and without the index), plug-in
+methods whose step returns a wrongly shaped state or metric, a second SIGTERM. Each ends in a
 bit-identical recovery or a clean one-line refusal with the data intact."""
 
 import json
@@ -446,13 +445,15 @@ def test_footprint_admits_the_protocols_and_names_the_limit(monkeypatch):
 
 
 def _damage(run, how):
-    """Damages chunk 2-4 of a copy of the baseline run (8 tasks in chunks of 2)."""
+    """Damages chunk 2-4 (chunk 4-6 for "late") of a copy of the baseline run (8 tasks in
+    chunks of 2, checkpoints at 0, 4, 8)."""
     d = os.path.join(run, "metrics")
-    chunk = os.path.join(d, "chunk_00000002_00000004.npz")
+    chunk = os.path.join(d, "chunk_00000004_00000006.npz" if how == "late"
+                         else "chunk_00000002_00000004.npz")
     data = open(chunk, "rb").read()
     if how == "legacy":  # a run from before the index: coverage and readability still checked
         os.remove(os.path.join(d, "index.jsonl"))
-    if how == "flipped":
+    if how in ("flipped", "late"):
         data = data[:300] + bytes([data[300] ^ 0xFF]) + data[301:]
     if how in ("truncated", "legacy"):
         data = data[:len(data) // 2]
@@ -471,6 +472,7 @@ def _snapshot(root):
 
 @pytest.mark.parametrize("how, says", [
     ("flipped", "chunk_00000002_00000004.npz is damaged (its SHA-256 differs"),
+    ("late", "chunk_00000004_00000006.npz is damaged (its SHA-256 differs"),
     ("truncated", "chunk_00000002_00000004.npz is damaged (its SHA-256 differs"),
     ("legacy", "chunk_00000002_00000004.npz is damaged (unreadable: BadZipFile)"),
     ("deleted", "metrics has no chunk for tasks 2-4 (missing before chunk_00000004_00000006"),
@@ -484,7 +486,8 @@ def test_damaged_metrics_are_refused_by_every_reader_then_repaired(env, files, b
     _damage(out, how)
     before = _snapshot(out)
     remedy = "move it out of" if how == "stray" else (
-        f"`pblrl resume {out} --repair` recomputes it from the checkpoint at task 0")
+        f"`pblrl resume {out} --repair` recomputes it from the checkpoint at task "
+        f"{4 if how == 'late' else 0}")
     for cmd in (["info", out], ["plot", out, "--out", str(tmp_path / "x.png")],
                 ["export", out, "--csv", str(tmp_path / "x.csv")],
                 ["certify", out, "--tasks", "2", "--samples", "1"],
@@ -602,6 +605,14 @@ def test_one_diverging_seed_keeps_the_healthy_seeds_data(env, files, baseline, t
     from pblrl_jax.commands import info
 
     assert "diverged:    seeds 1 (task 0)" in info.format_info(out)
+    # Extended by resume (its state restored NaN for seed 1): the mark is read back.
+    path = os.path.join(out, "config.yaml")
+    spec = yaml.safe_load(open(path))
+    spec["tasks"] = 10
+    open(path, "w").write(yaml.safe_dump(spec))
+    assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert rundir.read_progress(out)["diverged_seeds"] == {"1": 0}
+    assert rundir.read_json(os.path.join(out, "summary.json"))["n_seeds"] == 1
 
 
 BAD_PLUGIN = '''
