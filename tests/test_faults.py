@@ -52,6 +52,17 @@ if kind in ("kill_before_first_checkpoint", "enospc_at"):
             raise OSError(errno.ENOSPC, "No space left on device")
         return _save(self, step, state, meta)
     Checkpointer.save = save
+if kind == "enospc_writing":  # a full disk when summary.json or the plots are written
+    import pblrl_jax.plotting as plotting
+    def full(path):
+        raise OSError(errno.ENOSPC, "No space left on device", path)
+    if arg == "summary":
+        _json = rd.write_json
+        rd.write_json = lambda path, data: (full(path) if path.endswith("summary.json")
+                                            else _json(path, data))
+    else:
+        plotting.plot_dirs = lambda dirs, *a, **k: full(os.path.join(dirs[0], "plots",
+                                                                     "returns.png"))
 if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
     def die(*a, **k):
         os.kill(os.getpid(), signal.SIGKILL)
@@ -203,6 +214,24 @@ def test_disk_full_during_a_checkpoint(env, files, baseline):
     assert rundir.checkpoint_steps(out) == [0]
     assert rundir.read_progress(out)["status"] == "failed: disk full"
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
+    assert _same(rundir.load_metrics(out)[0], baseline)
+
+
+@pytest.mark.parametrize("what, file", [("summary", "summary.json"),
+                                         ("plots", "plots/returns.png")])
+def test_disk_full_writing_the_summary_or_plots(env, files, baseline, tmp_path, what, file):
+    cfg, script, _ = files
+    out = str(tmp_path / what)
+    rc, _, err = _cli(script, env, f"enospc_writing:{what}", "run", cfg, "--out", out,
+                      "--quiet")
+    line = _one_line(err)
+    assert rc == 2 and f"disk full writing {file}; the run's last checkpoint (task 8) is on " \
+                      "disk" in line, err
+    assert rundir.read_progress(out)["status"] == "failed: disk full"
+    assert cli.main(["resume", out, "--quiet"]) == 0  # writes what is missing
+    assert rundir.read_progress(out)["status"] == "finished"
+    assert os.path.isfile(os.path.join(out, "summary.json"))
+    assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
     assert _same(rundir.load_metrics(out)[0], baseline)
 
 

@@ -459,9 +459,11 @@ def _disk_full(run_dir: str, spec: RunSpec, e: BaseException, write_progress=Non
     elif steps:
         where = (f"the latest checkpoint on disk is at task {steps[-1]}: free space, then "
                  f"`pblrl resume {run_dir}` continues from it")
-    else:
+    elif rundir.is_run_dir(run_dir) or rundir.never_started(run_dir):
         where = (f"no checkpoint is on disk yet: free space, then `pblrl resume {run_dir}` "
                  "starts it at task 0")
+    else:  # config.yaml itself could not be written
+        where = "nothing of the run is on disk: free space, then run it again"
     msg = f"{run_dir}: disk full writing {what or _failed_write(run_dir, e)}; {where}"
     if write_progress is not None:
         try:
@@ -534,8 +536,10 @@ def _plot(quiet: bool, label: str, run_or_group: str) -> None:
 
         plotting.plot_dirs([run_or_group])
     except Exception as e:  # plots are a convenience: never fail a finished run on them
-        if is_disk_full(e):
-            raise  # ... unless the disk is full: then nothing else will be written either
+        if is_disk_full(e):  # ... unless the disk is full: then nothing else will be written
+            if isinstance(e, OSError) and not e.filename:
+                e.filename = os.path.join(run_or_group, rundir.PLOTS_DIR)
+            raise
         say(quiet, f"{label}: plotting failed: {e}")
 
 
