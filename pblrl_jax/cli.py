@@ -29,6 +29,7 @@ examples:
   pblrl resume runs/default             # continue from the latest checkpoint
   pblrl resume runs/fig2a               # a group: every unfinished run, in order
   pblrl resume runs/default --step 100  # from an older checkpoint (metrics past it dropped)
+  pblrl resume runs/default --repair    # recompute damaged or missing metrics chunks
 
 DIR/config.yaml is checked against the checkpoint: any changed Config field or seeds is
 refused (exit 2). tasks, chunk, checkpoint_every and keep may be edited, e.g. raise tasks
@@ -105,6 +106,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--step", type=int, metavar="TASKS",
                    help="resume from the checkpoint taken after TASKS tasks (default: latest)")
     _logger_flag(s, resume=True)
+    s.add_argument("--repair", action="store_true",
+                   help="recompute damaged, missing or doubled metrics chunks from the last "
+                        "checkpoint before the damage (bit-identical), then continue")
     _common(s)
 
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
@@ -344,7 +348,8 @@ def _resume(a) -> int:
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
-    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot, logger=a.logger)
+    outs = run.resume(a.dir, quiet=a.quiet, step=a.step, plot=not a.no_plot,
+                      repair=a.repair, logger=a.logger)
     _report(outs, a.quiet)
     return 0
 
@@ -376,7 +381,12 @@ def _plot(a) -> int:
 def _info(a) -> int:
     from pblrl_jax.commands import info
 
-    print(info.info(a.dir, as_json=a.json))
+    from pblrl_jax.errors import RunDirError
+
+    text, damage = info.report(a.dir, as_json=a.json)
+    print(text, flush=True)
+    if damage:  # the report is printed whole; the damage is the error
+        raise RunDirError(damage[0])
     return 0
 
 
@@ -479,11 +489,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         except OSError:
             pass
         return 0
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # a second signal (commands.run.Abort), or Ctrl-C outside
+        import signal
+
         _quiet_teardown()
-        print("pblrl: aborted (the last checkpoint is intact; `pblrl resume` continues)",
-              file=sys.stderr)
-        return 130
+        signum = getattr(e, "signum", signal.SIGINT)
+        print(f"pblrl: aborted by {signal.Signals(signum).name} (the last checkpoint is intact; "
+              "`pblrl resume` continues)", file=sys.stderr)
+        return 128 + signum
     except OSError as e:  # an unwritable --out, a read-only plot path, ...
         _quiet_teardown()
         print(f"pblrl: error: {_os_message(e)}", file=sys.stderr)

@@ -85,6 +85,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     span_samples = SPAN_SAMPLES if span_samples is None else span_samples
     span_episodes = SPAN_EPISODES if span_episodes is None else span_episodes
 
+    if rundir.is_run_dir(run_dir):  # damaged metrics: one line, before any compute
+        rundir.check_metrics(run_dir)
     spec, trainer, state, done = load_checkpoint(run_dir, step)
     if spec.config.method != "pblrl":
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "
