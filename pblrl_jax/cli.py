@@ -92,6 +92,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="run the seeds in G equal groups from threads, at most one per core "
                         "(default auto: groups of ~5 seeds, at least one per core; 1 is one "
                         "call; G > 1 equals it up to float rounding)")
+    r.add_argument("--seed-ids", metavar="A:B",
+                   help="run seeds A..B-1 only, each with the stream it has in a run of >= B "
+                        "seeds (one job of an array; overrides seeds; `pblrl merge` joins the "
+                        "jobs' run directories)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (otherwise refused)")
     _common(r)
@@ -307,7 +311,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _settings(a) -> dict:
     """The typed run flags, passed to the config as they are (no string round trip)."""
-    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups")
+    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups", "seed_ids")
     out = {k: getattr(a, k, None) for k in keys}
     if out.get("chunk") is not None and out.get("checkpoint_every") is None:
         out["checkpoint_every"] = out["chunk"]

@@ -53,7 +53,7 @@ def metrics_frame(path: str):
             continue
         n_seeds = next(iter(m.values())).shape[0]
         cols = {"run": np.full(n_seeds * done, os.path.relpath(run, path), dtype=object),
-                "seed": np.repeat(np.arange(n_seeds), done),
+                "seed": np.repeat(rundir.seed_ids(run, n_seeds), done),
                 "task": np.tile(np.arange(done), n_seeds)}
         for k in sorted(m):
             v = m[k]

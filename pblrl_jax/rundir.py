@@ -333,6 +333,18 @@ def read_config_mapping(run_dir: str) -> dict:
     return yaml_config.read_yaml(os.path.join(run_dir, CONFIG_FILE))
 
 
+def seed_ids(run_dir: str, n_seeds: int) -> np.ndarray:
+    """i64[S]: the seed ids of a run's S metric rows: config.yaml's `seed_ids: A:B` (A..B-1),
+    else 0..S-1."""
+    try:
+        rng = yaml_config.seed_range_value(read_config_mapping(run_dir).get("seed_ids"))
+    except Exception:  # no readable config.yaml: rows are seeds 0..S-1
+        rng = None
+    if rng is None or rng[1] - rng[0] != n_seeds:
+        return np.arange(n_seeds)
+    return np.arange(rng[0], rng[1])
+
+
 def write_experiment(group_dir: str, spec: dict, header: str) -> None:
     yaml_config.dump_yaml(yaml_config.for_storage(spec), os.path.join(group_dir, EXPERIMENT_FILE),
                           header=header)

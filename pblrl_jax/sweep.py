@@ -75,11 +75,12 @@ def grid_points(config: Config, grid) -> list[dict]:
 
 def run_configs(configs: list[Config], n_seeds: int, n_tasks: int,
                 chunk_size: Optional[int] = None, trainer: Optional[Trainer] = None,
-                on_chunk: Optional[Callable] = None) -> driver.DriveResult:
-    """G configs that differ only in traced fields x `n_seeds` seeds in one jitted call."""
+                on_chunk: Optional[Callable] = None, seed_ids=None) -> driver.DriveResult:
+    """G configs that differ only in traced fields x `n_seeds` seeds in one jitted call
+    (`seed_ids`: i32[n_seeds], default 0..n_seeds-1)."""
     cfg = stack(configs)
     trainer = trainer or make_train(configs[0])
-    state = trainer.init(jnp.arange(n_seeds))
+    state = trainer.init(jnp.arange(n_seeds) if seed_ids is None else jnp.asarray(seed_ids))
     state = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(configs),) + x.shape), state)
     return driver.run_chunks(trainer, state, cfg, n_tasks, chunk_size or n_tasks, grid=True,
                              on_chunk=on_chunk)

@@ -4,6 +4,10 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
 (`env`, `env_kwargs`, `N`, `alpha`, `horizon`, ...), plus:
 
   seeds             int >= 1, seeds run side by side (vmapped), ids 0..seeds-1   (default 10)
+  seed_ids          "A:B" (0 <= A < B): run seeds A..B-1 only, each with exactly the stream it
+                    has in a run of >= B seeds (seed i's key is fold_in(PRNGKey(seed), i)), e.g.
+                    one job of an array; seeds is then B - A (`pblrl run --seed-ids A:B`
+                    overrides the file's seeds). `pblrl merge` joins such runs into one.
   seed_groups       int >= 1 dividing seeds, or auto: groups of seeds run from threads, at
                     most one per core (default auto: `devices.default_seed_groups`, groups of
                     ~5 seeds, >= one per core on a CPU; 1 is one call, G > 1 agrees with it up
@@ -52,7 +56,7 @@ from pblrl_jax.errors import ConfigError
 
 CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
 RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
-                "seed_groups": "auto"}
+                "seed_groups": "auto", "seed_ids": None}
 # Run keys whose default changed after runs were made: what a stored file lacking them means.
 RUN_LEGACY = {"seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range")
@@ -86,6 +90,18 @@ class _Loader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+# YAML 1.1 reads `2:4` as the base-60 integer 124: drop that form of int, so a seed range
+# (`seed_ids: 2:4`, `--set seed_ids=2:4`) stays the string it reads as.
+_Loader.yaml_implicit_resolvers = {
+    ch: [(tag, rx) for tag, rx in rs if tag != "tag:yaml.org,2002:int"]
+    for ch, rs in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:int",
+    re.compile(r"""^(?:[-+]?0b[0-1_]+
+                    |[-+]?0[0-7_]+
+                    |[-+]?(?:0|[1-9][0-9_]*)
+                    |[-+]?0x[0-9a-fA-F_]+)$""", re.X),
+    list("-+0123456789"))
 _Loader.add_implicit_resolver(
     "tag:yaml.org,2002:float",
     re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
@@ -116,9 +132,22 @@ class RunSpec:
     checkpoint_every: int
     keep: int
     seed_groups: int = 1
+    seed_start: int = 0  # seed ids seed_start .. seed_start + seeds - 1 (`seed_ids: A:B`)
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
     plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
+
+    @property
+    def seed_range(self) -> tuple[int, int]:
+        """(A, B): this run holds seeds A..B-1."""
+        return self.seed_start, self.seed_start + self.seeds
+
+    @property
+    def seed_ids(self):
+        """i32[S]: the seed ids A..B-1 (`loop.seed_key` gives each its stream)."""
+        import numpy as np
+
+        return np.arange(self.seed_start, self.seed_start + self.seeds, dtype=np.int32)
 
     def to_dict(self) -> dict:
         """The resolved, flat mapping written to a run's config.yaml."""
@@ -130,6 +159,8 @@ class RunSpec:
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
         if self.seed_groups != 1:
             d["seed_groups"] = self.seed_groups
+        if self.seed_start:
+            d["seed_ids"] = format_seed_range(*self.seed_range)
         return d
 
     def identity(self) -> dict:
@@ -140,10 +171,32 @@ class RunSpec:
         # only when used, so runs made before the option keep theirs.
         if self.seed_groups != 1:
             d["seed_groups"] = self.seed_groups
+        # A seed range from 0 is the run of that many seeds (same ids, same streams).
+        if self.seed_start:
+            d["seed_ids"] = format_seed_range(*self.seed_range)
         return d
 
     def identity_hash(self) -> str:
         return identity_hash(self.identity())
+
+
+def format_seed_range(a: int, b: int) -> str:
+    """"A:B", the form `seed_ids` is written in."""
+    return f"{a}:{b}"
+
+
+def seed_range_value(v: Any) -> Optional[tuple[int, int]]:
+    """A `seed_ids` value ("A:B", or [A, B]) as (A, B) with integers 0 <= A < B; None where it
+    is not one."""
+    if isinstance(v, str):
+        parts = v.strip().split(":")
+        if len(parts) != 2 or not all(re.fullmatch(r"\s*\d+\s*", p) for p in parts):
+            return None
+        v = [int(p) for p in parts]
+    if (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(x) for x in v)
+            and 0 <= v[0] < v[1]):
+        return int(v[0]), int(v[1])
+    return None
 
 
 def identity_hash(identity: dict) -> str:
@@ -225,8 +278,10 @@ def read_yaml(path: str) -> dict:
 def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = None) -> Experiment:
     """Reads an experiment file, applies `--set` strings and typed `settings` (e.g. the CLI's
     `{"seeds": 2, "tasks": 100}`, set as they are), and expands and validates it."""
-    spec = apply_overrides(read_yaml(path), overrides)
-    spec = apply_settings(spec, settings)
+    raw = read_yaml(path)
+    spec = apply_settings(apply_overrides(raw, overrides), settings)
+    if spec.get("seed_ids") != raw.get("seed_ids") and spec.get("seeds") == raw.get("seeds"):
+        spec.pop("seeds", None)  # a seed range given now sets the seed count: the file's goes
     return parse(spec, source=path)
 
 
@@ -400,6 +455,16 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
         grid = sweep_points(source, spec["sweep"])
 
     seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
+    seed_start = 0
+    if spec.get("seed_ids") is not None:
+        rng = seed_range_value(spec["seed_ids"])
+        if rng is None:
+            raise _bad(source, "seed_ids", spec["seed_ids"],
+                       "A:B with integers 0 <= A < B (seeds A..B-1), e.g. 0:5")
+        if "seeds" in spec and spec["seeds"] != rng[1] - rng[0]:
+            raise _err(source, f"seeds={spec['seeds']} and seed_ids={spec['seed_ids']} "
+                               f"({rng[1] - rng[0]} seeds) disagree; give one of them")
+        seed_start, seeds = rng[0], rng[1] - rng[0]
     tasks = _run_int(source, spec, "tasks", RUN_DEFAULTS["tasks"])
     chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
     ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
@@ -436,7 +501,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                     raise _bad(where, key, v, f"a multiple of parallel_tasks={b}")
             runs.append(RunSpec(config=config, seeds=seeds, tasks=tasks,
                                 chunk=chunk, checkpoint_every=ckpt, keep=keep,
-                                seed_groups=groups, name=name,
+                                seed_groups=groups, seed_start=seed_start, name=name,
                                 description=description, plugins=plugins))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)

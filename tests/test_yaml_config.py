@@ -304,3 +304,41 @@ def test_seed_groups_setting():
     assert one.identity_hash() != two.identity_hash()
     with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed a divisor"):
         yaml_config.parse(dict(base, seed_groups=3), "t")
+
+
+def _drop_seeds(d, **kw):
+    return {**{k: v for k, v in d.items() if k != "seeds"}, **kw}
+
+
+def test_seed_ids_a_range_of_seeds(tmp_path):
+    base = {"env": "cartpole-goal", "seeds": 10, "tasks": 10, "seed_groups": 1}
+    plain = yaml_config.parse(base, "t").runs[0]
+    r = yaml_config.parse(_drop_seeds(base, seed_ids="2:5"), "t").runs[0]
+    assert (r.seeds, r.seed_range, list(r.seed_ids)) == (3, (2, 5), [2, 3, 4])
+    assert r.to_dict()["seed_ids"] == "2:5" and r.identity()["seed_ids"] == "2:5"
+    # Without a range, or with one from 0, the run (config.yaml, identity) is the plain one.
+    assert "seed_ids" not in plain.to_dict() and "seed_ids" not in plain.identity()
+    zero = yaml_config.parse({**base, "seeds": 3, "seed_ids": [0, 3]}, "t").runs[0]
+    three = yaml_config.parse({**base, "seeds": 3}, "t").runs[0]
+    assert zero.identity_hash() == three.identity_hash()
+    # The stored config.yaml reads back the same range; YAML's 2:5 is not base-60 124.
+    path = str(tmp_path / "config.yaml")
+    yaml_config.dump_yaml(r.to_dict(), path)
+    assert yaml_config.load_run_spec(path, stored=True).seed_range == (2, 5)
+    (tmp_path / "e.yaml").write_text("env: cartpole-goal\ntasks: 10\nseed_ids: 2:5\n")
+    assert yaml_config.load(str(tmp_path / "e.yaml")).runs[0].seed_range == (2, 5)
+    assert yaml_config.parse_value("1:30") == "1:30"
+    # A range given now (--seed-ids, --set) replaces the file's seeds; --seeds must agree.
+    (tmp_path / "f.yaml").write_text("env: cartpole-goal\ntasks: 10\nseeds: 10\n")
+    f = str(tmp_path / "f.yaml")
+    assert yaml_config.load(f, settings={"seed_ids": "5:10"}).runs[0].seed_range == (5, 10)
+    assert yaml_config.load(f, ["seed_ids=0:4"]).runs[0].seeds == 4
+    with pytest.raises(ConfigError, match=r"seeds=3 and seed_ids=0:4 \(4 seeds\) disagree"):
+        yaml_config.load(f, settings={"seed_ids": "0:4", "seeds": 3})
+
+
+@pytest.mark.parametrize("bad", ["3:2", "2:2", "-1:2", "a:2", "1:2:3", "4", 4, [1], [2, 1.5]])
+def test_bad_seed_ids_are_one_line_errors(bad):
+    with pytest.raises(ConfigError, match=r"config seed_ids=.* is invalid: allowed A:B with "
+                                          r"integers 0 <= A < B"):
+        yaml_config.parse({"env": "cartpole-goal", "tasks": 10, "seed_ids": bad}, "t")

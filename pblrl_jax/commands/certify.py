@@ -88,6 +88,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     t0 = time.perf_counter()
     try:
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
+                        seed_ids=spec.seed_ids,
                         initial_cost=_initial_cost(run_dir, spec.seeds), spans=spans,
                         span_samples=span_samples)
     except ValueError as e:

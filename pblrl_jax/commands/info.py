@@ -91,7 +91,9 @@ def format_info(run_dir: str) -> str:
     done, total = p.get("tasks_done", 0), p.get("tasks", 0)
     lines = [f"run:         {run_dir}",
              f"status:      {d['status']}, {done}/{total} tasks "
-             f"({100.0 * done / max(total, 1):.0f}%), {p.get('seeds')} seeds"]
+             f"({100.0 * done / max(total, 1):.0f}%), {p.get('seeds')} seeds"
+             + (f" (ids {c['seed_ids']})" if c.get("seed_ids") else "")
+             + (f", merged from {len(p['merged_from'])} runs" if p.get("merged_from") else "")]
     run_s, comp_s = p.get("run_s", 0.0), p.get("compile_s", 0.0)
     if run_s:
         lines.append(f"time:        {run_s:.1f} s running + {comp_s:.1f} s compiling over "

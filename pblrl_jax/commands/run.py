@@ -66,7 +66,9 @@ def describe(spec: RunSpec) -> str:
     c = spec.config
     kw = ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}"
                    for k, v in c.env_kwargs)
-    return (f"{c.env}({kw}) method={c.method} N={c.N}, {spec.seeds} seeds x {spec.tasks} "
+    a, b = spec.seed_range
+    seeds = f"{spec.seeds} seeds" + (f" (ids {a}..{b - 1})" if a else "")
+    return (f"{c.env}({kw}) method={c.method} N={c.N}, {seeds} x {spec.tasks} "
             f"tasks, {c.cost_episodes}+{c.finetune_episodes} episodes/task, horizon "
             f"{c.horizon}")
 
@@ -120,7 +122,7 @@ def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
     # Written now, beside config.yaml and before anything compiles (init below, run_chunk
     # later): a kill from here on leaves a run directory that `pblrl resume` starts at task 0.
     rundir.write_progress(run_dir, progress)
-    return _Session(state=trainer.init(jnp.arange(spec.seeds)), done=0, digests={},
+    return _Session(state=trainer.init(jnp.asarray(spec.seed_ids)), done=0, digests={},
                     totals={"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}, progress=progress,
                     ckpt=Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep),
                     fresh=True)
@@ -149,7 +151,7 @@ def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None):
         if steps and (step is None or step in steps):
             _check_identity(run_dir, ckpt.read_meta(step if step is not None else steps[-1]),
                             spec)
-        state, meta = ckpt.restore(trainer.init(jnp.arange(spec.seeds)), step)
+        state, meta = ckpt.restore(trainer.init(jnp.asarray(spec.seed_ids)), step)
     except BaseException:
         ckpt.close(quiet=True)
         raise

@@ -58,7 +58,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
                    f"{m['steps'].shape[2]})")
 
     res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer,
-                      on_chunk=progress)
+                      on_chunk=progress, seed_ids=specs[0].seed_ids)
     wall = res.run_s + res.compile_s
     rundir.write_experiment(out, raw, header=(
         f"Sweep from {config_path}: {len(specs)} points in one vmapped call (no checkpoints)."))
