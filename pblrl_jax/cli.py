@@ -189,6 +189,19 @@ def _parser() -> argparse.ArgumentParser:
     dest.add_argument("--csv", metavar="FILE", help="CSV file ('-' or nothing: stdout)")
     dest.add_argument("--parquet", metavar="FILE", help="parquet file (needs pyarrow)")
 
+    mg = sub.add_parser("merge", help="join runs of one config holding disjoint seed ranges",
+                        description="Join run directories of one config that hold disjoint "
+                                    "seed ranges (`pblrl run --seed-ids A:B`, e.g. the jobs of "
+                                    "an array) into one run directory: metrics, checkpoints, "
+                                    "progress and summary, read by info, plot, export, certify "
+                                    "and continued by resume as one run.",
+                        epilog=MERGE_EPILOG, formatter_class=fmt)
+    mg.add_argument("out", metavar="OUT", help="the merged run directory (new)")
+    mg.add_argument("dirs", metavar="DIR", nargs="+", help="run directories to merge")
+    mg.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    mg.add_argument("--quiet", action="store_true", help="no messages")
+    mg.add_argument("--no-plot", action="store_true", help="do not write OUT/plots/")
+
     i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
                        description="Show config, progress, checkpoints and latest metrics of "
                                    "each run at or below DIR.",
@@ -260,6 +273,18 @@ examples:
 
 Each loop run and each compile run is a fresh subprocess (its own peak RSS and CPU%). Timings
 vary with the machine's load (the table's header gives the load average).
+"""
+
+
+MERGE_EPILOG = """\
+examples:
+  pblrl run experiments/fig2a.yaml --seed-ids 0:5 --seed-groups 1 --out runs/job0   # job 0
+  pblrl run experiments/fig2a.yaml --seed-ids 5:10 --seed-groups 1 --out runs/job1  # job 1
+  pblrl merge runs/fig2a runs/job0 runs/job1   # = seeds 0:10 with --seed-groups 2, bit for bit
+
+Refused (one line, nothing written) unless the runs share their config but the seed range,
+their seeds per seed group and their tasks done, and their ranges neither overlap nor leave
+a gap. Checkpoints are merged at every step all runs keep.
 """
 
 
@@ -363,6 +388,13 @@ def _plot(a) -> int:
     return 0
 
 
+def _merge(a) -> int:
+    from pblrl_jax.commands import merge
+
+    merge.merge(a.out, a.dirs, overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+    return 0
+
+
 def _info(a) -> int:
     from pblrl_jax.commands import info
 
@@ -458,7 +490,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
                 "certify": _certify, "sweep": _sweep, "export": _export,
-                "bench": _bench, "compare": _compare}[a.command](a)
+                "bench": _bench, "compare": _compare, "merge": _merge}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
