@@ -142,3 +142,27 @@ def test_merge_refusals(runs, capsys):
     assert cli.main(["merge", str(d / "r6"), job0, str(d), *QUIET]) == 2
     assert "is not a pblrl run directory" in _one_line(capsys)
     assert not any(os.path.exists(d / f"r{i}") for i in range(1, 7))
+
+
+def test_groups_merge_run_by_run(runs):
+    """The jobs of a method list (group directories) merge into a group; its PB-LRL run is the
+    single 4-seed run's, bit for bit."""
+    d = runs["d"]
+    jobs = []
+    for ids in ("2:4", "0:2"):
+        jobs.append(str(d / f"group{ids[0]}"))
+        assert cli.main(["run", runs["cfg"], "--out", jobs[-1], "--seed-ids", ids,
+                         "--seed-groups", "1", "--set", "method=[pblrl,single_task]",
+                         *QUIET]) == 0
+    out = str(d / "group")
+    assert cli.main(["merge", out, *jobs, *QUIET]) == 0
+    assert rundir.is_group_dir(out) and rundir.find_runs(out) == [
+        os.path.join(out, "pblrl"), os.path.join(out, "single_task")]
+    assert _same(rundir.load_metrics(os.path.join(out, "pblrl"))[0],
+                 rundir.load_metrics(runs["full"])[0])
+    st = [rundir.load_metrics(os.path.join(j, "single_task"))[0] for j in jobs[::-1]]
+    assert _same(rundir.load_metrics(os.path.join(out, "single_task"))[0],
+                 {k: np.concatenate([m[k] for m in st]) for k in st[0]})
+    assert cli.main(["resume", out, *QUIET]) == 0  # finished runs: nothing to do
+    assert rundir.read_experiment(out).runs[0].seed_groups == 2
+    assert cli.main(["merge", str(d / "mixed"), jobs[0], runs["job0"], *QUIET]) == 2

@@ -1,5 +1,6 @@
 """`pblrl merge OUT DIR...`: join run directories that hold disjoint seed ranges of one config
-(the jobs of an array, each made with `pblrl run --seed-ids A:B`) into one run directory.
+(the jobs of an array, each made with `pblrl run --seed-ids A:B`) into one run directory; group
+directories of one experiment (a method list, a sweep) are merged run by run into a group.
 
 The parts must agree on everything that determines results but the seed range (`identity()`
 less seeds, seed_ids and seed_groups), on the seeds per seed group (the vmapped width, which
@@ -79,9 +80,9 @@ def read_parts(dirs: list[str]) -> list[Part]:
     finished) and sorted by their first seed."""
     parts = []
     for d in dirs:
-        if rundir.is_group_dir(d) or not rundir.is_run_dir(d):
-            raise RunDirError(f"{d} is not a pblrl run directory (merge takes run directories "
-                              "of one config, e.g. the jobs of an array)")
+        if not rundir.is_run_dir(d):
+            raise RunDirError(f"{d} is not a pblrl run directory (merge takes the run or group "
+                              "directories of one experiment, e.g. the jobs of an array)")
         rundir.check_unlocked(d)
         prog = rundir.read_progress(d)
         if prog.get("status") not in MERGEABLE_STATUS:
@@ -127,11 +128,46 @@ def merged_spec(parts: list[Part], a: int, b: int) -> RunSpec:
         tasks=max(p.spec.tasks for p in parts))
 
 
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A checked merge of one run: its parts, the merged spec, tasks done, common steps."""
+
+    parts: list
+    spec: RunSpec
+    done: int
+    steps: list
+
+
+def plan_run(dirs: list[str]) -> Plan:
+    """The merge of the run directories `dirs`, every check made (nothing written)."""
+    parts = read_parts(dirs)
+    check_parts(parts)
+    a, b = check_ranges([(p.path, *p.spec.seed_range) for p in parts])
+    done = int(parts[0].progress["tasks_done"])
+    if not done or parts[0].covered != done:
+        raise RunDirError(f"{parts[0].path} has {parts[0].covered} tasks of metrics for "
+                          f"{done} tasks done: nothing to merge yet")
+    steps = sorted(set.intersection(*(set(rundir.checkpoint_steps(p.path)) for p in parts)))
+    return Plan(parts, merged_spec(parts, a, b), done, [s for s in steps if s <= done])
+
+
+def merged_experiment(mapping: dict, spec: RunSpec) -> dict:
+    """A group's experiment.yaml mapping with the merged seed range and seed groups."""
+    out = {k: v for k, v in mapping.items() if k not in ("seeds", "seed_ids")}
+    a, b = spec.seed_range
+    out.update({"seed_ids": yaml_config.format_seed_range(a, b)} if a else {"seeds": b})
+    out["seed_groups"] = spec.seed_groups
+    return out
+
+
 def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = False,
           plot: bool = True) -> dict:
-    """Writes the merged run of `dirs` into `out`; returns {out, seed_ids, tasks_done,
-    checkpoints, parts}. Raises RunDirError (one line) when the parts do not make one run."""
-    from pblrl_jax.commands.run import _plot, make_trainer, say
+    """Writes the merged run of the run directories `dirs` into `out` or, when they are group
+    directories of one experiment (a method list, a sweep), each of their runs merged into
+    out/<run>; returns {out, seed_ids, tasks_done, checkpoints, parts} (with `runs`, one such
+    dict per run, for groups). Raises RunDirError (one line, nothing written) when they do not
+    make one run (or one experiment)."""
+    from pblrl_jax.commands.run import _plot, say
 
     if len(dirs) < 2:
         raise RunDirError("merge needs at least two run directories")
@@ -140,18 +176,47 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
         raise RunDirError("a run directory is given twice")
     if os.path.realpath(out) in real:
         raise RunDirError(f"{out} is one of the runs to merge: give a new OUT")
-    parts = read_parts(dirs)
-    check_parts(parts)
-    a, b = check_ranges([(p.path, *p.spec.seed_range) for p in parts])
-    spec = merged_spec(parts, a, b)
-    done = int(parts[0].progress["tasks_done"])
-    if not done or parts[0].covered != done:
-        raise RunDirError(f"{parts[0].path} has {parts[0].covered} tasks of metrics for "
-                          f"{done} tasks done: nothing to merge yet")
-    steps = sorted(set.intersection(*(set(rundir.checkpoint_steps(p.path)) for p in parts)))
-    steps = [s for s in steps if s <= done]
+    groups = [rundir.is_group_dir(d) for d in dirs]
+    if any(groups) and not all(groups):
+        raise RunDirError(f"{dirs[groups.index(True)]} is a group directory and "
+                          f"{dirs[groups.index(False)]} is not: merge runs with runs, groups "
+                          "with groups")
+    if not all(groups):
+        plan = plan_run(dirs)
+        rundir.prepare_out(out, overwrite)
+        result = write_run(out, plan)
+    else:
+        exps = [rundir.read_experiment(d) for d in dirs]
+        names = [s.name for s in exps[0].runs]
+        for d, e in zip(dirs[1:], exps[1:]):
+            if [s.name for s in e.runs] != names:
+                raise RunDirError(f"{d} holds the runs {[s.name for s in e.runs]} and "
+                                  f"{dirs[0]} {names}: not one experiment")
+        plans = {n: plan_run([os.path.join(d, n) for d in dirs]) for n in names}
+        rundir.prepare_out(out, overwrite)
+        with rundir.RunLock(out):
+            rundir.write_experiment(out, merged_experiment(exps[0].spec, plans[names[0]].spec),
+                                    header="Merged by `pblrl merge` from " + ", ".join(
+                                        os.path.abspath(d) for d in dirs)
+                                    + ".\n`pblrl resume` continues its runs.")
+            runs = [write_run(os.path.join(out, n), plans[n]) for n in names]
+        result = dict(runs[0], out=out, runs=runs)
+    if plot:
+        _plot(quiet, out, out)
+    steps = result["checkpoints"]
+    say(quiet, f"{out}: merged {len(dirs)} " + ("groups" if all(groups) else "runs")
+        + f": seeds {result['seed_ids']}, {result['tasks_done']} tasks, checkpoints "
+        + (f"{steps}" if steps else "none (the parts keep no common step)")
+        + (f", {len(result['runs'])} runs each" if all(groups) else ""))
+    return result
 
-    rundir.prepare_out(out, overwrite)
+
+def write_run(out: str, plan: Plan) -> dict:
+    """Writes the merged run `plan` into `out` (new or emptied by `rundir.prepare_out`)."""
+    from pblrl_jax.commands.run import make_trainer
+
+    parts, spec, done, steps = plan.parts, plan.spec, plan.done, plan.steps
+    os.makedirs(out, exist_ok=True)
     with rundir.RunLock(out):
         sources = [{"dir": os.path.abspath(p.path), "seed_ids": yaml_config.format_seed_range(
             *p.spec.seed_range)} for p in parts]
@@ -164,8 +229,7 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
                   for k in ("run_s", "compile_s")}
         totals["env_steps"] = sum(int(p.progress.get("env_steps", 0)) for p in parts)
         if steps:
-            trainer = make_trainer(spec)
-            _write_checkpoints(out, parts, spec, trainer, steps, written)
+            _write_checkpoints(out, parts, spec, make_trainer(spec), steps, written)
         finished = all(p.progress.get("status") == "finished" for p in parts) and (
             done >= spec.tasks)
         progress = {"status": "finished" if finished else "interrupted", "tasks_done": done,
@@ -182,13 +246,8 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
                              totals["compile_s"], {"tasks_planned": spec.tasks,
                                                    "identity_hash": spec.identity_hash(),
                                                    "merged_from": sources})
-    if plot:
-        _plot(quiet, out, out)
-    label = yaml_config.format_seed_range(a, b)
-    say(quiet, f"{out}: merged {len(parts)} runs: seeds {label}, {done} tasks, checkpoints "
-               f"{steps or 'none (the parts keep no common step)'}")
-    return {"out": out, "seed_ids": label, "tasks_done": done, "checkpoints": steps,
-            "parts": sources}
+    return {"out": out, "seed_ids": yaml_config.format_seed_range(*spec.seed_range),
+            "tasks_done": done, "checkpoints": steps, "parts": sources}
 
 
 def _write_metrics(out: str, parts: list[Part], bounds: list[tuple[int, int]]) -> list:
