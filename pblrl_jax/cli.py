@@ -18,6 +18,8 @@ examples:
   pblrl run experiments/default.yaml --set N=25 --set env_kwargs.s=0.5 --out runs/s05
   pblrl run experiments/default.yaml --set method=[pblrl,single_task]   # DIR/<method>
   pblrl run experiments/fig6a.yaml --quiet           # sweep: runs/fig6a/N=25, N=50, N=100
+  pblrl run experiments/fig2a.yaml --seed-ids 0:5 --seed-groups 1 --out runs/job0 \
+      --resume-if-exists                             # one job of an array; `pblrl merge` joins
 
 The persistent compilation cache is ~/.cache/pblrl-jax/jax, or $PBLRL_JAX_CACHE, or
 --cache-dir (the value "off" disables it). Ctrl-C (or SIGTERM) stops after the current
@@ -98,6 +100,9 @@ def _parser() -> argparse.ArgumentParser:
                         "jobs' run directories)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (otherwise refused)")
+    r.add_argument("--resume-if-exists", action="store_true",
+                   help="if DIR holds this experiment's run, continue it as `pblrl resume DIR` "
+                        "(another config there is refused); else start it: for requeued jobs")
     _common(r)
 
     s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
@@ -349,7 +354,8 @@ def _run(a) -> int:
 
     compilation_cache.setup(a.cache_dir)
     outs = run.start(a.config, out=a.out, overrides=a.overrides, settings=_settings(a),
-                     overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+                     overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot,
+                     resume_if_exists=a.resume_if_exists)
     _report(outs, a.quiet)
     return 0
 

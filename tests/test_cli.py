@@ -113,6 +113,58 @@ def test_sigkill_then_resume_is_bit_identical(env, tiny_yaml, baseline, tmp_path
     assert cli.main(["resume", out, "--quiet"]) == 0
 
 
+def test_resume_if_exists_starts_then_continues_after_sigkill(env, tiny_yaml, baseline,
+                                                              tmp_path, capsys):
+    out = str(tmp_path / "requeued")
+    job = ["run", tiny_yaml, "--out", out, "--resume-if-exists", "--no-plot"]
+    proc = _slow_cli(tmp_path, env, 0.4, *job)  # nothing there: it starts the run
+    _wait_for_checkpoint(out, 4, proc)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    assert rundir.read_progress(out)["tasks_done"] < TINY["tasks"]
+    # The requeued job, the same command: continues from the checkpoint, bit-identically.
+    assert cli.main(job + ["--quiet"]) == 0
+    metrics, covered = rundir.load_metrics(out)
+    assert covered == TINY["tasks"] and _same(metrics, baseline[1])
+    assert rundir.read_progress(out)["sessions"] == 2
+    assert cli.main(job) == 0  # finished: a no-op
+    assert "already finished" in capsys.readouterr().err
+    # Another config there: one line, nothing touched.
+    assert cli.main(job + ["--set", "N=4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds a run of another config: N: 2 (run directory) -> 4" in err[0]
+    assert _same(rundir.load_metrics(out)[0], baseline[1])
+    assert cli.main(job + ["--overwrite"]) == 2
+
+
+def test_slurm_array_example_is_the_script_and_runs_its_seed_range(tmp_path):
+    """docs/RUNNER.md's sbatch block is scripts/slurm_array.sbatch; `bash -n` accepts it, and
+    job 1 of the array runs `pblrl run ... --seed-ids 5:10 ... --resume-if-exists` (against a
+    stand-in pblrl that records its arguments: no SLURM here)."""
+    import re
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(repo, "docs", "RUNNER.md")) as f:
+        doc = f.read()
+    block = re.search(r"<!-- slurm-array:begin -->\n```bash\n(.*?)```\n", doc, re.S).group(1)
+    script = os.path.join(repo, "scripts", "slurm_array.sbatch")
+    with open(script) as f:
+        assert f.read() == block
+    subprocess.run(["bash", "-n", script], check=True)
+    fake = tmp_path / "bin" / "pblrl"
+    fake.parent.mkdir()
+    fake.write_text('#!/bin/bash\nprintf "%s\\n" "$@" > "$PBLRL_ARGS"\n')
+    fake.chmod(0o755)
+    env = dict(os.environ, PATH=f"{fake.parent}:{os.environ['PATH']}", SLURM_ARRAY_TASK_ID="1",
+               PBLRL_ARGS=str(tmp_path / "args"))
+    subprocess.run(["bash", script], check=True, cwd=tmp_path, env=env)
+    args = (tmp_path / "args").read_text().split()
+    assert args == ["run", "experiments/fig2a.yaml", "--seed-ids", "5:10", "--seed-groups", "1",
+                    "--out", "runs/fig2a-jobs/seeds-5-10", "--resume-if-exists", "--quiet"]
+
+
 def test_sigint_checkpoints_exits_nonzero_and_resumes(env, tiny_yaml, baseline, tmp_path):
     out = str(tmp_path / "interrupted")
     proc = _slow_cli(tmp_path, env, 0.4, "run", tiny_yaml, "--out", out)

@@ -416,9 +416,21 @@ def _last_meta(m: dict, offset: int) -> Optional[dict]:
 
 def start(config_path: str, out: Optional[str] = None, overrides=(),
           settings: Optional[dict] = None, overwrite: bool = False, quiet: bool = False,
-          plot: bool = True) -> list[RunOutcome]:
-    """`pblrl run`: validates the whole experiment, then runs each of its runs in turn."""
+          plot: bool = True, resume_if_exists: bool = False) -> list[RunOutcome]:
+    """`pblrl run`: validates the whole experiment, then runs each of its runs in turn.
+
+    `resume_if_exists`: when `out` already holds this experiment's run (or group), continue it
+    as `pblrl resume` does instead of refusing; a different experiment there is refused
+    (`check_same_experiment`). For requeued jobs: the same command starts or continues."""
+    if resume_if_exists and overwrite:
+        raise ConfigError("--resume-if-exists continues a run and --overwrite replaces it: "
+                          "give one of them")
     exp = yaml_config.load(config_path, overrides, settings)
+    out_dir = out or rundir.default_out(config_path)
+    if resume_if_exists and _holds_a_run(out_dir):
+        check_same_experiment(out_dir, exp, quiet)
+        say(quiet, f"{out_dir}: continuing the run there (--resume-if-exists)")
+        return resume(out_dir, quiet=quiet, plot=plot)
     # Fail before anything runs, or anything in `out` is replaced, when a method cannot be
     # built or the runs cannot fit in memory or on disk.
     runs = [(spec, make_trainer(spec), None) for spec in exp.runs]
@@ -433,6 +445,53 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
                                                 if overrides else "")
             + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues them."))
     return _run_all(out, exp, quiet=quiet, plot=plot, resume=False)
+
+
+def _holds_a_run(path: str) -> bool:
+    """Whether `path` holds a run or group pblrl wrote (begun, stopped or finished)."""
+    return rundir.is_run_dir(path) or rundir.is_group_dir(path) or rundir.never_started(path)
+
+
+def stored_runs(path: str) -> dict:
+    """{run name: RunSpec} of the run (name "") or group stored at `path`."""
+    if rundir.is_group_dir(path):
+        return {spec.name: spec for spec in rundir.read_experiment(path).runs}
+    return {"": rundir.read_spec(path)}
+
+
+def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> None:
+    """Refuses (ConfigError, one line) when `path` holds another experiment than `exp`: other
+    runs, or a run whose identity differs. A seed_groups that `exp` resolved from auto (the
+    default) is not compared: it depends on the machine, and the stored run keeps its own.
+    Settings that do not change results (tasks, chunk, ...) come from the stored run; a
+    difference is said once."""
+    stored = stored_runs(path)
+    names = [spec.name for spec in exp.runs] if exp.grouped else [""]
+    if sorted(stored) != sorted(names):
+        def what(ns):
+            return "one run" if ns == [""] else "runs " + ", ".join(sorted(ns))
+
+        raise ConfigError(f"{path} holds another experiment ({what(list(stored))} there, "
+                          f"{what(names)} in this command): give another --out, or "
+                          "--overwrite to replace it")
+    auto = str(exp.spec.get("seed_groups", yaml_config.RUN_DEFAULTS["seed_groups"])) == "auto"
+    noted = []
+    for spec in exp.runs:
+        old = stored[spec.name if exp.grouped else ""]
+        mine = dataclasses.replace(spec, seed_groups=old.seed_groups) if auto else spec
+        diffs = yaml_config.diff_identity(old.identity(), mine.identity())
+        if diffs:
+            where = f"{path}/{spec.name}" if spec.name else path
+            lines = "; ".join(f"{k}: {a!r} (run directory) -> {b!r} (this command)"
+                              for k, a, b in diffs)
+            raise ConfigError(f"{where} holds a run of another config: {lines}. Give another "
+                              "--out, or --overwrite to replace it")
+        for key in ("tasks", "chunk", "checkpoint_every", "keep"):
+            if getattr(old, key) != getattr(spec, key) and key not in noted:
+                noted.append(key)
+    if noted:
+        say(quiet, f"{path}: keeping the run directory's {', '.join(noted)} (this command's "
+                   "differ; edit its config.yaml to change them)")
 
 
 def warn_no_meta_update(specs, quiet: bool) -> None:
