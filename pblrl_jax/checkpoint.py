@@ -73,8 +73,12 @@ class Checkpointer:
         self.directory = os.path.abspath(directory)
         if not create and not os.path.isdir(self.directory):
             raise CheckpointError(f"no checkpoint directory {self.directory}")
+        extra = {}
+        if jax.process_count() > 1:  # process 0 alone writes and reads (the state is whole there)
+            extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+                primary_host=0, active_processes={0})
         options = ocp.CheckpointManagerOptions(
-            max_to_keep=keep, create=create, enable_async_checkpointing=True,
+            max_to_keep=keep, create=create, enable_async_checkpointing=True, **extra,
         )
         self._ocp = ocp
         self._closed = False

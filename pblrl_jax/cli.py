@@ -104,6 +104,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="if DIR holds this experiment's run, continue it as `pblrl resume DIR` "
                         "(another config there is refused); else start it: for requeued jobs")
     _common(r)
+    _distributed_flags(r)
 
     s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
                        description="Continue a run (or every unfinished run of a group) from "
@@ -113,6 +114,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--step", type=int, metavar="TASKS",
                    help="resume from the checkpoint taken after TASKS tasks (default: latest)")
     _common(s)
+    _distributed_flags(s)
 
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
                         description="Plot EMA-smoothed task return against task index for each "
@@ -331,6 +333,41 @@ points (run as given, not crossed); --grid axes are crossed with each of them.
 """
 
 
+def _distributed_flags(p: argparse.ArgumentParser) -> None:
+    d = p.add_argument_group("several processes (jax.distributed)")
+    d.add_argument("--distributed", action="store_true",
+                   help="join a multi-process run (jax.distributed.initialize: SLURM, Open MPI "
+                        "or JAX_COORDINATOR_ADDRESS/JAX_NUM_PROCESSES/JAX_PROCESS_ID are read, "
+                        "or the flags below); every process runs the same command, the seeds "
+                        "are sharded over all their devices, process 0 writes the run directory")
+    d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    d.add_argument("--num-processes", type=int, metavar="P", help="processes in all")
+    d.add_argument("--process-id", type=int, metavar="I", help="this process, 0..P-1")
+
+
+def _initialize(a) -> None:
+    """--distributed: `devices.initialize_distributed` with the flags given (None: detected)."""
+    given = (a.coordinator, a.num_processes, a.process_id)
+    if not a.distributed:
+        if any(v is not None for v in given):
+            from pblrl_jax.errors import ConfigError
+
+            raise ConfigError("--coordinator, --num-processes and --process-id need "
+                              "--distributed")
+        return
+    from pblrl_jax import devices
+
+    kw = {k: v for k, v in zip(("coordinator_address", "num_processes", "process_id"), given)
+          if v is not None}
+    try:
+        devices.initialize_distributed(**kw)
+    except Exception as e:  # a wrong address, an id out of range, no cluster found
+        from pblrl_jax.errors import ConfigError
+
+        raise ConfigError(f"--distributed: jax.distributed.initialize failed: "
+                          f"{' '.join(str(e).split())[:300]}") from None
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.add_argument("--cache-dir", metavar="DIR",
@@ -350,6 +387,8 @@ def _settings(a) -> dict:
 
 def _run(a) -> int:
     from pblrl_jax import compilation_cache
+
+    _initialize(a)
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
@@ -362,6 +401,8 @@ def _run(a) -> int:
 
 def _resume(a) -> int:
     from pblrl_jax import compilation_cache
+
+    _initialize(a)
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
@@ -371,7 +412,9 @@ def _resume(a) -> int:
 
 
 def _report(outs, quiet: bool) -> None:
-    if quiet:
+    from pblrl_jax import devices
+
+    if quiet or not devices.is_primary():
         return
     for o in outs:
         if o.status == "finished":
@@ -516,6 +559,30 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         _quiet_teardown()
         print(f"pblrl: error: {_os_message(e)}", file=sys.stderr)
         return 2
+    except Exception as e:
+        _peer_failed(e)
+        raise
+
+
+def _peer_failed(e: Exception) -> None:
+    """In a multi-process run, a collective that fails means another process died or failed:
+    one line, and exit at once (before JAX's distributed client aborts this process with a
+    stack trace of its own). Elsewhere: nothing (the error is raised as it is)."""
+    from pblrl_jax import devices
+
+    try:
+        multi = devices.multi_process()
+    except Exception:  # pragma: no cover
+        multi = False
+    if not multi:
+        return
+    import jax
+
+    text = " ".join(str(e).split())[:200]
+    print(f"pblrl: error: process {jax.process_index()}: another process of the distributed run "
+          f"failed or died ({type(e).__name__}: {text}); the last checkpoint is intact: run "
+          "`pblrl resume DIR --distributed` on every process", file=sys.stderr, flush=True)
+    os._exit(1)
 
 
 def _os_message(e: OSError) -> str:

@@ -3,9 +3,11 @@
 On one device everything is a no-op. With D devices, the leading axis of the loop state is
 sharded over a 1-D `Mesh` named "batch" with `NamedSharding(mesh, P("batch"))` when its size is
 a multiple of D; `jit` then runs each device's slice of seeds in parallel and keeps the metrics
-sharded the same way. Several hosts: call `initialize_distributed()` first on every host (it
-wraps `jax.distributed.initialize`, which reads the coordinator address, process count and id
-from its arguments or the cluster environment), then run the same program on every host.
+sharded the same way. Several processes (hosts): `pblrl run/resume --distributed`, or
+`initialize_distributed()` first in every process (it wraps `jax.distributed.initialize`, which
+reads the coordinator address, process count and id from its arguments or the cluster
+environment), then the same program in every process; `to_host`, `broadcast` and
+`any_process` are the collectives the driver and the runner use (process 0 writes the files).
 """
 
 from __future__ import annotations
@@ -19,8 +21,58 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 
 def initialize_distributed(**kwargs) -> None:
-    """Joins a multi-host run (`jax.distributed.initialize(**kwargs)`)."""
+    """Joins a multi-host run (`jax.distributed.initialize(**kwargs)`: the coordinator address,
+    process count and id from `kwargs` or the cluster's environment, SLURM and Open MPI
+    included). On CPU the processes' collectives go through gloo."""
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU devices only
     jax.distributed.initialize(**kwargs)
+
+
+def multi_process() -> bool:
+    """Whether this is one of several processes of a `jax.distributed` run (without starting
+    a backend when it is not)."""
+    return jax.distributed.is_initialized() and jax.process_count() > 1
+
+
+def is_primary() -> bool:
+    """Process 0 of a multi-process run (or the only process): the one that writes files."""
+    return not multi_process() or jax.process_index() == 0
+
+
+def to_host(tree):
+    """`tree` as numpy arrays, whole, on every process: `jax.device_get` on one process, and
+    `multihost_utils.process_allgather` of each array that spans several processes' devices (a
+    collective: every process calls it at the same point); an array this process holds whole
+    is only fetched."""
+    if not multi_process():
+        return jax.device_get(tree)
+    from jax.experimental import multihost_utils
+
+    def one(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+        return np.asarray(jax.device_get(x))  # this process holds it whole already
+
+    return jax.tree.map(one, tree)
+
+
+def any_process(flag: bool) -> bool:
+    """Whether `flag` is true on any process (`flag` itself on one process). A collective."""
+    if not multi_process():
+        return bool(flag)
+    from jax.experimental import multihost_utils
+
+    return bool(np.any(multihost_utils.process_allgather(np.int32(bool(flag)))))
+
+
+def broadcast(tree):
+    """Process 0's value of `tree` (numpy leaves of the same shapes on every process) on every
+    process; `tree` itself on one process. A collective."""
+    if not multi_process():
+        return tree
+    from jax.experimental import multihost_utils
+
+    return jax.tree.map(np.asarray, multihost_utils.broadcast_one_to_all(tree))
 
 
 def batch_mesh() -> Mesh:
@@ -40,6 +92,8 @@ def shard_leading(tree, axis: int = 0):
         return tree
     mesh = batch_mesh()
     spec = P(*([None] * axis + ["batch"]))
+    if multi_process():  # every process holds the whole tree: each places its own shards
+        tree = jax.tree.map(np.asarray, tree)
     return jax.device_put(tree, NamedSharding(mesh, spec))
 
 

@@ -79,6 +79,11 @@ def run_chunks(
         reference. Seeds are independent, but XLA vectorises float functions differently at
         different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
         `bound_sqrt`; tests/test_driver.py), not bit for bit.
+
+    Several processes (`jax.distributed`): the seeds are sharded over every process's devices,
+    and each chunk's metrics and state are gathered whole onto every process
+    (`devices.to_host`, a collective), so every process must make the same calls; `on_chunk`
+    then gets the state as numpy arrays.
     """
     for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -102,6 +107,10 @@ def run_chunks(
         raise ValueError(f"seed_groups={groups!r} must be an integer >= 1 that divides the "
                          f"{n_seeds} seeds")
     size = n_seeds // groups
+    multi = devices.multi_process()
+    if multi and groups != 1:  # each group's gather is a collective: one order on every process
+        raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
+                         "processes run the seeds as one group (seed_groups 1)")
 
     def split(tree):
         if groups == 1:
@@ -136,7 +145,7 @@ def run_chunks(
 
             def one(part, k=k):
                 st, mm = compiled[k](part, cfg)
-                return st, jax.device_get(mm)
+                return st, devices.to_host(mm)
 
             outs = list(pool.map(one, parts)) if pool else [one(parts[0])]
             parts = [o[0] for o in outs]
@@ -146,7 +155,11 @@ def run_chunks(
             done += k
             if collect:
                 chunks.append(m)
-            if on_chunk is not None:
+            if multi:  # every process gathers (a collective); process 0's hook writes it
+                host = devices.to_host(join(parts, jax.numpy.concatenate))
+                if on_chunk is not None:
+                    on_chunk(host, done, m, dt)
+            elif on_chunk is not None:
                 on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
     finally:
         if pool is not None:

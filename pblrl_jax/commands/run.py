@@ -18,14 +18,72 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import driver, footprint, rundir, yaml_config
+from pblrl_jax import devices, driver, footprint, rundir, yaml_config
 from pblrl_jax.errors import CheckpointError, ConfigError, Diverged, Interrupted, RunDirError
 from pblrl_jax.yaml_config import Experiment, RunSpec
 
 
 def say(quiet: bool, msg: str) -> None:
-    if not quiet:
+    if not quiet and devices.is_primary():  # several processes: process 0 speaks for all
         print(msg, file=sys.stderr, flush=True)
+
+
+def primary_does(fn, what: str):
+    """`fn()` on process 0 alone (the one that writes the run directory); the other processes
+    of a multi-process run wait for it (a collective) and, if it failed, fail with one line.
+    On one process: `fn()`."""
+    import numpy as np
+
+    if not devices.multi_process():
+        return fn()
+    if devices.is_primary():
+        try:
+            out = fn()
+        except BaseException:
+            devices.broadcast(np.int32(0))
+            raise
+        devices.broadcast(np.int32(1))
+        return out
+    if not int(devices.broadcast(np.int32(0))):
+        raise RunDirError(f"process 0 failed {what} (its message says why)")
+    return None
+
+
+class StartSync:
+    """Process 0's start of a run, shared with the other processes: whether it started, the
+    tasks done and the state to continue from (restored from its checkpoint or fresh). One
+    process: nothing to share."""
+
+    def __init__(self):
+        self.sent = False
+
+    def ok(self, done: int, state):
+        """Process 0: the run started at `done` from `state`; returns the state to run."""
+        import numpy as np
+
+        self.sent = True
+        if not devices.multi_process():
+            return state
+        devices.broadcast(np.array([1, done], np.int32))
+        return devices.broadcast(devices.to_host(state))
+
+    def fail(self) -> None:
+        """Process 0: the start failed (its error is raised there)."""
+        import numpy as np
+
+        if devices.multi_process() and not self.sent:
+            self.sent = True
+            devices.broadcast(np.array([0, 0], np.int32))
+
+    @staticmethod
+    def receive(template):
+        """Another process: (tasks done, state) from process 0, or a one-line RunDirError."""
+        import numpy as np
+
+        ok, done = (int(v) for v in devices.broadcast(np.zeros(2, np.int32)))
+        if not ok:
+            raise RunDirError("process 0 could not start the run (its message says why)")
+        return done, devices.broadcast(devices.to_host(template))
 
 
 class StopFlag:
@@ -188,28 +246,69 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
     trainer = make_trainer(spec)
-    if not fresh:  # `pblrl run` checked its runs before preparing the directory
-        done = rundir.read_progress(run_dir).get("tasks_done") if rundir.is_run_dir(
-            run_dir) else 0
-        footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
-    os.makedirs(run_dir, exist_ok=True)
-    with rundir.RunLock(run_dir):
-        if not fresh and not rundir.checkpoint_steps(run_dir) and not rundir.list_chunks(run_dir):
-            # Killed before its first checkpoint was committed: nothing to lose, start over.
-            say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): starting "
-                       "at task 0")
-            shutil.rmtree(rundir.RunPaths(run_dir).checkpoints, ignore_errors=True)
-            fresh = True
-        return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop, step=step,
-                        label=label, plot=plot)
+    if devices.multi_process():
+        if spec.seed_groups != 1:
+            raise ConfigError(f"{label}: seed_groups={spec.seed_groups}: a run on several "
+                              "processes runs its seeds as one group (seed_groups 1)")
+        if not devices.is_primary():
+            return _follow(run_dir, spec, trainer, stop)
+    sync = StartSync()
+    try:
+        if not fresh:  # `pblrl run` checked its runs before preparing the directory
+            done = rundir.read_progress(run_dir).get("tasks_done") if rundir.is_run_dir(
+                run_dir) else 0
+            footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
+        os.makedirs(run_dir, exist_ok=True)
+        with rundir.RunLock(run_dir):
+            if (not fresh and not rundir.checkpoint_steps(run_dir)
+                    and not rundir.list_chunks(run_dir)):
+                # Killed before its first checkpoint was committed: nothing to lose, start over.
+                say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): "
+                           "starting at task 0")
+                shutil.rmtree(rundir.RunPaths(run_dir).checkpoints, ignore_errors=True)
+                fresh = True
+            return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop,
+                            step=step, label=label, plot=plot, sync=sync)
+    except BaseException:
+        sync.fail()
+        raise
 
 
-def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -> RunOutcome:
+def _agreed_stop(stop: StopFlag) -> bool:
+    """Whether to stop before the next chunk: a signal on this process or, with several, on
+    any (a collective; every process then stops after the same chunk)."""
+    import signal as signal_mod
+
+    if devices.multi_process() and devices.any_process(stop.signum is not None):
+        stop.signum = stop.signum or signal_mod.SIGTERM
+    return stop.signum is not None
+
+
+def _follow(run_dir: str, spec: RunSpec, trainer, stop: StopFlag) -> RunOutcome:
+    """A process other than 0 of a multi-process run: it writes nothing; it runs its share of
+    the seeds in step with process 0 (the same driver calls, so the same collectives)."""
+    import jax.numpy as jnp
+
+    done, state = StartSync.receive(trainer.init(jnp.asarray(spec.seed_ids)))
+    if done >= spec.tasks:
+        return RunOutcome(run_dir, "already_finished", done, 0.0, 0.0)
+    out = driver.run_chunks(trainer, state, spec.config, spec.tasks - done, spec.chunk,
+                            collect=False, should_stop=lambda: _agreed_stop(stop),
+                            seed_groups=spec.seed_groups)
+    if stop.signum is not None and done + out.tasks_done < spec.tasks:
+        raise Interrupted(f"stopped with process 0 after {done + out.tasks_done}/{spec.tasks} "
+                          "tasks", stop.signum)
+    return RunOutcome(run_dir, "finished", spec.tasks, out.run_s, out.compile_s)
+
+
+def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
+             sync: Optional[StartSync] = None) -> RunOutcome:
     import jax
     from tqdm.auto import tqdm
 
     s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
                                                              quiet, label)
+    s.state = (sync or StartSync()).ok(s.done, s.state)
     identity, ident_hash = spec.identity(), spec.identity_hash()
     last_ckpt = s.done
 
@@ -271,7 +370,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             if bar is None:
                 bar = tqdm(total=spec.tasks, initial=start, desc=label, unit="task",
                            disable=quiet, dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
-            return stop.signum is not None
+            return _agreed_stop(stop)
 
         def on_chunk(state, ran: int, m: dict, dt: float) -> None:
             nonlocal last_ckpt
@@ -436,14 +535,19 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
     runs = [(spec, make_trainer(spec), None) for spec in exp.runs]
     warn_no_meta_update(exp.runs, quiet)
     out = out or rundir.default_out(config_path)
-    footprint.check(runs, out)
+
+    def prepare() -> None:
+        footprint.check(runs, out)
+        rundir.prepare_out(out, overwrite)
+        if exp.grouped:
+            rundir.write_experiment(out, exp.spec, header=(
+                f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
+                                                    if overrides else "")
+                + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues "
+                  "them."))
+
+    primary_does(prepare, f"to prepare {out}")
     del runs
-    rundir.prepare_out(out, overwrite)
-    if exp.grouped:
-        rundir.write_experiment(out, exp.spec, header=(
-            f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
-                                                if overrides else "")
-            + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues them."))
     return _run_all(out, exp, quiet=quiet, plot=plot, resume=False)
 
 
@@ -504,7 +608,7 @@ def warn_no_meta_update(specs, quiet: bool) -> None:
 
 def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
              step: Optional[int] = None) -> list[RunOutcome]:
-    if exp.grouped:
+    if exp.grouped and devices.is_primary():
         with rundir.RunLock(out):
             return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
     return _run_group(out, exp, quiet=quiet, plot=plot, resume=resume, step=step)
@@ -539,7 +643,7 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
                 raise Interrupted(
                     f"stopped by {signal.Signals(stop.signum).name} after run {i + 1}/"
                     f"{len(exp.runs)}; continue with: pblrl resume {out}", stop.signum)
-    if exp.grouped and plot and outcomes:
+    if exp.grouped and plot and outcomes and devices.is_primary():
         _plot(quiet, out, out)
     return outcomes
 

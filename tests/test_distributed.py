@@ -1,0 +1,144 @@
+"""`pblrl run / resume --distributed` with two local CPU processes (127.0.0.1, a free port,
+gloo): the seeds sharded over both processes' devices, process 0 writing the run directory;
+metrics equal to a one-process run up to float rounding, and a kill -9 of process 0 followed by
+a two-process resume bit-identical to the uninterrupted two-process run."""
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from pblrl_jax import cli, rundir
+
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 4, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+# The CLI, sleeping after each metrics chunk (process 0 writes them) so a kill lands mid-run.
+SLOW_CLI = """
+import sys, time
+import pblrl_jax.rundir as r
+_write = r.write_chunk
+def slow(*a):
+    out = _write(*a)
+    time.sleep(float(sys.argv[1]))
+    return out
+r.write_chunk = slow
+from pblrl_jax.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+# Metrics that are sums of float products over the seeds' parameters: XLA compiles the sharded
+# program differently, so these move by float rounding; everything else is bit for bit.
+ROUNDED = ("kl", "bound_sqrt", "bound_klinv")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _launch(tmp_path, env, args, delay=None):
+    """Two processes of `pblrl ARGS --distributed`; [process 0, process 1]."""
+    port = _free_port()
+    prefix = [sys.executable, "-m", "pblrl_jax.cli"]
+    if delay is not None:
+        script = tmp_path / "slow_cli.py"
+        script.write_text(SLOW_CLI)
+        prefix = [sys.executable, str(script), str(delay)]
+    return [subprocess.Popen(prefix + args + ["--distributed", "--coordinator",
+                                              f"127.0.0.1:{port}", "--num-processes", "2",
+                                              "--process-id", str(i)],
+                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for i in (0, 1)]
+
+
+def _wait(procs, timeout=400):
+    outs = [p.communicate(timeout=timeout) for p in procs]
+    return [p.returncode for p in procs], outs
+
+
+@pytest.fixture(scope="module")
+def setup(env, tmp_path_factory):
+    d = tmp_path_factory.mktemp("dist")
+    cfg = str(d / "tiny.yaml")
+    with open(cfg, "w") as f:
+        yaml.safe_dump(TINY, f)
+    two = str(d / "two")
+    rcs, outs = _wait(_launch(d, env, ["run", cfg, "--out", two, "--quiet", "--no-plot"]))
+    assert rcs == [0, 0], outs
+    one = str(d / "one")
+    assert cli.main(["run", cfg, "--out", one, "--seed-groups", "1", "--quiet",
+                     "--no-plot"]) == 0
+    return {"d": d, "cfg": cfg, "two": two, "one": one}
+
+
+def _rel(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    return float(np.max(np.abs(a[ok] - b[ok]) / np.maximum(np.abs(b[ok]), 1e-30), initial=0))
+
+
+def test_two_processes_equal_one_up_to_rounding(setup):
+    two, covered = rundir.load_metrics(setup["two"])
+    one = rundir.load_metrics(setup["one"])[0]
+    assert covered == TINY["tasks"] and sorted(two) == sorted(one)
+    assert two["steps"].shape[0] == TINY["seeds"]  # gathered whole, not per process
+    diffs = {k: _rel(two[k], one[k]) for k in two}
+    print("largest relative difference per metric:", diffs)
+    for k in two:
+        if k in ROUNDED:
+            assert diffs[k] < 1e-4, (k, diffs[k])
+        else:
+            assert np.array_equal(two[k], one[k], equal_nan=True), k
+    # Process 0 wrote the run directory: one config, checkpoints, a finished progress.
+    assert rundir.checkpoint_steps(setup["two"]) == [0, 4, 8]
+    assert rundir.read_progress(setup["two"])["status"] == "finished"
+
+
+def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
+    d, killed = setup["d"], str(setup["d"] / "killed")
+    procs = _launch(d, env, ["run", setup["cfg"], "--out", killed, "--quiet", "--no-plot"],
+                    delay=1.0)
+    t0 = time.time()
+    while 4 not in rundir.checkpoint_steps(killed):
+        assert time.time() - t0 < 400 and procs[0].poll() is None, procs[0].communicate()
+        time.sleep(0.1)
+    time.sleep(0.3)
+    procs[0].send_signal(signal.SIGKILL)
+    t_kill = time.time()
+    rcs, outs = _wait(procs, timeout=120)
+    assert rcs[0] == -signal.SIGKILL and rcs[1] != 0
+    assert time.time() - t_kill < 120  # process 1 does not hang
+    assert "another process of the distributed run failed or died" in outs[1][1]
+    assert rundir.read_progress(killed)["tasks_done"] < TINY["tasks"]
+    alone = str(d / "alone")
+    shutil.copytree(killed, alone)
+
+    rcs, outs = _wait(_launch(d, env, ["resume", killed, "--quiet", "--no-plot"]))
+    assert rcs == [0, 0], outs
+    a, b = rundir.load_metrics(killed)[0], rundir.load_metrics(setup["two"])[0]
+    assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)  # bit for bit
+
+    # The same checkpoint resumed by one process: equal up to the same rounding.
+    assert cli.main(["resume", alone, "--quiet", "--no-plot"]) == 0
+    c = rundir.load_metrics(alone)[0]
+    for k in c:
+        assert (_rel(c[k], b[k]) < 1e-4) if k in ROUNDED else np.array_equal(
+            c[k], b[k], equal_nan=True), k
+
+
+def test_distributed_flags_need_distributed(capsys):
+    assert cli.main(["run", "x.yaml", "--process-id", "1"]) == 2
+    assert "need --distributed" in capsys.readouterr().err
