@@ -3,7 +3,6 @@ gloo): the seeds sharded over both processes' devices, process 0 writing the run
 metrics equal to a one-process run up to float rounding, and a kill -9 of process 0 followed by
 a two-process resume bit-identical to the uninterrupted two-process run."""
 
-import os
 import shutil
 import signal
 import socket
