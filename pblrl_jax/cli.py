@@ -18,6 +18,8 @@ examples:
   pblrl run experiments/default.yaml --set N=25 --set env_kwargs.s=0.5 --out runs/s05
   pblrl run experiments/default.yaml --set method=[pblrl,single_task]   # DIR/<method>
   pblrl run experiments/fig6a.yaml --quiet           # sweep: runs/fig6a/N=25, N=50, N=100
+  pblrl run experiments/fig2a.yaml --seed-ids 0:5 --seed-groups 1 --out runs/job0 \
+      --resume-if-exists                             # one job of an array; `pblrl merge` joins
 
 The persistent compilation cache is ~/.cache/pblrl-jax/jax, or $PBLRL_JAX_CACHE, or
 --cache-dir (the value "off" disables it). Ctrl-C (or SIGTERM) stops after the current
@@ -93,10 +95,18 @@ def _parser() -> argparse.ArgumentParser:
                    help="run the seeds in G equal groups from threads, at most one per core "
                         "(default auto: groups of ~5 seeds, at least one per core; 1 is one "
                         "call; G > 1 equals it up to float rounding)")
+    r.add_argument("--seed-ids", metavar="A:B",
+                   help="run seeds A..B-1 only, each with the stream it has in a run of >= B "
+                        "seeds (one job of an array; overrides seeds; `pblrl merge` joins the "
+                        "jobs' run directories)")
     r.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (otherwise refused)")
     _logger_flag(r)
+    r.add_argument("--resume-if-exists", action="store_true",
+                   help="if DIR holds this experiment's run, continue it as `pblrl resume DIR` "
+                        "(another config there is refused); else start it: for requeued jobs")
     _common(r)
+    _distributed_flags(r)
 
     s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
                        description="Continue a run (or every unfinished run of a group) from "
@@ -110,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="recompute damaged, missing or doubled metrics chunks from the last "
                         "checkpoint before the damage (bit-identical), then continue")
     _common(s)
+    _distributed_flags(s)
 
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
                         description="Plot EMA-smoothed task return against task index for each "
@@ -195,6 +206,19 @@ def _parser() -> argparse.ArgumentParser:
     dest.add_argument("--csv", metavar="FILE", help="CSV file ('-' or nothing: stdout)")
     dest.add_argument("--parquet", metavar="FILE", help="parquet file (needs pyarrow)")
 
+    mg = sub.add_parser("merge", help="join runs of one config holding disjoint seed ranges",
+                        description="Join run directories of one config that hold disjoint "
+                                    "seed ranges (`pblrl run --seed-ids A:B`, e.g. the jobs of "
+                                    "an array) into one run directory: metrics, checkpoints, "
+                                    "progress and summary, read by info, plot, export, certify "
+                                    "and continued by resume as one run.",
+                        epilog=MERGE_EPILOG, formatter_class=fmt)
+    mg.add_argument("out", metavar="OUT", help="the merged run directory (new)")
+    mg.add_argument("dirs", metavar="DIR", nargs="+", help="run directories to merge")
+    mg.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    mg.add_argument("--quiet", action="store_true", help="no messages")
+    mg.add_argument("--no-plot", action="store_true", help="do not write OUT/plots/")
+
     i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
                        description="Show config, progress, checkpoints and latest metrics of "
                                    "each run at or below DIR.",
@@ -269,6 +293,18 @@ vary with the machine's load (the table's header gives the load average).
 """
 
 
+MERGE_EPILOG = """\
+examples:
+  pblrl run experiments/fig2a.yaml --seed-ids 0:5 --seed-groups 1 --out runs/job0   # job 0
+  pblrl run experiments/fig2a.yaml --seed-ids 5:10 --seed-groups 1 --out runs/job1  # job 1
+  pblrl merge runs/fig2a runs/job0 runs/job1   # = seeds 0:10 with --seed-groups 2, bit for bit
+
+Refused (one line, nothing written) unless the runs share their config but the seed range,
+their seeds per seed group and their tasks done, and their ranges neither overlap nor leave
+a gap. Checkpoints are merged at every step all runs keep.
+"""
+
+
 EXPORT_EPILOG = """\
 examples:
   pblrl export runs/default --csv default.csv
@@ -315,6 +351,41 @@ def _logger_flag(p: argparse.ArgumentParser, resume: bool = False) -> None:
                            "overrides the YAML's logger:"))
 
 
+def _distributed_flags(p: argparse.ArgumentParser) -> None:
+    d = p.add_argument_group("several processes (jax.distributed)")
+    d.add_argument("--distributed", action="store_true",
+                   help="join a multi-process run (jax.distributed.initialize: SLURM, Open MPI "
+                        "or JAX_COORDINATOR_ADDRESS/JAX_NUM_PROCESSES/JAX_PROCESS_ID are read, "
+                        "or the flags below); every process runs the same command, the seeds "
+                        "are sharded over all their devices, process 0 writes the run directory")
+    d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    d.add_argument("--num-processes", type=int, metavar="P", help="processes in all")
+    d.add_argument("--process-id", type=int, metavar="I", help="this process, 0..P-1")
+
+
+def _initialize(a) -> None:
+    """--distributed: `devices.initialize_distributed` with the flags given (None: detected)."""
+    given = (a.coordinator, a.num_processes, a.process_id)
+    if not a.distributed:
+        if any(v is not None for v in given):
+            from pblrl_jax.errors import ConfigError
+
+            raise ConfigError("--coordinator, --num-processes and --process-id need "
+                              "--distributed")
+        return
+    from pblrl_jax import devices
+
+    kw = {k: v for k, v in zip(("coordinator_address", "num_processes", "process_id"), given)
+          if v is not None}
+    try:
+        devices.initialize_distributed(**kw)
+    except Exception as e:  # a wrong address, an id out of range, no cluster found
+        from pblrl_jax.errors import ConfigError
+
+        raise ConfigError(f"--distributed: jax.distributed.initialize failed: "
+                          f"{' '.join(str(e).split())[:300]}") from None
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.add_argument("--cache-dir", metavar="DIR",
@@ -325,7 +396,8 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _settings(a) -> dict:
     """The typed run flags, passed to the config as they are (no string round trip)."""
-    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups", "logger")
+    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups", "seed_ids",
+            "logger")
     out = {k: getattr(a, k, None) for k in keys}
     if out.get("chunk") is not None and out.get("checkpoint_every") is None:
         out["checkpoint_every"] = out["chunk"]
@@ -334,17 +406,22 @@ def _settings(a) -> dict:
 
 def _run(a) -> int:
     from pblrl_jax import compilation_cache
+
+    _initialize(a)
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
     outs = run.start(a.config, out=a.out, overrides=a.overrides, settings=_settings(a),
-                     overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+                     overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot,
+                     resume_if_exists=a.resume_if_exists)
     _report(outs, a.quiet)
     return 0
 
 
 def _resume(a) -> int:
     from pblrl_jax import compilation_cache
+
+    _initialize(a)
     from pblrl_jax.commands import run
 
     compilation_cache.setup(a.cache_dir)
@@ -355,7 +432,9 @@ def _resume(a) -> int:
 
 
 def _report(outs, quiet: bool) -> None:
-    if quiet:
+    from pblrl_jax import devices
+
+    if quiet or not devices.is_primary():
         return
     for o in outs:
         if o.status == "finished":
@@ -375,6 +454,13 @@ def _plot(a) -> int:
         return 2
     for path in paths:
         print(path)
+    return 0
+
+
+def _merge(a) -> int:
+    from pblrl_jax.commands import merge
+
+    merge.merge(a.out, a.dirs, overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
     return 0
 
 
@@ -478,7 +564,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
                 "certify": _certify, "sweep": _sweep, "export": _export,
-                "bench": _bench, "compare": _compare}[a.command](a)
+                "bench": _bench, "compare": _compare, "merge": _merge}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
@@ -501,6 +587,30 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         _quiet_teardown()
         print(f"pblrl: error: {_os_message(e)}", file=sys.stderr)
         return 2
+    except Exception as e:
+        _peer_failed(e)
+        raise
+
+
+def _peer_failed(e: Exception) -> None:
+    """In a multi-process run, a collective that fails means another process died or failed:
+    one line, and exit at once (before JAX's distributed client aborts this process with a
+    stack trace of its own). Elsewhere: nothing (the error is raised as it is)."""
+    from pblrl_jax import devices
+
+    try:
+        multi = devices.multi_process()
+    except Exception:  # pragma: no cover
+        multi = False
+    if not multi:
+        return
+    import jax
+
+    text = " ".join(str(e).split())[:200]
+    print(f"pblrl: error: process {jax.process_index()}: another process of the distributed run "
+          f"failed or died ({type(e).__name__}: {text}); the last checkpoint is intact: run "
+          "`pblrl resume DIR --distributed` on every process", file=sys.stderr, flush=True)
+    os._exit(1)
 
 
 def _os_message(e: OSError) -> str:

@@ -18,14 +18,14 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import driver, footprint, rundir, yaml_config
+from pblrl_jax import devices, driver, footprint, rundir, yaml_config
 from pblrl_jax.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
                               RunDirError, is_disk_full)
 from pblrl_jax.yaml_config import Experiment, RunSpec
 
 
 def say(quiet: bool, msg: str) -> None:
-    if not quiet:
+    if not quiet and devices.is_primary():  # several processes: process 0 speaks for all
         print(msg, file=sys.stderr, flush=True)
 
 
@@ -35,6 +35,64 @@ class Abort(KeyboardInterrupt):
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
+
+
+def primary_does(fn, what: str):
+    """`fn()` on process 0 alone (the one that writes the run directory); the other processes
+    of a multi-process run wait for it (a collective) and, if it failed, fail with one line.
+    On one process: `fn()`."""
+    import numpy as np
+
+    if not devices.multi_process():
+        return fn()
+    if devices.is_primary():
+        try:
+            out = fn()
+        except BaseException:
+            devices.broadcast(np.int32(0))
+            raise
+        devices.broadcast(np.int32(1))
+        return out
+    if not int(devices.broadcast(np.int32(0))):
+        raise RunDirError(f"process 0 failed {what} (its message says why)")
+    return None
+
+
+class StartSync:
+    """Process 0's start of a run, shared with the other processes: whether it started, the
+    tasks done and the state to continue from (restored from its checkpoint or fresh). One
+    process: nothing to share."""
+
+    def __init__(self):
+        self.sent = False
+
+    def ok(self, done: int, state):
+        """Process 0: the run started at `done` from `state`; returns the state to run."""
+        import numpy as np
+
+        self.sent = True
+        if not devices.multi_process():
+            return state
+        devices.broadcast(np.array([1, done], np.int32))
+        return devices.broadcast(devices.to_host(state))
+
+    def fail(self) -> None:
+        """Process 0: the start failed (its error is raised there)."""
+        import numpy as np
+
+        if devices.multi_process() and not self.sent:
+            self.sent = True
+            devices.broadcast(np.array([0, 0], np.int32))
+
+    @staticmethod
+    def receive(template):
+        """Another process: (tasks done, state) from process 0, or a one-line RunDirError."""
+        import numpy as np
+
+        ok, done = (int(v) for v in devices.broadcast(np.zeros(2, np.int32)))
+        if not ok:
+            raise RunDirError("process 0 could not start the run (its message says why)")
+        return done, devices.broadcast(devices.to_host(template))
 
 
 class StopFlag:
@@ -90,7 +148,9 @@ def describe(spec: RunSpec) -> str:
     c = spec.config
     kw = ", ".join(f"{k}={_value_text(v)}" for k, v in c.env_kwargs)
     n = f" N={c.N}" if c.method in USES_N else ""
-    return (f"{c.env}({kw}) method={c.method}{n}, {spec.seeds} seeds x {spec.tasks} "
+    a, b = spec.seed_range
+    seeds = f"{spec.seeds} seeds" + (f" (ids {a}..{b - 1})" if a else "")
+    return (f"{c.env}({kw}) method={c.method}{n}, {seeds} x {spec.tasks} "
             f"tasks, {c.cost_episodes}+{c.finetune_episodes} episodes/task, horizon "
             f"{c.horizon}")
 
@@ -151,7 +211,7 @@ def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
     # Written now, beside config.yaml and before anything compiles (init below, run_chunk
     # later): a kill from here on leaves a run directory that `pblrl resume` starts at task 0.
     rundir.write_progress(run_dir, progress)
-    return _Session(state=trainer.init(jnp.arange(spec.seeds)), done=0, digests={},
+    return _Session(state=trainer.init(jnp.asarray(spec.seed_ids)), done=0, digests={},
                     totals={"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}, progress=progress,
                     ckpt=Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep),
                     fresh=True)
@@ -180,7 +240,7 @@ def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None):
         if steps and (step is None or step in steps):
             _check_identity(run_dir, ckpt.read_meta(step if step is not None else steps[-1]),
                             spec)
-        state, meta = ckpt.restore(trainer.init(jnp.arange(spec.seeds)), step)
+        state, meta = ckpt.restore(trainer.init(jnp.asarray(spec.seed_ids)), step)
     except BaseException:
         ckpt.close(quiet=True)
         raise
@@ -226,25 +286,40 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
     trainer = make_trainer(spec)
-    if not fresh:  # `pblrl run` checked its runs before preparing the directory
-        done = rundir.read_progress(run_dir).get("tasks_done") if rundir.is_run_dir(
-            run_dir) else 0
-        footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
-    os.makedirs(run_dir, exist_ok=True)
-    with rundir.RunLock(run_dir):
+    if devices.multi_process():
+        if spec.seed_groups != 1:
+            raise ConfigError(f"{label}: seed_groups={spec.seed_groups}: a run on several "
+                              "processes runs its seeds as one group (seed_groups 1)")
         if repair:
-            fresh, step = repair_step(run_dir, quiet, label)
-            if fresh:  # no checkpoint before the damage: task 0 is the one reproducible start
-                for d in (rundir.METRICS_DIR, rundir.CHECKPOINT_DIR):
-                    shutil.rmtree(os.path.join(run_dir, d), ignore_errors=True)
-        if not fresh and not rundir.checkpoint_steps(run_dir) and not rundir.list_chunks(run_dir):
-            # Killed before its first checkpoint was committed: nothing to lose, start over.
-            say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): starting "
-                       "at task 0")
-            shutil.rmtree(rundir.RunPaths(run_dir).checkpoints, ignore_errors=True)
-            fresh = True
-        return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop, step=step,
-                        label=label, plot=plot)
+            raise ConfigError(f"{label}: --repair runs on one process (it rewrites the run "
+                              "directory): repair first, then resume with --distributed")
+        if not devices.is_primary():
+            return _follow(run_dir, spec, trainer, stop)
+    sync = StartSync()
+    try:
+        if not fresh:  # `pblrl run` checked its runs before preparing the directory
+            done = rundir.read_progress(run_dir).get("tasks_done") if rundir.is_run_dir(
+                run_dir) else 0
+            footprint.check([(spec, trainer, spec.tasks - int(done or 0))], run_dir, label)
+        os.makedirs(run_dir, exist_ok=True)
+        with rundir.RunLock(run_dir):
+            if repair:
+                fresh, step = repair_step(run_dir, quiet, label)
+                if fresh:  # no checkpoint before the damage: task 0 is the one reproducible start
+                    for d in (rundir.METRICS_DIR, rundir.CHECKPOINT_DIR):
+                        shutil.rmtree(os.path.join(run_dir, d), ignore_errors=True)
+            if (not fresh and not rundir.checkpoint_steps(run_dir)
+                    and not rundir.list_chunks(run_dir)):
+                # Killed before its first checkpoint was committed: nothing to lose, start over.
+                say(quiet, f"{label}: no checkpoint yet (it stopped before its first one): "
+                           "starting at task 0")
+                shutil.rmtree(rundir.RunPaths(run_dir).checkpoints, ignore_errors=True)
+                fresh = True
+            return _execute(run_dir, spec, trainer, fresh=fresh, quiet=quiet, stop=stop,
+                            step=step, label=label, plot=plot, sync=sync)
+    except BaseException:
+        sync.fail()
+        raise
 
 
 def repair_step(run_dir: str, quiet: bool, label: str) -> tuple[bool, Optional[int]]:
@@ -261,7 +336,35 @@ def repair_step(run_dir: str, quiet: bool, label: str) -> tuple[bool, Optional[i
     return (False, before[-1]) if before else (True, None)
 
 
-def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -> RunOutcome:
+def _agreed_stop(stop: StopFlag) -> bool:
+    """Whether to stop before the next chunk: a signal on this process or, with several, on
+    any (a collective; every process then stops after the same chunk)."""
+    import signal as signal_mod
+
+    if devices.multi_process() and devices.any_process(stop.signum is not None):
+        stop.signum = stop.signum or signal_mod.SIGTERM
+    return stop.signum is not None
+
+
+def _follow(run_dir: str, spec: RunSpec, trainer, stop: StopFlag) -> RunOutcome:
+    """A process other than 0 of a multi-process run: it writes nothing; it runs its share of
+    the seeds in step with process 0 (the same driver calls, so the same collectives)."""
+    import jax.numpy as jnp
+
+    done, state = StartSync.receive(trainer.init(jnp.asarray(spec.seed_ids)))
+    if done >= spec.tasks:
+        return RunOutcome(run_dir, "already_finished", done, 0.0, 0.0)
+    out = driver.run_chunks(trainer, state, spec.config, spec.tasks - done, spec.chunk,
+                            collect=False, should_stop=lambda: _agreed_stop(stop),
+                            seed_groups=spec.seed_groups)
+    if stop.signum is not None and done + out.tasks_done < spec.tasks:
+        raise Interrupted(f"stopped with process 0 after {done + out.tasks_done}/{spec.tasks} "
+                          "tasks", stop.signum)
+    return RunOutcome(run_dir, "finished", spec.tasks, out.run_s, out.compile_s)
+
+
+def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
+             sync: Optional[StartSync] = None) -> RunOutcome:
     import jax
     from tqdm.auto import tqdm
 
@@ -272,6 +375,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
         if is_disk_full(e):
             raise _disk_full(run_dir, spec, e) from None
         raise
+    s.state = (sync or StartSync()).ok(s.done, s.state)
     identity, ident_hash = spec.identity(), spec.identity_hash()
     last_ckpt = s.done
 
@@ -346,7 +450,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot) -
             if bar is None:
                 bar = tqdm(total=spec.tasks, initial=start, desc=label, unit="task",
                            disable=quiet, dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
-            return stop.signum is not None
+            return _agreed_stop(stop)
 
         def on_chunk(state, ran: int, m: dict, dt: float) -> None:
             nonlocal last_ckpt
@@ -615,23 +719,87 @@ def _last_meta(m: dict, offset: int, healthy=None) -> Optional[dict]:
 
 def start(config_path: str, out: Optional[str] = None, overrides=(),
           settings: Optional[dict] = None, overwrite: bool = False, quiet: bool = False,
-          plot: bool = True) -> list[RunOutcome]:
-    """`pblrl run`: validates the whole experiment, then runs each of its runs in turn."""
+          plot: bool = True, resume_if_exists: bool = False) -> list[RunOutcome]:
+    """`pblrl run`: validates the whole experiment, then runs each of its runs in turn.
+
+    `resume_if_exists`: when `out` already holds this experiment's run (or group), continue it
+    as `pblrl resume` does instead of refusing; a different experiment there is refused
+    (`check_same_experiment`). For requeued jobs: the same command starts or continues."""
+    if resume_if_exists and overwrite:
+        raise ConfigError("--resume-if-exists continues a run and --overwrite replaces it: "
+                          "give one of them")
     exp = yaml_config.load(config_path, overrides, settings)
+    out_dir = out or rundir.default_out(config_path)
+    if resume_if_exists and _holds_a_run(out_dir):
+        check_same_experiment(out_dir, exp, quiet)
+        say(quiet, f"{out_dir}: continuing the run there (--resume-if-exists)")
+        return resume(out_dir, quiet=quiet, plot=plot)
     # Fail before anything runs, or anything in `out` is replaced, when a method cannot be
     # built or the runs cannot fit in memory or on disk.
     runs = [(spec, make_trainer(spec), None) for spec in exp.runs]
     warn_no_meta_update(exp.runs, quiet)
     out = out or rundir.default_out(config_path)
-    footprint.check(runs, out)
+
+    def prepare() -> None:
+        footprint.check(runs, out)
+        rundir.prepare_out(out, overwrite)
+        if exp.grouped:
+            rundir.write_experiment(out, exp.spec, header=(
+                f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
+                                                    if overrides else "")
+                + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues "
+                  "them."))
+
+    primary_does(prepare, f"to prepare {out}")
     del runs
-    rundir.prepare_out(out, overwrite)
-    if exp.grouped:
-        rundir.write_experiment(out, exp.spec, header=(
-            f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
-                                                if overrides else "")
-            + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues them."))
     return _run_all(out, exp, quiet=quiet, plot=plot, resume=False)
+
+
+def _holds_a_run(path: str) -> bool:
+    """Whether `path` holds a run or group pblrl wrote (begun, stopped or finished)."""
+    return rundir.is_run_dir(path) or rundir.is_group_dir(path) or rundir.never_started(path)
+
+
+def stored_runs(path: str) -> dict:
+    """{run name: RunSpec} of the run (name "") or group stored at `path`."""
+    if rundir.is_group_dir(path):
+        return {spec.name: spec for spec in rundir.read_experiment(path).runs}
+    return {"": rundir.read_spec(path)}
+
+
+def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> None:
+    """Refuses (ConfigError, one line) when `path` holds another experiment than `exp`: other
+    runs, or a run whose identity differs. A seed_groups that `exp` resolved from auto (the
+    default) is not compared: it depends on the machine, and the stored run keeps its own.
+    Settings that do not change results (tasks, chunk, ...) come from the stored run; a
+    difference is said once."""
+    stored = stored_runs(path)
+    names = [spec.name for spec in exp.runs] if exp.grouped else [""]
+    if sorted(stored) != sorted(names):
+        def what(ns):
+            return "one run" if ns == [""] else "runs " + ", ".join(sorted(ns))
+
+        raise ConfigError(f"{path} holds another experiment ({what(list(stored))} there, "
+                          f"{what(names)} in this command): give another --out, or "
+                          "--overwrite to replace it")
+    auto = str(exp.spec.get("seed_groups", yaml_config.RUN_DEFAULTS["seed_groups"])) == "auto"
+    noted = []
+    for spec in exp.runs:
+        old = stored[spec.name if exp.grouped else ""]
+        mine = dataclasses.replace(spec, seed_groups=old.seed_groups) if auto else spec
+        diffs = yaml_config.diff_identity(old.identity(), mine.identity())
+        if diffs:
+            where = f"{path}/{spec.name}" if spec.name else path
+            lines = "; ".join(f"{k}: {a!r} (run directory) -> {b!r} (this command)"
+                              for k, a, b in diffs)
+            raise ConfigError(f"{where} holds a run of another config: {lines}. Give another "
+                              "--out, or --overwrite to replace it")
+        for key in ("tasks", "chunk", "checkpoint_every", "keep"):
+            if getattr(old, key) != getattr(spec, key) and key not in noted:
+                noted.append(key)
+    if noted:
+        say(quiet, f"{path}: keeping the run directory's {', '.join(noted)} (this command's "
+                   "differ; edit its config.yaml to change them)")
 
 
 def warn_no_meta_update(specs, quiet: bool) -> None:
@@ -645,7 +813,7 @@ def warn_no_meta_update(specs, quiet: bool) -> None:
 def _run_all(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bool,
              step: Optional[int] = None, repair: bool = False) -> list[RunOutcome]:
     kw = dict(quiet=quiet, plot=plot, resume=resume, step=step, repair=repair)
-    if exp.grouped:
+    if exp.grouped and devices.is_primary():
         with rundir.RunLock(out):
             return _run_group(out, exp, **kw)
     return _run_group(out, exp, **kw)
@@ -682,7 +850,7 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: bool, resume: bo
                 raise Interrupted(
                     f"stopped by {signal.Signals(stop.signum).name} after run {i + 1}/"
                     f"{len(exp.runs)}; continue with: pblrl resume {out}", stop.signum)
-    if exp.grouped and plot and outcomes:
+    if exp.grouped and plot and outcomes and devices.is_primary():
         _plot(quiet, out, out)
     return outcomes
 

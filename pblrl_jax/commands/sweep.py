@@ -59,7 +59,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
 
     try:
         res = run_configs([s.config for s in specs], seeds, tasks, specs[0].chunk, trainer,
-                          on_chunk=progress)
+                          on_chunk=progress, seed_ids=specs[0].seed_ids)
     except KeyboardInterrupt:  # not checkpointed: say so, rather than a checkpoint's message
         import signal
 
