@@ -22,9 +22,11 @@ class TaskFamily:
 
     Attributes:
       name: registry name.
-      env: the gymnax environment (its `reset_env`/`step_env` are used without auto-reset). It
-        declares the static traits `stochastic_step` and `never_terminates` (read by
-        `pblrl_jax.rollout.rollout`).
+      env: a `gymnax.environments.environment.Environment`: the loop uses its `reset_env` /
+        `step_env` (no auto-reset); gymnax's `reset` / `step` (auto-reset), `action_space`,
+        `observation_space` and `default_params` make it usable by gymnax's wrappers and
+        gymnax-based trainers. It declares the static traits `stochastic_step` and
+        `never_terminates` (read by `pblrl_jax.rollout.rollout`).
       sample_params: `key -> EnvParams`, one task drawn from the task distribution.
       task_param: `EnvParams -> f32[]`, the scalar that identifies a task (for metrics).
       return_bounds: (lo, hi) of one episode's (cost) return at the configured horizon; the cost
@@ -54,6 +56,13 @@ class TaskFamily:
     kwargs: dict
     reward_range: Optional[tuple[float, float]] = None
     final_reward_range: Optional[tuple[float, float]] = None
+
+    @property
+    def default_params(self) -> Any:
+        """The env's default task at the family's horizon (`env.default_params` with
+        `max_steps_in_episode = max_steps`): what `gymnax.make(id)` returns beside the env. A
+        task of the family is `sample_params(key)`."""
+        return self.env.default_params.replace(max_steps_in_episode=self.max_steps)
 
     @property
     def stochastic_step(self) -> bool:

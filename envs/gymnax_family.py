@@ -25,11 +25,13 @@ Observations are flattened to a vector (MinAtar's 10 x 10 x C images become 100 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
+from gymnax.environments import environment, spaces
 
 from envs.family import TaskFamily, clipped_return_bounds, thaw
 
@@ -76,22 +78,88 @@ def _largest(params, spec, field: str) -> float:
                      f"is unknown: give {field} a `max`, or declare reward_range")
 
 
-class FlatObsEnv:
-    """A gymnax env seen through `reset_env` / `step_env` with flat float observations, plus
-    the static traits `pblrl_jax.rollout` reads."""
+def _flat(obs: jax.Array) -> jax.Array:
+    """f32[o]: an observation of any shape (MinAtar's [10, 10, C] bools) as a float vector."""
+    return jnp.ravel(obs).astype(jnp.float32)
+
+
+class FlatObsEnv(environment.Environment):
+    """A gymnax env with flat float32 observations: the full gymnax API (its `reset` / `step`
+    with auto-reset, spaces, `default_params`), plus the static traits `pblrl_jax.rollout` reads.
+
+    The loop calls `reset_env` / `step_env` only. `reset` / `step` are the wrapped env's own
+    (some override gymnax's, e.g. DeepSea keeps its episode tallies across auto-resets) with
+    the observations flattened, so gymnax's wrappers (`FlattenObservationWrapper`,
+    `LogWrapper`, ...) and gymnax-based trainers take the family's env as any gymnax env.
+    """
 
     def __init__(self, env, stochastic: bool):
+        super().__init__()
         self._env = env
         self.stochastic_step = stochastic
         self.never_terminates = False
 
-    def reset_env(self, key, params):
-        obs, state = self._env.reset_env(key, params)
-        return jnp.ravel(obs).astype(jnp.float32), state
+    @property
+    def default_params(self):
+        """The wrapped env's defaults (gymnax's horizon; the family's tasks set their own)."""
+        return self._env.default_params
 
-    def step_env(self, key, state, action, params):
+    def reset_env(self, key: jax.Array, params):
+        """(obs: f32[o], state) with the wrapped env's observation flattened."""
+        obs, state = self._env.reset_env(key, params)
+        return _flat(obs), state
+
+    def step_env(self, key: jax.Array, state, action, params):
+        """(obs: f32[o], state, reward: f32[], terminated: bool[], info), no auto-reset."""
         obs, state, reward, done, info = self._env.step_env(key, state, action, params)
-        return jnp.ravel(obs).astype(jnp.float32), state, jnp.asarray(reward, jnp.float32), done, info
+        return _flat(obs), state, jnp.asarray(reward, jnp.float32), done, info
+
+    @functools.partial(jax.jit, static_argnames=("self",))
+    def reset(self, key: jax.Array, params=None):
+        """gymnax's `reset`: (obs: f32[o], state); `params` None: `default_params`."""
+        obs, state = self._env.reset(key, params)
+        return _flat(obs), state
+
+    @functools.partial(jax.jit, static_argnames=("self",))
+    def step(self, key: jax.Array, state, action, params=None):
+        """gymnax's `step` with auto-reset: (obs: f32[o], state, reward: f32[], terminated,
+        truncated, info), `info["final_observation"]` flattened too."""
+        obs, state, reward, terminated, truncated, info = self._env.step(key, state, action,
+                                                                          params)
+        info = {**info, "final_observation": _flat(info["final_observation"])}
+        return (_flat(obs), state, jnp.asarray(reward, jnp.float32), terminated, truncated,
+                info)
+
+    def is_terminated(self, state, params) -> jax.Array:
+        return self._env.is_terminated(state, params)
+
+    def is_truncated(self, state, params) -> jax.Array:
+        return self._env.is_truncated(state, params)
+
+    def action_space(self, params=None):
+        return self._env.action_space(params)
+
+    def observation_space(self, params) -> spaces.Box:
+        """The wrapped env's observation space as the Box of f32[o] that `reset_env` /
+        `step_env` return: a Box flattened (its bounds broadcast to its shape first, so a
+        scalar bound stays valid), a Discrete(n) as Box(0, n - 1, (1,)) (FrozenLake's index)."""
+        space = self._env.observation_space(params)
+        if isinstance(space, spaces.Discrete):
+            return spaces.Box(jnp.zeros(1), jnp.full(1, space.n - 1.0), (1,), jnp.float32)
+        shape = tuple(space.shape)
+
+        def bound(v):
+            return jnp.ravel(jnp.broadcast_to(jnp.asarray(v, jnp.float32), shape))
+
+        return spaces.Box(bound(space.low), bound(space.high), (math.prod(shape),),
+                          jnp.float32)
+
+    def state_space(self, params):
+        return self._env.state_space(params)
+
+    @property
+    def num_actions(self) -> int:
+        return self._env.num_actions
 
     @property
     def name(self) -> str:
