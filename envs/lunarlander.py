@@ -187,6 +187,22 @@ def _body_points(state: EnvState):
     return origin, hull_pts, feet, rc, inertia
 
 
+def body_polygons(state: EnvState):
+    """World outlines of the lander for drawing: (hull f32[6, 2], legs f32[2, 4, 2]), the hull's
+    vertices and each leg box's corners (counter-clockwise), in metres."""
+    rot = _rot(state.angle)
+    origin, hull_pts, *_ = _body_points(state)
+    _, centres, rots = _leg_frames(state.leg_u)
+    box = jnp.array([[-_LW, -_LH], [_LW, -_LH], [_LW, _LH], [-_LW, _LH]])
+    legs_hull = centres[:, None, :] + jnp.einsum("kij,nj->kni", rots, box)  # [2, 4, 2]
+    return hull_pts, origin + legs_hull @ rot.T
+
+
+def chunk_x() -> np.ndarray:
+    """f64[CHUNKS]: the x (m) of the terrain heights `EnvState.terrain_y`."""
+    return np.arange(CHUNKS) * (W / (CHUNKS - 1))
+
+
 def _terrain(terrain_y, pts):
     """Gap (core distance minus the skin) and unit normal of each point against the terrain."""
     xs = jnp.arange(CHUNKS) * (W / (CHUNKS - 1))

@@ -161,6 +161,35 @@ def _parser() -> argparse.ArgumentParser:
                         "checkpoint with --all)")
     c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
 
+    rd = sub.add_parser("render", help="a video of one episode of a run's learned policy",
+                        description="Restore a run's checkpoint, take one seed's learned policy "
+                                    "(the mean of its distribution, or a theta drawn from it), "
+                                    "roll one episode on a task of the run's stream or a fresh "
+                                    "one, and write it as a GIF (or MP4 where an ffmpeg writer "
+                                    "is installed). CartPole and LunarLander are drawn in 2-D, "
+                                    "Swimmer with MuJoCo's renderer (a 2-D projection without "
+                                    "OpenGL), other families as a plot of the observation.",
+                        epilog=RENDER_EPILOG, formatter_class=fmt)
+    rd.add_argument("dir", metavar="DIR", help="a run directory with checkpoints")
+    rd.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4", help="the video file")
+    rd.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
+    rd.add_argument("--task", default="new", metavar="T|new",
+                    help="task T of the seed's task stream (T < tasks done: one it trained on), "
+                         "or new: a fresh task from the family (default)")
+    rd.add_argument("--theta", choices=("mean", "sample"), default="mean",
+                    help="the distribution's mean (default) or a theta drawn from it")
+    rd.add_argument("--horizon", type=int, metavar="H",
+                    help="episode steps at most (default the run's horizon)")
+    rd.add_argument("--frames", type=int, metavar="F",
+                    help="frames at most, evenly spaced over the episode (default every step)")
+    rd.add_argument("--fps", type=float, metavar="R",
+                    help="frames per second (default the env's real time, at most 50)")
+    rd.add_argument("--step", type=int, metavar="TASKS", help="checkpoint (default latest)")
+    rd.add_argument("--key", type=int, default=0, metavar="K",
+                    help="varies the fresh task, the sampled theta and the episode's noise")
+    rd.add_argument("--json", action="store_true", help="print what was written as JSON")
+    rd.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
+
     w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
                        description="Run every point of a grid of traced hyper-parameters times "
                                    "the seeds in one vmapped call.",
@@ -286,6 +315,16 @@ certified checkpoint); `pblrl plot DIR` then marks the held-out cost at each cer
 on the bounds figure.
 """
 
+RENDER_EPILOG = """\
+examples:
+  pblrl render runs/default --out default.gif                  # seed 0, mean theta, a new task
+  pblrl render runs/default --seed 2 --task 199 --out t199.gif # the last task seed 2 trained on
+  pblrl render runs/fig4/pblrl --theta sample --key 3 --frames 100 --out lander.gif
+  pblrl render runs/fig5/pblrl --horizon 100 --out swimmer.gif # MUJOCO_GL=egl unless set
+
+A MAML run renders its meta-parameters phi (--theta mean); single_task its P_init.
+"""
+
 SWEEP_EPILOG = """\
 examples:
   pblrl sweep experiments/fig6a.yaml                # its sweep: block (N = 25, 50, 100)
@@ -406,6 +445,21 @@ def _certify(a) -> int:
     return 0
 
 
+def _render(a) -> int:
+    # MuJoCo picks its OpenGL platform when it is imported: an offscreen one (EGL) unless the
+    # user chose (osmesa, glfw); without a working one Swimmer falls back to a 2-D drawing.
+    if sys.platform.startswith("linux"):  # "egl" is not a valid value elsewhere
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    from pblrl_jax import compilation_cache, rundir
+    from pblrl_jax.commands import render
+
+    compilation_cache.setup(a.cache_dir)
+    r = render.render_dir(a.dir, a.out, seed=a.seed, task=a.task, theta=a.theta,
+                          horizon=a.horizon, frames=a.frames, fps=a.fps, step=a.step, key=a.key)
+    print(rundir.to_json(r) if a.json else render.format_result(r))
+    return 0
+
+
 def _export(a) -> int:
     from pblrl_jax import export
 
@@ -457,7 +511,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         return {"run": _run, "resume": _resume, "plot": _plot, "info": _info,
                 "certify": _certify, "sweep": _sweep, "export": _export,
-                "bench": _bench, "compare": _compare}[a.command](a)
+                "bench": _bench, "compare": _compare, "render": _render}[a.command](a)
     except PblrlError as e:
         _quiet_teardown()
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
