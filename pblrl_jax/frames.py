@@ -22,6 +22,7 @@ CartPole.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any, Callable
 
 import numpy as np
@@ -78,7 +79,7 @@ class Drawing:
 
 def _font():
     try:
-        return ImageFont.load_default(size=13)
+        return ImageFont.load_default(size=12)
     except TypeError:  # Pillow < 10.1: the bitmap font has one size
         return ImageFont.load_default()
 
@@ -87,8 +88,15 @@ def _header(img: Image.Image, ep: Episode, i: int) -> Image.Image:
     """Writes the title, the step and the return so far into the top strip."""
     d = ImageDraw.Draw(img)
     d.rectangle([0, 0, WIDTH, HEADER], fill=(235, 235, 235))
-    d.text((4, 2), f"{ep.title}  step {i}/{ep.n - 1}  return {ep.returns[i]:.4g}", fill=INK,
-           font=_font())
+    font = _font()
+    # The step and the return right-aligned; a title too long for the rest is cut.
+    right = f"step {i}/{ep.n - 1}  return {ep.returns[i]:.4g}"
+    w = d.textlength(right, font=font)
+    title = ep.title
+    while title and d.textlength(title, font=font) > WIDTH - w - 16:
+        title = title[:-2] + "~"
+    d.text((4, 2), title, fill=INK, font=font)
+    d.text((WIDTH - w - 4, 2), right, fill=INK, font=font)
     return img
 
 
@@ -195,7 +203,9 @@ def _swimmer_mujoco(ep: Episode, ghost_x: np.ndarray) -> np.ndarray:
 
     m = ep.env.mj_model
     d = mujoco.MjData(m)
-    renderer = mujoco.Renderer(m, HEIGHT, WIDTH)
+    with warnings.catch_warnings():  # GLFW warns before it fails where there is no display
+        warnings.simplefilter("ignore")
+        renderer = mujoco.Renderer(m, HEIGHT, WIDTH)
     try:
         frames = []
         for i in range(ep.n):
@@ -305,6 +315,9 @@ def draw_observations(ep: Episode) -> Drawing:
             img.paste(heat, (left, top))
         else:
             d.line([left, row(0), right, row(0)], fill=(210, 210, 210))
+            for k in range(obs.shape[1]):  # legend: obs[k] in its line's colour
+                d.text((left + 4 + 36 * k, top + 2), f"o[{k}]", font=_font(),
+                       fill=_PALETTE[k % len(_PALETTE)])
             for k in range(obs.shape[1]):
                 pts = [(col(t), row(norm[t, k])) for t in range(i + 1)]
                 colour = _PALETTE[k % len(_PALETTE)]

@@ -121,3 +121,24 @@ def test_episode_is_the_policys_and_stops_at_termination():
     assert bool(fam.env.is_terminated(jax.tree.map(lambda x: x[n], states), params))
     assert not bool(fam.env.is_terminated(jax.tree.map(lambda x: x[n - 1], states), params))
     np.testing.assert_array_equal(render.pick_frames(10, 4), [0, 3, 6, 9])
+
+
+def test_policy_theta_of_each_method():
+    """P's mean or a draw (pblrl, single_task); MAML's phi, mean only; nothing else."""
+    import types
+
+    from pblrl_jax.commands.render import policy_theta
+    from pblrl_jax.distributions import DiagGaussian
+    from pblrl_jax.errors import ConfigError
+
+    mu = np.arange(3, dtype=np.float32)
+    dist = types.SimpleNamespace(dist=DiagGaussian(mu=mu, log_var=np.full(3, -40.0, np.float32)))
+    key = jax.random.PRNGKey(0)
+    np.testing.assert_array_equal(policy_theta(dist, "mean", key, "pblrl"), mu)
+    np.testing.assert_allclose(policy_theta(dist, "sample", key, "pblrl"), mu, atol=1e-6)
+    maml = types.SimpleNamespace(phi=mu)
+    np.testing.assert_array_equal(policy_theta(maml, "mean", key, "maml"), mu)
+    with pytest.raises(ConfigError, match="learns a point"):
+        policy_theta(maml, "sample", key, "maml")
+    with pytest.raises(ConfigError, match="no policy distribution"):
+        policy_theta(types.SimpleNamespace(), "mean", key, "reptile")

@@ -104,7 +104,8 @@ def render_dir(run_dir: str, out: str, seed: int = 0, task="new", theta: str = "
     params = fam.sample_params(k)
     task_value = float(fam.task_param(params))
     where = "new task" if task == "new" else f"task {task}"
-    title = f"{fam.name} seed {seed} {where} ({task_value:.3g}) theta {theta}"
+    title = (f"{fam.name} seed {seed} {where} ({task_value:.3g})"
+             + (" sampled theta" if theta == "sample" else ""))
     ep = render.episode(k_episode, th, fam, params, policy, horizon or c.horizon, title)
     drawn = drawing.draw(ep)
     idx = render.pick_frames(ep.n, frames)
