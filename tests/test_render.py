@@ -142,3 +142,24 @@ def test_policy_theta_of_each_method():
         policy_theta(maml, "sample", key, "maml")
     with pytest.raises(ConfigError, match="no policy distribution"):
         policy_theta(types.SimpleNamespace(), "mean", key, "reptile")
+
+
+CLI_FAMILIES = [
+    ("lunarlander-goal", {}),
+    ("swimmer-vel", {"backend": "mujoco"}),  # the C backend: the loop's cheapest compile
+    ("gymnax/Pendulum-v1", {"task": {"g": {"uniform": [9.0, 11.0]}}}),
+]
+
+
+@pytest.mark.parametrize("name, kw", CLI_FAMILIES, ids=[f[0] for f in CLI_FAMILIES])
+def test_pblrl_render_from_a_run_of_each_family(env, name, kw, tmp_path, capsys):
+    cfg = dict(TINY, env=name, env_kwargs=kw, N=1, seeds=1, tasks=2, horizon=5,
+               episodes={"cost": 1, "finetune": 1, "per_update": 1})
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cfg))
+    run = str(tmp_path / "run")
+    assert cli.main(["run", str(tmp_path / "c.yaml"), "--out", run, "--quiet", "--no-plot"]) == 0
+    out = str(tmp_path / "v.gif")
+    assert cli.main(["render", run, "--task", "1", "--frames", "3", "--json", "--out", out]) == 0
+    r = yaml.safe_load(capsys.readouterr().out)
+    video = iio.imread(out)
+    assert video.shape == (r["frames"],) + SHAPE and r["frames"] == min(3, r["episode_steps"] + 1)
