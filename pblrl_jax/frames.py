@@ -22,6 +22,10 @@ CartPole.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import os
+import subprocess
+import sys
 import warnings
 from typing import Any, Callable
 
@@ -196,11 +200,46 @@ def draw_lunarlander(ep: Episode) -> Drawing:
 # --- Swimmer -------------------------------------------------------------------------------------
 
 
+# A renderer probe run in a child process: creating a GL context where none can be made may
+# abort the process (a C-level abort, not an exception), which must never take a run or a
+# test session down with it.
+_PROBE = ("import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); "
+          "r = mujoco.Renderer(m, 8, 8); r.update_scene(mujoco.MjData(m)); r.render(); r.close()")
+
+
+@functools.lru_cache(maxsize=None)
+def _gl_usable() -> tuple:
+    """(ok, why): whether MuJoCo's offscreen renderer can be used in this process: its GL
+    backend (fixed when mujoco was imported, from MUJOCO_GL) is a headless one (egl, osmesa)
+    or has a display, and a child process with the same backend made a context and rendered."""
+    import mujoco.rendering.classic.gl_context as gl
+
+    backend = getattr(gl, "_MUJOCO_GL", "")
+    if backend in ("disable", "disabled", "off", "false", "0"):
+        return False, f"MUJOCO_GL={backend}"
+    if backend not in ("egl", "osmesa") and not os.environ.get("DISPLAY"):
+        return False, (f"mujoco was imported with GL backend {backend or 'glfw'!r} and there is "
+                       "no display (set MUJOCO_GL=egl before anything imports mujoco)")
+    env = dict(os.environ, MUJOCO_GL=backend) if backend else dict(os.environ)
+    try:
+        r = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                           text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return False, f"the GL probe failed: {type(e).__name__}"
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or [f"exit status {r.returncode}"])[-1]
+        return False, f"no OpenGL context ({last[:100]})"
+    return True, ""
+
+
 def _swimmer_mujoco(ep: Episode, ghost_x: np.ndarray) -> np.ndarray:
     """MuJoCo's offscreen renderer through the model's tracking camera; raises where no
-    OpenGL context can be made."""
+    OpenGL context can be made (`_gl_usable`)."""
     import mujoco
 
+    ok, why = _gl_usable()
+    if not ok:
+        raise RuntimeError(why)
     m = ep.env.mj_model
     d = mujoco.MjData(m)
     with warnings.catch_warnings():  # GLFW warns before it fails where there is no display
