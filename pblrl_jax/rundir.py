@@ -28,6 +28,7 @@ import dataclasses
 import glob
 import json
 import math
+import contextlib
 import os
 import shutil
 import socket
@@ -331,11 +332,12 @@ def _named(e: OSError, path: str) -> OSError:
     return e
 
 
-def write_json(path: str, data) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
+@contextlib.contextmanager
+def _replacing(path: str, tmp: str):
+    """Yields `tmp` to be written, then moves it over `path` (atomic); on any failure the
+    temporary is removed, and an OSError names `path` (the file the user asked for)."""
     try:
-        with open(tmp, "w") as f:
-            f.write(to_json(data) + "\n")
+        yield tmp
         os.replace(tmp, path)
     except OSError as e:
         _discard(tmp)
@@ -343,6 +345,16 @@ def write_json(path: str, data) -> None:
     except BaseException:
         _discard(tmp)
         raise
+
+
+def write_text(path: str, text: str) -> None:
+    """`path` replaced atomically by `text`."""
+    with _replacing(path, f"{path}.tmp{os.getpid()}") as tmp, open(tmp, "w") as f:
+        f.write(text)
+
+
+def write_json(path: str, data) -> None:
+    write_text(path, to_json(data) + "\n")
 
 
 def _rewrite_in_place(path: str, text: str) -> bool:
@@ -519,17 +531,12 @@ def write_index(run_dir: str, digests: dict) -> None:
     d = os.path.join(run_dir, METRICS_DIR)
     os.makedirs(d, exist_ok=True)
     path = os.path.join(d, METRICS_INDEX)
-    tmp = os.path.join(d, f".{METRICS_INDEX}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w") as f:
-            f.writelines(json.dumps({"file": n, "sha256": digests[n]}) + "\n"
-                         for n in sorted(digests))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        _discard(tmp)
-        raise
+    with _replacing(path, os.path.join(d, f".{METRICS_INDEX}.tmp{os.getpid()}")) as tmp, \
+            open(tmp, "w") as f:
+        f.writelines(json.dumps({"file": n, "sha256": digests[n]}) + "\n"
+                     for n in sorted(digests))
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _progress_tasks(run_dir: str) -> Optional[int]:
@@ -662,20 +669,12 @@ def write_chunk(run_dir: str, start: int, end: int, metrics: dict) -> tuple[str,
     os.makedirs(d, exist_ok=True)
     name = _chunk_name(start, end)
     path = os.path.join(d, name)
-    tmp = os.path.join(d, f".{name}.tmp{os.getpid()}")
-    try:
+    with _replacing(path, os.path.join(d, f".{name}.tmp{os.getpid()}")) as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **metrics)
             f.flush()
             os.fsync(f.fileno())
         digest = file_digest(tmp)
-        os.replace(tmp, path)
-    except OSError as e:
-        _discard(tmp)
-        raise _named(e, path)
-    except BaseException:
-        _discard(tmp)
-        raise
     _append_index(run_dir, name, digest)
     return name, digest
 

@@ -30,38 +30,21 @@ wandb resumes the same run id (kept in tracking/wandb_run_id) and ignores steps 
 from __future__ import annotations
 
 import csv
+import io
 import os
 import secrets
 from typing import Optional, Sequence
 
 import numpy as np
 
+from pblrl_jax import rundir
 from pblrl_jax.errors import ConfigError
+# The names are checked where the YAML is read; re-exported for the writers' callers.
+from pblrl_jax.yaml_config import LOGGERS, check_loggers  # noqa: F401
 
-LOGGERS = ("tensorboard", "wandb", "csv")
 BOUND_TAGS = ("bound_sqrt", "bound_klinv", "window_cost", "kl")
 CSV_FILE = "scalars.csv"
 WANDB_ID_FILE = "wandb_run_id"
-
-
-def check_loggers(value, source: str = "logger") -> tuple:
-    """`logger:` as given (a name, a list of names, None or []) -> a tuple of distinct names in
-    `LOGGERS`, or a one-line ConfigError naming the value and what is allowed."""
-    if value is None:
-        return ()
-    names = [value] if isinstance(value, str) else value
-    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
-        raise ConfigError(f"{source}: logger={value!r} is invalid: allowed a list of "
-                          f"{list(LOGGERS)}")
-    out = []
-    for n in names:
-        for part in (p.strip() for p in n.split(",")):
-            if part not in LOGGERS:
-                raise ConfigError(f"{source}: logger={part!r} is invalid: allowed one or more "
-                                  f"of {list(LOGGERS)}")
-            if part not in out:
-                out.append(part)
-    return tuple(out)
 
 
 def chunk_scalars(start: int, m: dict, stats: Optional[dict] = None) -> list[tuple]:
@@ -110,12 +93,11 @@ class _Csv:
         # Rows past the checkpoint belong to tasks that will be run (and logged) again.
         keep = [r for r in rows if r and int(r[0]) <= start]
         if len(keep) != len(rows) or not rows:
-            tmp = f"{self.path}.tmp.{os.getpid()}"
-            with open(tmp, "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(["task", "tag", "value"])
-                w.writerows(keep)
-            os.replace(tmp, self.path)
+            buf = io.StringIO(newline="")
+            w = csv.writer(buf)
+            w.writerow(["task", "tag", "value"])
+            w.writerows(keep)
+            rundir.write_text(self.path, buf.getvalue())
         self.f = open(self.path, "a", newline="")
         self.w = csv.writer(self.f)
 

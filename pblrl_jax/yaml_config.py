@@ -213,6 +213,30 @@ def seed_range_value(v: Any) -> Optional[tuple[int, int]]:
     return None
 
 
+# `logger:` names (the writers are tracking.py's).
+LOGGERS = ("tensorboard", "wandb", "csv")
+
+
+def check_loggers(value, source: str = "logger") -> tuple:
+    """`logger:` as given (a name, a list of names, None or []) -> a tuple of distinct names in
+    `LOGGERS`, or a one-line ConfigError naming the value and what is allowed."""
+    if value is None:
+        return ()
+    names = [value] if isinstance(value, str) else value
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{source}: logger={value!r} is invalid: allowed a list of "
+                          f"{list(LOGGERS)}")
+    out = []
+    for n in names:
+        for part in (p.strip() for p in n.split(",")):
+            if part not in LOGGERS:
+                raise ConfigError(f"{source}: logger={part!r} is invalid: allowed one or more "
+                                  f"of {list(LOGGERS)}")
+            if part not in out:
+                out.append(part)
+    return tuple(out)
+
+
 def identity_hash(identity: dict) -> str:
     blob = json.dumps(identity, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
@@ -426,8 +450,6 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     description = spec.get("description", "")
     if not isinstance(description, str):
         raise _bad(source, "description", description, "a string")
-    from pblrl_jax.tracking import check_loggers
-
     logger = check_loggers(spec.get("logger"), source)
 
     episodes = spec.get("episodes")

@@ -6,6 +6,28 @@ import pytest
 
 from pblrl_jax import compilation_cache
 
+# The CLI test modules' tiny run (2 seeds x 8 tasks, N = 2, 20-step episodes): compiles in
+# seconds; modules that need more seeds take `dict(TINY, seeds=4)`.
+TINY = {
+    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
+    "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
+    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
+}
+
+# Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
+SLOW_CLI = """
+import sys, time
+import pblrl_jax.rundir as r
+_write = r.write_chunk
+def slow(*a):
+    out = _write(*a)
+    time.sleep(float(sys.argv[1]))
+    return out
+r.write_chunk = slow
+from pblrl_jax.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
 
 @pytest.fixture(scope="module")
 def env(request, tmp_path_factory):

@@ -18,24 +18,9 @@ from pblrl_jax import cli, rundir
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 4, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
-# The CLI, sleeping after each metrics chunk (process 0 writes them) so a kill lands mid-run.
-SLOW_CLI = """
-import sys, time
-import pblrl_jax.rundir as r
-_write = r.write_chunk
-def slow(*a):
-    out = _write(*a)
-    time.sleep(float(sys.argv[1]))
-    return out
-r.write_chunk = slow
-from pblrl_jax.cli import main
-sys.exit(main(sys.argv[2:]))
-"""
+from conftest import SLOW_CLI, TINY  # noqa: E402
+
+TINY = dict(TINY, seeds=4)
 # Metrics that are sums of float products over the seeds' parameters: XLA compiles the sharded
 # program differently, so these move by float rounding; everything else is bit for bit.
 ROUNDED = ("kl", "bound_sqrt", "bound_klinv")

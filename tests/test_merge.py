@@ -15,11 +15,9 @@ from pblrl_jax.commands import info, run
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 4, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
+from conftest import TINY  # noqa: E402
+
+TINY = dict(TINY, seeds=4)
 QUIET = ["--quiet", "--no-plot"]
 
 

@@ -17,11 +17,7 @@ from pblrl_jax.metrics import task_returns
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
+from conftest import TINY  # noqa: E402
 
 
 @pytest.fixture(scope="module")
