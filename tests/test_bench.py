@@ -39,6 +39,16 @@ def test_quick_json_has_every_figure(env, capsys):
     # Each task takes between 10 + 10 episodes of one step and of the full horizon.
     assert 2 * 20 <= loop["env_steps_taken"] <= 2 * 20 * 300
     assert loop["peak_rss_mib"] > 100  # jax + XLA alone take more than this
+    # The roofline: the peak measured before and after, the loop's FLOP/s its steps x FLOPs.
+    for when in ("before", "after"):
+        assert r["peak"][when]["n"] == bench.PEAK_N_QUICK
+        assert _positive(r["peak"][when]["flops_per_s"])
+    assert fam["flops"] == bench.mlp_flops(4, (32, 32), 2)
+    rl = loop["roofline"]
+    assert rl["achieved_flops_per_s"] == pytest.approx(
+        loop["env_steps_per_s_taken"] * fam["flops"]["per_env_step"])
+    assert rl["fraction_of_peak"] == pytest.approx(
+        rl["achieved_flops_per_s"] / r["peak"]["before"]["flops_per_s"])
     c = fam["compile"]
     for k in ("cold_s", "warm_s", "cold_start_to_first_task_s", "warm_start_to_first_task_s"):
         assert _positive(c[k]), (k, c[k])
@@ -50,6 +60,7 @@ def test_quick_json_has_every_figure(env, capsys):
     # The table is made from the same mapping.
     text = bench.format_report(r)
     assert "warm start to first task" in text and "gymnax CartPole-v1" in text
+    assert "machine peak (f32 matmul" in text and "of the machine's peak" in text
     # A target is said to be met or missed, whichever holds.
     verdict = "met" if c["meets_target"] else "MISSED"
     assert f"target <= {bench.TARGET_WARM_START_S:g} s: {verdict}" in text
@@ -139,3 +150,42 @@ def test_worker_errors_come_back_as_one_line():
                "seed_groups": 1, "cache_dir": "off"}
     with pytest.raises(ConfigError, match=r"^spec: config N=0 is invalid"):
         bench.spawn(payload)
+
+
+def test_mlp_flops_match_xla_cost_analysis():
+    """The roofline's FLOPs per step against XLA's own count of the reference-kernel policy:
+    the forward exactly; forward + backward per step (the gradient of the sum of T steps'
+    log-probabilities, over T, as an episode's gradient is taken) within 15% (XLA counts the
+    activations' elementwise work, which `mlp_flops` leaves out)."""
+    import jax
+    import jax.numpy as jnp
+
+    from pblrl_jax.policy import make_policy
+
+    def flops(f, *args):
+        ca = jax.jit(f).lower(*args).compile().cost_analysis()
+        return (ca[0] if isinstance(ca, list) else ca)["flops"]
+
+    for obs_dim, kind, act, hidden in ((4, "discrete", 2, (32, 32)),
+                                       (8, "continuous", 2, (32, 32)), (8, "discrete", 4, (64,))):
+        p = make_policy(obs_dim, kind, act, hidden, kernels="reference")
+        theta, obs = p.init_theta(jax.random.PRNGKey(0)), jnp.ones((obs_dim,))
+        m = bench.mlp_flops(obs_dim, hidden, act)
+        fwd_xla = flops(p.head, theta, obs)
+        if kind == "discrete":
+            assert m["forward"] == fwd_xla
+        else:  # the Gaussian head's log-std broadcast adds no FLOPs of note
+            assert abs(m["forward"] - fwd_xla) <= act
+        T = 64
+        batch = jnp.ones((T, obs_dim)) * jnp.arange(T)[:, None]
+        acts = jnp.zeros((T, act)) if kind == "continuous" else jnp.ones((T,), jnp.int32)
+        both = flops(jax.grad(lambda t: p.log_prob(p.head(t, batch), acts).sum()), theta) / T
+        assert abs(m["per_env_step"] - both) / both < 0.15, (m, both)
+
+
+def test_roofline_and_peak():
+    r = bench.roofline(1e11, 7000.0, 1e6)
+    assert r["achieved_flops_per_s"] == 7e9 and r["fraction_of_peak"] == pytest.approx(0.07)
+    p = bench.peak_flops(64, reps=2)
+    assert p["n"] == 64 and _positive(p["flops_per_s"])
+    assert p["flops_per_s"] >= p["mean_flops_per_s"] > 0  # the best call, and the mean

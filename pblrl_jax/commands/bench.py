@@ -14,7 +14,12 @@ Per family it measures
      the first compiles (cold), the second loads (warm). For the warm one also the wall time
      from its launch to its first task finished (interpreter start, imports, trainer build,
      cache load, that one chunk): the "warm start to first task" figure, whose target is
-     <= 5 s for the default config.
+     <= 5 s for the default config;
+  4. a roofline: the machine's measured peak (a large jitted f32 matmul, timed before and after
+     the families, so its drift says how steady the host was: the fixed reference workload every
+     other figure can be read against), the FLOPs per env step the policy needs (`mlp_flops`:
+     one forward to act, one backward for the score-function gradient), and each loop run's
+     achieved FLOP/s and fraction of the peak.
 
 The config is `Config`'s defaults with `--method`, or an experiment YAML (`--config`, as
 `pblrl run` takes it; its seeds / tasks / chunk / seed_groups are the bench's own flags) with
@@ -61,6 +66,8 @@ FAMILY_SIZES = {
 # --quick (tests): one seed count, two tasks in chunks of one, small batches; caps on the sizes
 # above.
 QUICK = {"env_batch": 64, "env_steps": 50, "reps": 2, "gym_steps": 200, "tasks": 2}
+# The peak's matmul size: n x n by n x n, 2 n^3 FLOPs (2048: 17 GFLOP, ~0.1-0.5 s on 2 cores).
+PEAK_N, PEAK_N_QUICK, PEAK_REPS = 2048, 256, 5
 
 # The reference each family is compared with: (library, environment id).
 REFERENCES = {
@@ -284,14 +291,64 @@ def scan_steps_per_s(env, params, action_kind: str, action_dim: int, batch: int,
             "steps_per_s": batch * steps / dt}
 
 
+def peak_flops(n: int = PEAK_N, reps: int = PEAK_REPS) -> dict:
+    """The machine's measured f32 peak: FLOP/s of a jitted `x @ y` (x, y: f32[n, n], 2 n^3
+    FLOPs), the best of `reps` timed calls after a compiling one (the best, because a peak is
+    what the machine can do, and a slower call only says something else was running).
+    Returns {n, reps, flops_per_s, mean_flops_per_s}."""
+    import jax
+    import jax.numpy as jnp
+
+    kx, ky = jax.random.split(jax.random.PRNGKey(0))
+    x = jax.random.normal(kx, (n, n), jnp.float32)
+    y = jax.random.normal(ky, (n, n), jnp.float32)
+    f = jax.jit(lambda a, b: a @ b)
+    f(x, y).block_until_ready()
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f(x, y).block_until_ready()
+        times.append(time.perf_counter() - t0)
+    flop = 2.0 * n ** 3
+    return {"n": n, "reps": reps, "flops_per_s": flop / min(times),
+            "mean_flops_per_s": flop * reps / sum(times)}
+
+
+def mlp_flops(obs_dim: int, hidden: Sequence[int], out_dim: int) -> dict:
+    """FLOPs of the policy MLP for one observation (the activations' few FLOPs not counted):
+    `forward`, each dense layer a -> b 2 a b multiply-adds and b bias adds; `backward`, the
+    weights' and biases' gradients (2 a b + b per layer) and the inputs' (2 a b, all layers but
+    the first: the observation's gradient is not needed); `per_env_step`, their sum, the least a
+    step needs here: every episode of a task feeds a score-function gradient (the cost's w.r.t.
+    (mu, sigma), fine-tuning's w.r.t. theta), so each step is acted on once and differentiated
+    once."""
+    dims = [obs_dim, *hidden, out_dim]
+    layers = list(zip(dims[:-1], dims[1:]))
+    fwd = sum(2 * a * b + b for a, b in layers)
+    bwd = sum(2 * a * b + b for a, b in layers) + sum(2 * a * b for a, b in layers[1:])
+    return {"forward": fwd, "backward": bwd, "per_env_step": fwd + bwd}
+
+
+def roofline(peak: float, flop_per_step: float, env_steps_per_s: float) -> dict:
+    """A loop run against the machine's peak: achieved FLOP/s (env steps/s x FLOPs per step)
+    and its fraction of `peak`."""
+    achieved = env_steps_per_s * flop_per_step
+    return {"achieved_flops_per_s": achieved, "fraction_of_peak": achieved / peak}
+
+
+def _family(config):
+    """The config's task family (its env at the config's horizon and task arguments)."""
+    import envs
+
+    return envs.make(config.env, max_steps=config.horizon, **config.env_kwargs_dict)
+
+
 def ours_env_step(fp: FamilyPlan, config) -> dict:
     """`scan_steps_per_s` of family `fp.env` at the config's horizon and task arguments, on one
     task drawn with key 0."""
     import jax
 
-    import envs
-
-    fam = envs.make(config.env, max_steps=config.horizon, **config.env_kwargs_dict)
+    fam = _family(config)
     params = fam.sample_params(jax.random.PRNGKey(0))
     return scan_steps_per_s(fam.env, params, fam.action_kind, fam.action_dim, fp.env_batch,
                             fp.env_steps, fp.reps)
@@ -501,6 +558,9 @@ def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
               "devices": len(jax.devices()), "cores": cores,
               "load_avg_1m": os.getloadavg()[0], "jax": jax.__version__,
               "seed_groups": plan.seed_groups, "quick": plan.quick, "families": {}}
+    n_peak = PEAK_N_QUICK if plan.quick else PEAK_N
+    say(f"machine peak: f32 matmul {n_peak} x {n_peak}")
+    result["peak"] = {"before": peak_flops(n_peak)}
     for fp in plan.families:
         config = spec_config(fp.spec, plan.source).config
         say(f"{fp.env}: bare env step, {fp.env_batch} envs x {fp.env_steps} steps")
@@ -516,6 +576,11 @@ def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
                               else plan.cache_dir, say)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+        fam = _family(config)
+        flops = mlp_flops(fam.obs_dim, config.hidden, fam.action_dim)
+        peak = result["peak"]["before"]["flops_per_s"]
+        for r in loops:
+            r["roofline"] = roofline(peak, flops["per_env_step"], r["env_steps_per_s_taken"])
         default = is_default_config(config)
         comp["target_s"] = TARGET_WARM_START_S if default else None
         comp["meets_target"] = (comp["warm_start_to_first_task_s"] <= TARGET_WARM_START_S
@@ -523,7 +588,9 @@ def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
         result["families"][fp.env] = {
             "config": config.to_dict(), "seeds": list(fp.seeds), "tasks": fp.tasks,
             "chunk": fp.chunk, "env_step": {"ours": ours, "reference": ref},
-            "loop": loops, "compile": comp}
+            "loop": loops, "compile": comp, "flops": flops}
+    say(f"machine peak again: f32 matmul {n_peak} x {n_peak}")
+    result["peak"]["after"] = peak_flops(n_peak)
     result["load_avg_1m_end"] = os.getloadavg()[0]
     return result
 
@@ -561,6 +628,14 @@ def family_rows(name: str, fam: dict) -> list:
                  (f"loop tasks/s, {who}", fmt_rate(r["tasks_per_s"]), "-"),
                  (f"loop peak RSS, {who}", f"{r['peak_rss_mib']:.0f} MiB", "-"),
                  (f"loop CPU (run phase), {who}", f"{r['cpu_percent']:.0f}%", "-")]
+        if "roofline" in r:
+            rl = r["roofline"]
+            rows.append((f"loop FLOP/s, {who}", fmt_rate(rl["achieved_flops_per_s"]),
+                         f"{100 * rl['fraction_of_peak']:.2g}% of the machine's peak"))
+    if "flops" in fam:
+        rows.insert(1, ("policy FLOPs per env step (forward + backward)",
+                        fmt_rate(fam["flops"]["per_env_step"]),
+                        f"forward {fmt_rate(fam['flops']['forward'])}"))
     c = fam["compile"]
     target = "-"
     if c["target_s"] is not None:  # a miss is said, not left for the reader to compare
@@ -579,6 +654,14 @@ def format_report(result: dict) -> str:
             f"{result['cores']} cores, load {result['load_avg_1m']:.1f} -> "
             f"{result['load_avg_1m_end']:.1f}; jax {result['jax']}")
     blocks = [head]
+    if "peak" in result:  # the fixed reference workload, before and after: the host's drift
+        b, a = result["peak"]["before"], result["peak"].get("after")
+        line = (f"machine peak (f32 matmul {b['n']} x {b['n']}, best of {b['reps']}): "
+                f"{fmt_rate(b['flops_per_s'])}FLOP/s before")
+        if a is not None:
+            line += (f", {fmt_rate(a['flops_per_s'])}FLOP/s after "
+                     f"({100 * (a['flops_per_s'] / b['flops_per_s'] - 1):+.0f}%)")
+        blocks.append(line)
     for name, fam in result["families"].items():
         c = fam["config"]
         kw = ", ".join(f"{k}={v}" for k, v in c["env_kwargs"].items())
