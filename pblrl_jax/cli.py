@@ -224,6 +224,7 @@ def _parser() -> argparse.ArgumentParser:
                    metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
     w.add_argument("--overwrite", action="store_true", help="replace an existing DIR")
     _common(w)
+    _distributed_flags(w)
 
     e = sub.add_parser("export", help="write runs' metrics as one table (CSV or parquet)",
                        description="Write the metrics of every run at or below DIR as one tidy "
@@ -396,7 +397,8 @@ def _distributed_flags(p: argparse.ArgumentParser) -> None:
                    help="join a multi-process run (jax.distributed.initialize: SLURM, Open MPI "
                         "or JAX_COORDINATOR_ADDRESS/JAX_NUM_PROCESSES/JAX_PROCESS_ID are read, "
                         "or the flags below); every process runs the same command, the seeds "
-                        "are sharded over all their devices, process 0 writes the run directory")
+                        "(or sweep points) are sharded over all their devices, process 0 "
+                        "writes the output directory")
     d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
     d.add_argument("--num-processes", type=int, metavar="P", help="processes in all")
     d.add_argument("--process-id", type=int, metavar="I", help="this process, 0..P-1")
@@ -596,6 +598,7 @@ def _bench(a) -> int:
 
 
 def _sweep(a) -> int:
+    _initialize(a)  # before anything starts a JAX backend
     from pblrl_jax import compilation_cache
     from pblrl_jax.commands import sweep
     from pblrl_jax.errors import ConfigError

@@ -6,16 +6,20 @@ must be a traced field (`config.TRACED`). Each point is written as a finished ru
 DIR/<point>/ (the name `pblrl run` gives it), so `pblrl plot` and `pblrl info` treat it like
 any run. A sweep is one call and is not checkpointed: each point's
 directory is written whole at the end.
+
+Several processes (`pblrl sweep ... --distributed`): every process runs the same call, the grid
+points (or, where they do not divide over the devices, the seeds) sharded over all processes'
+devices (`driver.run_chunks`); each chunk's metrics are gathered onto every process and process
+0 alone writes DIR.
 """
 
 from __future__ import annotations
 
 import os
-import sys
 from typing import Optional
 
-from pblrl_jax import rundir, yaml_config
-from pblrl_jax.commands.run import make_trainer, say, warn_no_meta_update
+from pblrl_jax import devices, rundir, yaml_config
+from pblrl_jax.commands.run import make_trainer, primary_does, say, warn_no_meta_update
 from pblrl_jax.config import TRACED
 from pblrl_jax.errors import ConfigError
 
@@ -45,12 +49,11 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     exp = yaml_config.parse(raw, source=config_path)
     specs = exp.runs
     out = out or rundir.default_out(config_path) + "-sweep"
-    rundir.prepare_out(out, overwrite)
     trainer = make_trainer(specs[0])
+    # Process 0 alone owns DIR; the others wait for it and fail with one line if it failed.
+    primary_does(lambda: rundir.prepare_out(out, overwrite), f"to prepare {out}")
     seeds, tasks = specs[0].seeds, specs[0].tasks
-    if not quiet:
-        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call",
-              file=sys.stderr, flush=True)
+    say(quiet, f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call")
     warn_no_meta_update(specs, quiet)
 
     def progress(state, done, m, dt):
@@ -70,11 +73,26 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
                           "(or `pblrl run` it point by point, checkpointed)",
                           signal.SIGINT) from None
     wall = res.run_s + res.compile_s
+    info = {"out": out, "points": [s.name for s in specs],
+            "dirs": [os.path.join(out, s.name) for s in specs], "wall_s": wall,
+            "compile_s": res.compile_s}
+    if devices.is_primary():  # the metrics are whole on every process; process 0 writes them
+        _write(out, config_path, raw, specs, keys, res, info, plot)
+    if not quiet and devices.is_primary():
+        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call: "
+              f"{wall:.1f} s ({res.compile_s:.1f} s compiling)")
+    return info
+
+
+def _write(out: str, config_path: str, raw: dict, specs, keys: list, res, info: dict,
+           plot: bool) -> None:
+    """DIR/experiment.yaml, a finished run directory per grid point (its metrics
+    `res.metrics[k][i]`, [S, T, ...]), the plots and DIR/sweep.json (`info`)."""
+    wall = info["wall_s"]
     rundir.write_experiment(out, raw, header=(
         f"Sweep from {config_path}: {len(specs)} points in one vmapped call (no checkpoints)."))
-    dirs = []
     for i, spec in enumerate(specs):
-        d = os.path.join(out, spec.name)
+        d = info["dirs"][i]
         metrics = {k: v[i] for k, v in res.metrics.items()}
         point = {k: getattr(spec.config, k) for k in keys}
         rundir.write_finished_run(
@@ -84,15 +102,8 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
             extra_summary={"sweep_point": point, "sweep_wall_s": wall,
                            "sweep_compile_s": res.compile_s, "sweep_points": len(specs)},
             extra_progress={"sweep": True})
-        dirs.append(d)
     if plot:
         from pblrl_jax import plotting
 
         plotting.plot_dirs([out])
-    info = {"out": out, "points": [s.name for s in specs], "dirs": dirs, "wall_s": wall,
-            "compile_s": res.compile_s}
     rundir.write_json(os.path.join(out, rundir.SWEEP_FILE), info)
-    if not quiet:
-        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call: "
-              f"{wall:.1f} s ({res.compile_s:.1f} s compiling)")
-    return info
