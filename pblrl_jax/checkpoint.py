@@ -7,6 +7,18 @@ A checkpoint is an orbax step directory `checkpoints/<tasks_done>/` with two ite
     shapes/dtypes/paths, a SHA-256 of the leaves' bytes (checked on restore, so a corrupted
     checkpoint is an error, never garbage) and the SHA-256 of every metrics file written so far.
 
+Several processes (`Checkpointer(sharded=True)` in a `jax.distributed` run): every process
+saves its own shards of the globally sharded state into the same step directory (orbax's
+multi-process save: its barriers keep the processes in step, process 0, the primary host,
+writes the metadata and the meta item and renames the step into place when every process has
+written), and every process restores its own shards. The state item is the same orbax array
+item, so one process restores such a checkpoint whole (onto one device). Its digest cannot be
+taken over each leaf's bytes in one piece (no process holds them), so its meta says
+`"digest": "rows"`: the SHA-256 over the SHA-256 of every row (axis 0, the seeds) of every
+leaf, which each process computes for the rows it holds and gathers (32 bytes a row); the
+restore checks whichever digest the meta names. Checkpoints of one process keep the
+whole-bytes digest (no `digest` key), as before.
+
 orbax writes each step to a temporary directory and renames it when complete, so a process
 killed mid-save leaves the previous checkpoint intact. Saves are asynchronous; `wait()` blocks
 until they are on disk. `Checkpointer.restore(target)` needs a target `LoopState` of the right
@@ -23,9 +35,11 @@ from typing import Any, Optional
 import jax
 import numpy as np
 
+from pblrl_jax import devices
 from pblrl_jax.errors import CheckpointError
 
 FORMAT_VERSION = 1
+ROWS = "rows"  # meta["digest"] of a sharded save: `rows_digest`; absent: `leaves_digest`
 
 
 def _quiet_orbax() -> None:
@@ -68,6 +82,56 @@ def flatten_state(state: Any) -> tuple[dict, dict]:
     return leaves, structure
 
 
+def named_leaves(state: Any) -> tuple[dict, dict]:
+    """(leaves as {"leaf_00000": leaf}, untouched: jax.Arrays stay where they are, the
+    structure description of `flatten_state`). No transfer: for a state that spans several
+    processes, whose leaves no process can fetch whole."""
+    path_leaves, _ = jax.tree_util.tree_flatten_with_path(state)
+    leaves = {f"leaf_{i:05d}": leaf for i, (_, leaf) in enumerate(path_leaves)}
+    structure = {"paths": [jax.tree_util.keystr(p) for p, _ in path_leaves],
+                 "shapes": [list(np.shape(x)) for _, x in path_leaves],
+                 "dtypes": [str(np.dtype(x.dtype)) for _, x in path_leaves]}
+    return leaves, structure
+
+
+def spans_processes(state: Any) -> bool:
+    """Whether some leaf of `state` lies on several processes' devices (a sharded save)."""
+    return any(isinstance(x, jax.Array) and not x.is_fully_addressable
+               for x in jax.tree.leaves(state))
+
+
+def rows_digest(leaves: dict) -> str:
+    """The `"digest": "rows"` SHA-256 of `leaves` ({name: array}, each of R_k rows along axis
+    0; a scalar is one row): over each leaf in name order, its name, dtype and shape, then the
+    32-byte SHA-256 of each of its rows' bytes in row order. The same on one process (whole
+    arrays) as on several (arrays sharded by rows): each process hashes the rows it holds and
+    the [P, L, R, 32] table of every process's hashes is gathered (a collective: every process
+    calls it). Raises CheckpointError if some row is held by no process."""
+    names = sorted(leaves)
+    n_rows = [int(np.shape(leaves[k])[0]) if np.ndim(leaves[k]) else 1 for k in names]
+    width = max(n_rows, default=0)
+    table = np.zeros((len(names), width, 32), np.uint8)  # [L, R, 32]
+    held = np.zeros((len(names), width), np.uint8)  # [L, R]
+    for i, k in enumerate(names):
+        for start, block in devices.held_rows(leaves[k]):
+            for r in range(block.shape[0]):
+                h = hashlib.sha256(np.ascontiguousarray(block[r]).tobytes()).digest()
+                table[i, start + r] = np.frombuffer(h, np.uint8)
+                held[i, start + r] = 1
+    tables, helds = devices.gather_hosts(table), devices.gather_hosts(held)  # [P, ...]
+    who = helds.argmax(axis=0)  # [L, R]: a process that holds the row
+    table = np.take_along_axis(tables, who[None, ..., None], axis=0)[0]
+    h = hashlib.sha256()
+    for i, k in enumerate(names):
+        if not helds[:, i, :n_rows[i]].any(axis=0).all():
+            raise CheckpointError(f"{k}: some rows are held by no process")
+        h.update(k.encode())
+        h.update(str(np.dtype(leaves[k].dtype)).encode())
+        h.update(str(tuple(np.shape(leaves[k]))).encode())
+        h.update(table[i, :n_rows[i]].tobytes())
+    return h.hexdigest()
+
+
 def leaves_digest(leaves: dict) -> str:
     h = hashlib.sha256()
     for k in sorted(leaves):
@@ -80,15 +144,21 @@ def leaves_digest(leaves: dict) -> str:
 
 
 class Checkpointer:
-    """Saves and restores `LoopState`s under `directory`, keeping the last `keep` steps."""
+    """Saves and restores `LoopState`s under `directory`, keeping the last `keep` steps.
 
-    def __init__(self, directory: str, keep: int = 3, create: bool = True):
+    `sharded` matters in a multi-process run only: True, every process takes part in each
+    save and restore (a collective: the same calls in the same order on every process), each
+    writing and reading its own shards; False, process 0 alone reads and writes, with no
+    other process taking part (process 0's checks before a run starts, its deletes)."""
+
+    def __init__(self, directory: str, keep: int = 3, create: bool = True,
+                 sharded: bool = False):
         ocp = _ocp()
         self.directory = os.path.abspath(directory)
         if not create and not os.path.isdir(self.directory):
             raise CheckpointError(f"no checkpoint directory {self.directory}")
         extra = {}
-        if jax.process_count() > 1:  # process 0 alone writes and reads (the state is whole there)
+        if jax.process_count() > 1 and not sharded:  # process 0 alone, the others not waited for
             extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
                 primary_host=0, active_processes={0})
         options = ocp.CheckpointManagerOptions(
@@ -109,10 +179,19 @@ class Checkpointer:
         return s[-1] if s else None
 
     def save(self, tasks_done: int, state: Any, meta: dict) -> None:
-        """Starts an asynchronous save of `state` at step `tasks_done` (see `wait`)."""
-        leaves, structure = flatten_state(state)
+        """Starts an asynchronous save of `state` at step `tasks_done` (see `wait`).
+
+        A `state` that spans several processes (`spans_processes`) is saved shard by shard,
+        every process calling this with its own shards (a collective); its meta item is
+        process 0's `meta` (the others' is not written)."""
+        if spans_processes(state):
+            leaves, structure = named_leaves(state)
+            digest = {"digest": ROWS, "leaves_sha256": rows_digest(leaves)}
+        else:
+            leaves, structure = flatten_state(state)
+            digest = {"leaves_sha256": leaves_digest(leaves)}
         meta = dict(meta, format_version=FORMAT_VERSION, tasks_done=int(tasks_done),
-                    structure=structure, leaves_sha256=leaves_digest(leaves))
+                    structure=structure, **digest)
         ocp = self._ocp
         self._mngr.save(int(tasks_done), args=ocp.args.Composite(
             state=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)), force=True)
@@ -145,8 +224,16 @@ class Checkpointer:
     def restore(self, target: Any, step: Optional[int] = None) -> tuple[Any, dict]:
         """Restores into the structure of `target`; returns (state, meta).
 
+        Each leaf is restored onto the devices of `target`'s leaf (its `sharding`; numpy: this
+        process's first device), so a target sharded over several processes is a collective:
+        each process reads its own shards, checks the `"rows"` digest with the others, and
+        gets its shards back; on one process any checkpoint restores whole. A checkpoint with
+        the whole-bytes digest (written by one process) is read whole by every process and
+        returned as local arrays (the caller shards them: `devices.shard_leading`).
+
         Raises CheckpointError if there is no checkpoint, if the checkpoint's structure differs
-        from `target`'s, or if its bytes do not match the digest recorded at save time.
+        from `target`'s, or if its bytes do not match the digest recorded at save time (on
+        every process alike).
         """
         steps = self.steps()
         if not steps:
@@ -160,7 +247,7 @@ class Checkpointer:
         if meta.get("format_version") != FORMAT_VERSION:
             raise CheckpointError(f"checkpoint {self._where(step)} has format version "
                                   f"{meta.get('format_version')}, expected {FORMAT_VERSION}")
-        leaves_t, struct_t = flatten_state(target)
+        leaves_t, struct_t = named_leaves(target)
         struct_c = meta.get("structure", {})
         legacy = struct_c != struct_t and _without_optional(struct_t) == struct_c
         if struct_c != struct_t and not legacy:
@@ -173,32 +260,42 @@ class Checkpointer:
                 f"({len(struct_c.get('paths', []))} vs {len(struct_t['paths'])} leaves; "
                 f"first differences: {diffs[:3]}); was it written by another config or code "
                 f"version?")
+        rows = meta.get("digest") == ROWS
+        # Whole-bytes digests need each leaf whole: on several processes each reads it all.
+        whole = devices.replicated() if devices.multi_process() and (legacy or not rows) \
+            else None
+        by_path = dict(zip(struct_t["paths"], leaves_t.values()))
+        abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(
+            tuple(shape), np.dtype(dtype), sharding=whole or _sharding_of(by_path[path]))
+            for i, (path, shape, dtype) in enumerate(zip(struct_c["paths"], struct_c["shapes"],
+                                                         struct_c["dtypes"]))}
         ocp = self._ocp
-        if legacy:  # the checkpoint's own leaves; the optional ones are filled in below
-            abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(tuple(shape), np.dtype(dtype))
-                        for i, (shape, dtype) in enumerate(zip(struct_c["shapes"],
-                                                               struct_c["dtypes"]))}
-        else:
-            abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in leaves_t.items()}
         try:
             out = self._mngr.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(abstract)))
-            leaves = {k: np.asarray(v) for k, v in out.state.items()}
+            leaves = dict(out.state)
         except Exception as e:
             mute_closed_loop_noise()
             self.close(quiet=True)
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted or incomplete: {short_error(e)}"
                 + self._others(step, steps)) from None
-        if set(leaves) != set(abstract) or leaves_digest(leaves) != meta.get("leaves_sha256"):
+        if whole is not None or not rows:  # this process's copy of each leaf, whole
+            leaves = {k: devices.whole_here(v) for k, v in leaves.items()}
+        intact = set(leaves) == set(abstract) and (
+            rows_digest(leaves) if rows else leaves_digest(leaves)) == meta.get("leaves_sha256")
+        if devices.multi_process():  # one verdict on every process (a collective)
+            intact = not devices.any_process(not intact)
+        if not intact:
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted: its arrays do not match the "
                 f"SHA-256 recorded when it was saved" + self._others(step, steps))
         if legacy:
             leaves = _fill_optional(struct_c, struct_t, leaves, leaves_t)
         treedef = jax.tree_util.tree_structure(target)
-        state = jax.tree_util.tree_unflatten(
-            treedef, [jax.numpy.asarray(leaves[k]) for k in sorted(leaves)])
+        state = jax.tree_util.tree_unflatten(treedef, [
+            leaves[k] if isinstance(leaves[k], jax.Array) else jax.numpy.asarray(leaves[k])
+            for k in sorted(leaves)])
         return state, meta
 
     def close(self, quiet: bool = False) -> None:
@@ -222,6 +319,15 @@ class Checkpointer:
             return ""
         return (f"; older checkpoints exist at tasks {older}: `pblrl resume "
                 f"{os.path.dirname(os.path.dirname(self.directory + os.sep))} --step {older[-1]}` continues from one (metrics past it are dropped)")
+
+
+def _sharding_of(leaf) -> jax.sharding.Sharding:
+    """Where a restored leaf goes: where the target's `leaf` is, else this process's first
+    device. Always named: without it, orbax restores a checkpoint saved by several processes
+    onto their topology and refuses on one ("Topology mismatch")."""
+    if isinstance(leaf, jax.Array):
+        return leaf.sharding
+    return jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
 
 
 # orbax writes a step into NAME.orbax-checkpoint-tmp... and renames it when complete.

@@ -3,11 +3,12 @@
 On one device everything is a no-op. With D devices, the leading axis of the loop state is
 sharded over a 1-D `Mesh` named "batch" with `NamedSharding(mesh, P("batch"))` when its size is
 a multiple of D; `jit` then runs each device's slice of seeds in parallel and keeps the metrics
-sharded the same way. Several processes (hosts): `pblrl run/resume --distributed`, or
+sharded the same way. Several processes (hosts): `pblrl run/resume/sweep --distributed`, or
 `initialize_distributed()` first in every process (it wraps `jax.distributed.initialize`, which
 reads the coordinator address, process count and id from its arguments or the cluster
-environment), then the same program in every process; `to_host`, `broadcast` and
-`any_process` are the collectives the driver and the runner use (process 0 writes the files).
+environment), then the same program in every process; `to_host`, `broadcast`, `any_process`
+and `gather_hosts` are the collectives the driver, the runner and the checkpoints use (process
+0 writes the files; each process its own shards of a checkpoint, found with `held_rows`).
 """
 
 from __future__ import annotations
@@ -75,9 +76,58 @@ def broadcast(tree):
     return jax.tree.map(np.asarray, multihost_utils.broadcast_one_to_all(tree))
 
 
+def gather_hosts(x: np.ndarray) -> np.ndarray:
+    """[P, *x.shape]: every process's own `x` (same shape and dtype on each), in process
+    order, on every process; x[None] on one process. A collective."""
+    if not multi_process():
+        return np.asarray(x)[None]
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(np.asarray(x), tiled=False))
+
+
+def held_rows(x) -> list[tuple[int, np.ndarray]]:
+    """[(first row, block)]: the blocks of `x`'s rows (its axis 0; a scalar is one row) that
+    this process holds, as numpy arrays without a transfer between processes; the whole of
+    `x` when it is fully addressable (one process, or a local array)."""
+    if not isinstance(x, jax.Array) or x.is_fully_addressable:
+        a = np.asarray(jax.device_get(x))
+        return [(0, a if a.ndim else a[None])]
+    out, seen = [], set()
+    for shard in x.addressable_shards:
+        rows = shard.index[0] if shard.index else slice(None)
+        start = rows.indices(x.shape[0] if x.ndim else 1)[0]
+        if start not in seen:  # a replicated shard: once
+            seen.add(start)
+            a = np.asarray(shard.data)
+            out.append((start, a if a.ndim else a[None]))
+    return out
+
+
+def local_row(x, i: int):
+    """Row `i` of `x` as numpy if this process holds it, else None (never a collective)."""
+    for start, block in held_rows(x):
+        if start <= i < start + block.shape[0]:
+            return block[i - start]
+    return None
+
+
+def whole_here(x) -> np.ndarray:
+    """`x` as numpy from this process's devices alone: an array replicated over every
+    process (each holds it whole) or a fully addressable one."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        return np.asarray(x.addressable_data(0))
+    return np.asarray(jax.device_get(x))
+
+
 def batch_mesh() -> Mesh:
     """A 1-D mesh named "batch" over all devices."""
     return Mesh(np.array(jax.devices()), ("batch",))
+
+
+def replicated() -> NamedSharding:
+    """Every device holds the whole array (on several processes: each reads it whole)."""
+    return NamedSharding(batch_mesh(), P())
 
 
 def shard_leading(tree, axis: int = 0):
@@ -92,8 +142,9 @@ def shard_leading(tree, axis: int = 0):
         return tree
     mesh = batch_mesh()
     spec = P(*([None] * axis + ["batch"]))
-    if multi_process():  # every process holds the whole tree: each places its own shards
-        tree = jax.tree.map(np.asarray, tree)
+    if multi_process():  # each process places its own shards of the whole tree it holds
+        tree = jax.tree.map(lambda x: x if isinstance(x, jax.Array) and not
+                            x.is_fully_addressable else np.asarray(x), tree)  # placed already
     return jax.device_put(tree, NamedSharding(mesh, spec))
 
 

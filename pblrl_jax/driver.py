@@ -81,9 +81,10 @@ def run_chunks(
         `bound_sqrt`; tests/test_driver.py), not bit for bit.
 
     Several processes (`jax.distributed`): the seeds are sharded over every process's devices,
-    and each chunk's metrics and state are gathered whole onto every process
-    (`devices.to_host`, a collective), so every process must make the same calls; `on_chunk`
-    then gets the state as numpy arrays.
+    and each chunk's metrics are gathered whole onto every process (`devices.to_host`, a
+    collective), so every process must make the same calls; `on_chunk` gets the state as it
+    is, sharded over the processes (a checkpoint saves each process's own shards:
+    `checkpoint.Checkpointer`).
     """
     for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -155,11 +156,7 @@ def run_chunks(
             done += k
             if collect:
                 chunks.append(m)
-            if multi:  # every process gathers (a collective); process 0's hook writes it
-                host = devices.to_host(join(parts, jax.numpy.concatenate))
-                if on_chunk is not None:
-                    on_chunk(host, done, m, dt)
-            elif on_chunk is not None:
+            if on_chunk is not None:
                 on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
     finally:
         if pool is not None:

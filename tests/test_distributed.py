@@ -1,8 +1,10 @@
-"""`pblrl run / resume --distributed` with two local CPU processes (127.0.0.1, a free port,
-gloo): the seeds sharded over both processes' devices, process 0 writing the run directory;
-metrics equal to a one-process run up to float rounding, and a kill -9 of process 0 followed by
-a two-process resume bit-identical to the uninterrupted two-process run."""
+"""`pblrl run / resume / sweep --distributed` with two local CPU processes (127.0.0.1, a free
+port, gloo): the seeds (or sweep points) sharded over both processes' devices, process 0
+writing the run directory and each process its own shards of every checkpoint; metrics equal
+to a one-process run up to float rounding, and a kill -9 of process 0 followed by a
+two-process resume bit-identical to the uninterrupted two-process run."""
 
+import os
 import shutil
 import signal
 import socket
@@ -15,6 +17,7 @@ import pytest
 import yaml
 
 from pblrl_jax import cli, rundir
+from pblrl_jax.checkpoint import Checkpointer
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -89,6 +92,14 @@ def test_two_processes_equal_one_up_to_rounding(setup):
     # Process 0 wrote the run directory: one config, checkpoints, a finished progress.
     assert rundir.checkpoint_steps(setup["two"]) == [0, 4, 8]
     assert rundir.read_progress(setup["two"])["status"] == "finished"
+    # ... and each process its own shards of each checkpoint (orbax's multi-process save).
+    ckpts = rundir.RunPaths(setup["two"]).checkpoints
+    for step in (0, 4, 8):
+        assert {"ocdbt.process_0", "ocdbt.process_1"} <= set(
+            os.listdir(os.path.join(ckpts, str(step), "state")))
+    ck = Checkpointer(ckpts, create=False)
+    assert ck.read_meta(8)["digest"] == "rows"
+    ck.close()
 
 
 def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
@@ -105,7 +116,11 @@ def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
     rcs, outs = _wait(procs, timeout=120)
     assert rcs[0] == -signal.SIGKILL and rcs[1] != 0
     assert time.time() - t_kill < 120  # process 1 does not hang
-    assert "another process of the distributed run failed or died" in outs[1][1]
+    # Process 0 hosts JAX's coordination service: with it gone, JAX's client in process 1
+    # may abort the process (its own message, a stack trace after it) before the failed
+    # collective reaches pblrl's one line; which comes first is a race (docs/RUNNER.md).
+    assert ("another process of the distributed run failed or died" in outs[1][1]
+            or "another task died" in outs[1][1]), outs[1][1][-2000:]
     assert rundir.read_progress(killed)["tasks_done"] < TINY["tasks"]
     alone = str(d / "alone")
     shutil.copytree(killed, alone)
@@ -121,6 +136,49 @@ def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
     for k in c:
         assert (_rel(c[k], b[k]) < 1e-4) if k in ROUNDED else np.array_equal(
             c[k], b[k], equal_nan=True), k
+
+
+def test_two_process_resume_of_a_one_process_checkpoint(setup, env):
+    """A checkpoint one process wrote (whole-bytes digest) restores on two processes (each
+    reads it whole, then keeps its shards); --step 4 discards the later checkpoint."""
+    d, again = setup["d"], str(setup["d"] / "one-again")
+    shutil.copytree(setup["one"], again)
+    rcs, outs = _wait(_launch(d, env, ["resume", again, "--step", "4", "--quiet",
+                                       "--no-plot"]))
+    assert rcs == [0, 0], outs
+    a, b = rundir.load_metrics(again)[0], rundir.load_metrics(setup["one"])[0]
+    for k in a:
+        assert (_rel(a[k], b[k]) < 1e-4) if k in ROUNDED else np.array_equal(
+            a[k], b[k], equal_nan=True), k
+    ck = Checkpointer(rundir.RunPaths(again).checkpoints, create=False)
+    assert ck.steps() == [0, 4, 8] and ck.read_meta(8)["digest"] == "rows"  # 8 made anew
+    assert "digest" not in ck.read_meta(4)  # the one-process save, as it was
+    ck.close()
+
+
+@pytest.mark.slow
+def test_sweep_on_two_processes_equals_one(setup, env):
+    """`pblrl sweep --distributed`: the 2 grid points sharded over the 2 processes, process 0
+    writing DIR; returns and costs bit for bit against one process, kl and bounds rounded."""
+    d = setup["d"]
+    two, one = str(d / "sweep-two"), str(d / "sweep-one")
+    args = ["sweep", setup["cfg"], "--grid", "beta=0.01,0.05", "--tasks", "4", "--quiet",
+            "--no-plot"]
+    rcs, outs = _wait(_launch(d, env, args + ["--out", two]))
+    assert rcs == [0, 0], outs
+    assert cli.main(args + ["--out", one]) == 0
+    assert sorted(os.listdir(two)) == sorted(os.listdir(one))
+    diffs = {}
+    for point in ("beta=0.01", "beta=0.05"):
+        a = rundir.load_metrics(os.path.join(two, point))[0]
+        b = rundir.load_metrics(os.path.join(one, point))[0]
+        assert sorted(a) == sorted(b) and a["steps"].shape == (TINY["seeds"], 4)
+        for k in a:
+            diffs[k] = max(diffs.get(k, 0.0), _rel(a[k], b[k]))
+            if k not in ROUNDED:
+                assert np.array_equal(a[k], b[k], equal_nan=True), (point, k)
+    print("sweep: largest relative difference per metric:", diffs)
+    assert all(diffs[k] < 1e-4 for k in ROUNDED if k in diffs), diffs
 
 
 def test_distributed_flags_need_distributed(capsys):

@@ -60,21 +60,19 @@ def primary_does(fn, what: str):
 
 class StartSync:
     """Process 0's start of a run, shared with the other processes: whether it started, the
-    tasks done and the state to continue from (restored from its checkpoint or fresh). One
-    process: nothing to share."""
+    tasks done and the checkpoint to continue from (none: a fresh start); every process then
+    restores its own shards of it (`_shared_start`). One process: nothing to share."""
 
     def __init__(self):
         self.sent = False
 
-    def ok(self, done: int, state):
-        """Process 0: the run started at `done` from `state`; returns the state to run."""
+    def ok(self, done: int, step: Optional[int]) -> None:
+        """Process 0: the run starts at `done` from the checkpoint at `step` (None: fresh)."""
         import numpy as np
 
         self.sent = True
-        if not devices.multi_process():
-            return state
-        devices.broadcast(np.array([1, done], np.int32))
-        return devices.broadcast(devices.to_host(state))
+        if devices.multi_process():
+            devices.broadcast(np.array([1, done, -1 if step is None else step], np.int32))
 
     def fail(self) -> None:
         """Process 0: the start failed (its error is raised there)."""
@@ -82,17 +80,33 @@ class StartSync:
 
         if devices.multi_process() and not self.sent:
             self.sent = True
-            devices.broadcast(np.array([0, 0], np.int32))
+            devices.broadcast(np.array([0, 0, -1], np.int32))
 
     @staticmethod
-    def receive(template):
-        """Another process: (tasks done, state) from process 0, or a one-line RunDirError."""
+    def receive() -> tuple[int, Optional[int]]:
+        """Another process: (tasks done, checkpoint step or None) from process 0, or a one-line
+        RunDirError."""
         import numpy as np
 
-        ok, done = (int(v) for v in devices.broadcast(np.zeros(2, np.int32)))
+        ok, done, step = (int(v) for v in devices.broadcast(np.zeros(3, np.int32)))
         if not ok:
             raise RunDirError("process 0 could not start the run (its message says why)")
-        return done, devices.broadcast(devices.to_host(template))
+        return done, (None if step < 0 else step)
+
+
+# Process 0's verdict on each chunk, told to the other processes (`_verdict`).
+ABORT, GO, SAVE = 0, 1, 2
+
+
+def _verdict(code: Optional[int] = None) -> int:
+    """Process 0's verdict on the chunk just run (SAVE: every process takes part in the
+    checkpoint now; GO: run on; ABORT: process 0 raises its error), told to every process (a
+    collective): process 0 passes `code`, the others None. One process: `code`."""
+    import numpy as np
+
+    if not devices.multi_process():
+        return code
+    return int(devices.broadcast(np.int32(ABORT if code is None else code)))
 
 
 class StopFlag:
@@ -194,11 +208,7 @@ class _Session:
     diverged: dict = dataclasses.field(default_factory=dict)  # seed -> first non-finite task
 
 
-def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
-    from pblrl_jax.checkpoint import Checkpointer
-
-    import jax.numpy as jnp
-
+def _fresh(run_dir: str, spec: RunSpec, trainer, sync: StartSync) -> _Session:
     os.makedirs(run_dir, exist_ok=True)
     rundir.write_config(run_dir, spec, header=(
         f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
@@ -211,10 +221,11 @@ def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
     # Written now, beside config.yaml and before anything compiles (init below, run_chunk
     # later): a kill from here on leaves a run directory that `pblrl resume` starts at task 0.
     rundir.write_progress(run_dir, progress)
-    return _Session(state=trainer.init(jnp.asarray(spec.seed_ids)), done=0, digests={},
+    sync.ok(0, None)
+    state, _, ckpt = _shared_start(run_dir, spec, trainer, None)
+    return _Session(state=state, done=0, digests={},
                     totals={"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}, progress=progress,
-                    ckpt=Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep),
-                    fresh=True)
+                    ckpt=ckpt, fresh=True)
 
 
 def _check_identity(run_dir: str, meta: dict, spec: RunSpec) -> None:
@@ -227,46 +238,114 @@ def _check_identity(run_dir: str, meta: dict, spec: RunSpec) -> None:
             "revert the edit, or start a new run with `pblrl run`.")
 
 
-def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None):
+def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None,
+            sharded: bool = False):
     """(state, meta, Checkpointer) of the checkpoint at `step` (default latest), the config
-    checked against it once, before the arrays are read."""
+    checked against it once, before the arrays are read. `sharded`: a multi-process run's
+    collective restore, each process reading its own shards of the seeds
+    (`devices.shard_leading`'s placement)."""
     import jax.numpy as jnp
 
     from pblrl_jax.checkpoint import Checkpointer
 
-    ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
+    template = trainer.init(jnp.asarray(spec.seed_ids))
+    if sharded:
+        template = devices.shard_leading(template)
+    ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False,
+                        sharded=sharded)
     try:
         steps = ckpt.steps()
         if steps and (step is None or step in steps):
             _check_identity(run_dir, ckpt.read_meta(step if step is not None else steps[-1]),
                             spec)
-        state, meta = ckpt.restore(trainer.init(jnp.asarray(spec.seed_ids)), step)
+        state, meta = ckpt.restore(template, step)
     except BaseException:
         ckpt.close(quiet=True)
         raise
     return state, meta, ckpt
 
 
+def _peek(run_dir: str, spec: RunSpec, step: Optional[int]) -> tuple[dict, int]:
+    """(meta, step) of the checkpoint to resume from (`step`, default the latest), its config
+    checked against `spec`, without reading its arrays: process 0's checks before the other
+    processes are told to restore it."""
+    from pblrl_jax.checkpoint import Checkpointer
+
+    ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
+    try:
+        steps = ckpt.steps()
+        if not steps:
+            raise CheckpointError(f"no checkpoint found in {ckpt.directory}")
+        if step is None:
+            step = steps[-1]
+        elif step not in steps:
+            raise CheckpointError(f"no checkpoint at step {step} in {ckpt.directory}; "
+                                  f"available: {steps}")
+        meta = ckpt.read_meta(step)
+        _check_identity(run_dir, meta, spec)
+        return meta, step
+    finally:
+        ckpt.close(quiet=True)
+
+
+def _shared_start(run_dir: str, spec: RunSpec, trainer, step: Optional[int],
+                  before_open=None) -> tuple:
+    """(state, meta or None, Checkpointer): the state to run from and the checkpointer that
+    saves it, made by every process of a multi-process run at the same point (collectives):
+    the checkpoint at `step` restored, each process its own shards (`step` None: fresh from
+    `trainer.init`), then `before_open()` on process 0 alone while the others wait (its
+    deletes of later checkpoints), then the checkpointer of the saves, every process writing
+    its own shards. One process: the same, locally."""
+    import jax.numpy as jnp
+
+    from pblrl_jax.checkpoint import Checkpointer
+
+    meta = None
+    if step is None:
+        state = devices.shard_leading(trainer.init(jnp.asarray(spec.seed_ids)))
+    else:
+        state, meta, ckpt = restore(run_dir, spec, trainer, step, sharded=True)
+        ckpt.close()
+        state = devices.shard_leading(state)  # one process's checkpoint restores whole
+    primary_does(before_open or (lambda: None), "to prepare the run's checkpoints")
+    return state, meta, Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep,
+                                     sharded=True)
+
+
 def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bool,
-             label: str) -> _Session:
+             label: str, sync: StartSync) -> _Session:
+    from pblrl_jax.checkpoint import Checkpointer
+
     progress = rundir.read_progress(run_dir)
-    state, meta, ckpt = restore(run_dir, spec, trainer, step)
+    meta, step = _peek(run_dir, spec, step)
     done = int(meta["tasks_done"])
     if spec.tasks < done:
-        ckpt.close(quiet=True)
         raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below the "
                           f"{done} tasks already done")
     expected = meta.get("metrics_files", {})
-    try:  # everything checked before anything is deleted: a refused resume leaves it all
-        rundir.verify_metrics(run_dir, done, expected)
-    except BaseException:
-        ckpt.close(quiet=True)
-        raise
-    newer = [s for s in ckpt.steps() if s > done]
-    if newer:  # resume --step K: the later checkpoints would collide with the new ones
-        say(quiet, f"{label}: discarding the checkpoints after task {done}: {newer}")
-        ckpt.delete(newer)
-    digests = rundir.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
+    rundir.verify_metrics(run_dir, done, expected)
+    sync.ok(done, step)
+
+    def discard() -> dict:
+        """Process 0, once the checkpoint restored intact (everything checked before anything
+        is deleted: a refused resume leaves it all): the checkpoints after it (resume --step K:
+        they would collide with the new ones) and the metrics past it; the digests kept."""
+        ck = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
+        try:
+            newer = [s for s in ck.steps() if s > done]
+            if newer:
+                say(quiet, f"{label}: discarding the checkpoints after task {done}: {newer}")
+                ck.delete(newer)
+        finally:
+            ck.close(quiet=True)
+        return rundir.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
+
+    digests = {}
+
+    def before_open() -> None:
+        digests.update(discard())
+
+    state, meta, ckpt = _shared_start(run_dir, spec, trainer, step, before_open)
     diverged = {}  # on_diverge=continue: the seeds marked so far, from the metrics on disk
     for a, _, _, m in rundir.checked_chunks(run_dir, done):
         diverged.update(diverged_seeds(m, a, diverged))
@@ -347,19 +426,46 @@ def _agreed_stop(stop: StopFlag) -> bool:
 
 
 def _follow(run_dir: str, spec: RunSpec, trainer, stop: StopFlag) -> RunOutcome:
-    """A process other than 0 of a multi-process run: it writes nothing; it runs its share of
-    the seeds in step with process 0 (the same driver calls, so the same collectives)."""
-    import jax.numpy as jnp
+    """A process other than 0 of a multi-process run: it writes no file of the run directory
+    but its own shards of each checkpoint; it runs its share of the seeds in step with process
+    0 (the same driver calls and checkpoints, so the same collectives), saving when process 0
+    says so (`_verdict`)."""
+    done, step = StartSync.receive()
+    state, _, ckpt = _shared_start(run_dir, spec, trainer, step)
+    last = done  # the last checkpoint, as process 0 counts it
 
-    done, state = StartSync.receive(trainer.init(jnp.asarray(spec.seed_ids)))
-    if done >= spec.tasks:
-        return RunOutcome(run_dir, "already_finished", done, 0.0, 0.0)
-    out = driver.run_chunks(trainer, state, spec.config, spec.tasks - done, spec.chunk,
-                            collect=False, should_stop=lambda: _agreed_stop(stop),
-                            seed_groups=spec.seed_groups)
-    if stop.signum is not None and done + out.tasks_done < spec.tasks:
-        raise Interrupted(f"stopped with process 0 after {done + out.tasks_done}/{spec.tasks} "
-                          "tasks", stop.signum)
+    def on_chunk(st, ran: int, m: dict, dt: float) -> None:
+        nonlocal state, last
+        state = st
+        code = _verdict()
+        if code == ABORT:
+            raise RunDirError(f"process 0 stopped the run after {done + ran} tasks (its "
+                              "message says why)")
+        if code == SAVE:
+            ckpt.save(done + ran, st, {})
+            last = done + ran
+
+    try:
+        if step is None:
+            ckpt.save(0, state, {})
+        if done >= spec.tasks:
+            ckpt.close()
+            return RunOutcome(run_dir, "already_finished", done, 0.0, 0.0)
+        out = driver.run_chunks(trainer, state, spec.config, spec.tasks - done, spec.chunk,
+                                collect=False, on_chunk=on_chunk,
+                                should_stop=lambda: _agreed_stop(stop),
+                                seed_groups=spec.seed_groups)
+        now = done + out.tasks_done
+        if stop.signum is not None and now < spec.tasks:
+            if last != now:  # process 0 checkpoints where it stopped
+                ckpt.save(now, state, {})
+            ckpt.close()
+            raise Interrupted(f"stopped with process 0 after {now}/{spec.tasks} tasks",
+                              stop.signum)
+        ckpt.close()
+    except BaseException:
+        ckpt.close(quiet=True)
+        raise
     return RunOutcome(run_dir, "finished", spec.tasks, out.run_s, out.compile_s)
 
 
@@ -368,14 +474,14 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
     import jax
     from tqdm.auto import tqdm
 
+    sync = sync or StartSync()
     try:
-        s = _fresh(run_dir, spec, trainer) if fresh else _resumed(run_dir, spec, trainer, step,
-                                                                 quiet, label)
+        s = (_fresh(run_dir, spec, trainer, sync) if fresh else
+             _resumed(run_dir, spec, trainer, step, quiet, label, sync))
     except OSError as e:
         if is_disk_full(e):
             raise _disk_full(run_dir, spec, e) from None
         raise
-    s.state = (sync or StartSync()).ok(s.done, s.state)
     identity, ident_hash = spec.identity(), spec.identity_hash()
     last_ckpt = s.done
 
@@ -453,6 +559,17 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
             return _agreed_stop(stop)
 
         def on_chunk(state, ran: int, m: dict, dt: float) -> None:
+            """Writes the chunk; tells the other processes whether to checkpoint now
+            (`_verdict`), or to stop if this raises."""
+            told = []  # the verdict, once sent
+            try:
+                record_chunk(state, ran, m, dt, told)
+            except BaseException:
+                if not told:
+                    _verdict(ABORT)
+                raise
+
+        def record_chunk(state, ran: int, m: dict, dt: float, told: list) -> None:
             nonlocal last_ckpt
             a, b = s.done, start + ran
             newly = diverged_seeds(m, a, s.diverged)
@@ -482,7 +599,9 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
                            "on_diverge=continue: marked diverged, the other seeds go on")
             s.state = state
             extra.update(_diverged_extra(s))
-            if b - last_ckpt >= spec.checkpoint_every or b == spec.tasks:
+            now = b - last_ckpt >= spec.checkpoint_every or b == spec.tasks
+            told.append(_verdict(SAVE if now else GO))
+            if now:
                 save(b)
                 last_ckpt = b
             write_progress("running", **extra)
@@ -634,9 +753,12 @@ def _diverge_message(state, newly: dict, last_ckpt: int, others: bool) -> str:
     import numpy as np
 
     seed, t = min(newly.items(), key=lambda kv: (kv[1], kv[0]))
-    bad = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_flatten_with_path(
-        jax.tree.map(lambda a: a[seed], state.method))[0]
-        if not np.all(np.isfinite(np.asarray(x, np.float64)))]
+    # The seed's row where this process holds it (never a collective: on several processes
+    # process 0 alone writes this message; a seed held by another one names no leaf).
+    rows = [(p, devices.local_row(x, seed)) for p, x in
+            jax.tree_util.tree_flatten_with_path(state.method)[0]]
+    bad = [jax.tree_util.keystr(p) for p, x in rows
+           if x is not None and not np.all(np.isfinite(np.asarray(x, np.float64)))]
     what = ", ".join(f"method{b}" for b in bad[:4]) + (" ..." if len(bad) > 4 else "")
     more = f" (and seeds {sorted(set(newly) - {seed})})" if len(newly) > 1 else ""
     return (f"diverged: seed {seed}, task {t}: non-finite {what or 'state'}{more}; the last "
