@@ -182,5 +182,6 @@ def test_sweep_on_two_processes_equals_one(setup, env):
 
 
 def test_distributed_flags_need_distributed(capsys):
-    assert cli.main(["run", "x.yaml", "--process-id", "1"]) == 2
-    assert "need --distributed" in capsys.readouterr().err
+    for command in ("run", "sweep"):
+        assert cli.main([command, "x.yaml", "--process-id", "1"]) == 2
+        assert "need --distributed" in capsys.readouterr().err
