@@ -270,23 +270,27 @@ class Checkpointer:
             for i, (path, shape, dtype) in enumerate(zip(struct_c["paths"], struct_c["shapes"],
                                                          struct_c["dtypes"]))}
         ocp = self._ocp
+        failed = None
         try:
             out = self._mngr.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(abstract)))
             leaves = dict(out.state)
         except Exception as e:
+            failed = short_error(e)
+        # Several processes: one verdict for all (collectives), so none waits for another
+        # that gave up.
+        if devices.any_process(failed is not None):
             mute_closed_loop_noise()
             self.close(quiet=True)
             raise CheckpointError(
-                f"checkpoint {self._where(step)} is corrupted or incomplete: {short_error(e)}"
+                f"checkpoint {self._where(step)} is corrupted or incomplete: "
+                f"{failed or 'another process could not read its shards'}"
                 + self._others(step, steps)) from None
         if whole is not None or not rows:  # this process's copy of each leaf, whole
             leaves = {k: devices.whole_here(v) for k, v in leaves.items()}
-        intact = set(leaves) == set(abstract) and (
-            rows_digest(leaves) if rows else leaves_digest(leaves)) == meta.get("leaves_sha256")
-        if devices.multi_process():  # one verdict on every process (a collective)
-            intact = not devices.any_process(not intact)
-        if not intact:
+        digest = rows_digest(leaves) if rows else leaves_digest(leaves)  # every process
+        if devices.any_process(set(leaves) != set(abstract)
+                               or digest != meta.get("leaves_sha256")):
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted: its arrays do not match the "
                 f"SHA-256 recorded when it was saved" + self._others(step, steps))
