@@ -138,6 +138,28 @@ def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
             c[k], b[k], equal_nan=True), k
 
 
+def test_a_damaged_shard_is_caught_on_one_process(setup, tmp_path):
+    """Bit flips in process 1's shards of the last checkpoint: a one-process restore says the
+    checkpoint is corrupted (orbax's read or the rows digest), the one before restores."""
+    from pblrl_jax.commands.run import load_checkpoint
+    from pblrl_jax.errors import CheckpointError
+
+    run = str(tmp_path / "two")
+    shutil.copytree(setup["two"], run)
+    state_dir = os.path.join(rundir.RunPaths(run).checkpoints, "8", "state", "ocdbt.process_1")
+    files = [os.path.join(r, f) for r, _, fs in os.walk(state_dir) for f in fs
+             if os.sep + "d" in r]
+    assert files
+    for f in files:
+        data = bytearray(open(f, "rb").read())
+        mid = len(data) // 2
+        data[mid:mid + 4] = bytes(b ^ 0xFF for b in data[mid:mid + 4])
+        open(f, "wb").write(bytes(data))
+    with pytest.raises(CheckpointError, match=r"/8 is corrupted"):
+        load_checkpoint(run)
+    assert load_checkpoint(run, step=4)[3] == 4
+
+
 def test_two_process_resume_of_a_one_process_checkpoint(setup, env):
     """A checkpoint one process wrote (whole-bytes digest) restores on two processes (each
     reads it whole, then keeps its shards); --step 4 discards the later checkpoint."""
