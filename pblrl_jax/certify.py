@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import functools
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pblrl_jax import bounds
+from pblrl_jax import bounds, devices
 from pblrl_jax.costs import clipped_fraction, trajectory_costs
 from pblrl_jax.distributions import kl, sample
 from pblrl_jax.loop import Trainer, seed_key, task_keys
@@ -136,7 +137,7 @@ def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
 def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = None,
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
             initial_cost=None, spans="auto", span_samples: int = SPAN_SAMPLES,
-            span_episodes: int = SPAN_EPISODES) -> list[dict]:
+            span_episodes: int = SPAN_EPISODES, seed_groups="auto") -> list[dict]:
     """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
     for a PB-LRL `LoopState` [S].
 
@@ -154,8 +155,12 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
         (none: only the one-window certificate).
       span_samples: L of the span certificates (fresh thetas per span task).
       span_episodes: E, zero-shot episodes of each of those thetas.
+      seed_groups: the seeds' evaluations run in this many groups side by side from threads
+        (`group_count`; "auto": one per core on a CPU): one jitted call keeps XLA's CPU runtime
+        near one core.
     """
     delta = _check(trainer, n_tasks, delta, samples_per_task)
+    groups = group_count(seed_groups, state.task_index.shape[0])
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
         if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
                 or span_samples < 1):
@@ -181,7 +186,8 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             idx = np.nonzero(n_win == length)[0]
             part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
                            seed_ids[idx], batch, samples_per_task,
-                           None if init is None else init[idx], spans, span_samples, span_episodes)
+                           None if init is None else init[idx], spans, span_samples, span_episodes,
+                           seed_groups)
             for i, cert in zip(idx, part):
                 out[i] = cert
         return out
@@ -191,9 +197,10 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     lo, hi = fam.return_bounds
     L = samples_per_task
     run_heldout, run_posterior = _programs(trainer, n, n_tasks, min(batch, n_tasks), L)
-    h_pk, h_post = map(np.asarray, run_heldout(jnp.asarray(seed_ids), lw.dist, ms.dist))
-    post = run_posterior(jnp.asarray(seed_ids), state.key, jnp.asarray(starts, jnp.int32),
-                         ms.dist)
+    h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
+                                             lw.dist, ms.dist))
+    post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
+                     jnp.asarray(starts, jnp.int32), ms.dist)
     post_costs, post_clipped, task_params = map(np.asarray, post)
     kl_k = np.asarray(jax.vmap(kl)(lw.dist, lw.prior))
     kl_post = np.asarray(jax.vmap(kl)(ms.dist, lw.prior))
@@ -253,12 +260,41 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if spans is not None:
         span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
                                  heldout_cost=[x["posterior_heldout_cost"] for x in out],
-                                 initial_cost=initial_cost, episodes=span_episodes)
+                                 initial_cost=initial_cost, episodes=span_episodes,
+                                 seed_groups=groups)
         for x, sp in zip(out, span):
             x.update(sp)
             if sp["span_bound"] < x["posterior_bound"]:
                 x["statement"] = span_statement(x, lo, hi)
     return out
+
+
+def group_count(seed_groups, n_seeds: int) -> int:
+    """The seed groups for `n_seeds` seeds: "auto" is `devices.default_seed_groups` (one group
+    per core on a CPU, 1 elsewhere); an integer G >= 1 is used as the largest divisor of the
+    seeds that is <= G (a subset of seeds, as adaptive N certifies, need not divide by G)."""
+    if seed_groups == "auto":
+        return devices.default_seed_groups(n_seeds)
+    if isinstance(seed_groups, bool) or not isinstance(seed_groups, int) or seed_groups < 1:
+        raise ValueError(f"--seed-groups={seed_groups!r} is invalid: allowed an integer >= 1 "
+                         "or auto")
+    return max(g for g in range(1, min(seed_groups, n_seeds) + 1) if n_seeds % g == 0)
+
+
+def by_groups(program, groups: int, *args):
+    """`program(*args)` with every argument's leading (seed) axis cut into `groups` equal parts,
+    each part's call made from its own thread (XLA releases the GIL while it runs), the outputs
+    joined in seed order as numpy arrays. A vmapped row does not depend on the rows beside it,
+    so the result is the one call's, bit for bit (tests/test_certify.py)."""
+    if groups == 1:
+        return program(*args)
+    n = jax.tree.leaves(args)[0].shape[0]
+    size = n // groups
+    parts = [jax.tree.map(lambda x, i=i: x[i * size:(i + 1) * size], args)
+             for i in range(groups)]
+    with ThreadPoolExecutor(min(groups, devices.cores())) as pool:
+        outs = list(pool.map(lambda a: jax.device_get(program(*a)), parts))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
 
 
 def span_statement(x: dict, lo: float, hi: float) -> str:
@@ -401,7 +437,7 @@ def span_bound(sample_cost: float, kl_div: float, n: int, samples: int, delta: f
 def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
                       samples: int = SPAN_SAMPLES, seed_ids=None, heldout_cost=None,
                       initial_cost=None, task_batch: int = 10,
-                      episodes: int = SPAN_EPISODES) -> list[dict]:
+                      episodes: int = SPAN_EPISODES, seed_groups="auto") -> list[dict]:
     """Span certificates of each seed's current distribution Q = P_{k+1} (keys SPAN_FIELDS).
 
     For each candidate length n (`span_candidates`, fixed before looking), the span is the last
@@ -421,6 +457,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
         posterior_heldout_cost), compared with the bound.
       initial_cost: f32[S] (optional) the initial policy's cost, for `span_vacuous`.
       task_batch: span tasks evaluated together (vmapped).
+      seed_groups: as `certify`'s.
     """
     ms = state.method
     n_seeds = state.task_index.shape[0]
@@ -434,9 +471,9 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
     fam = trainer.family
     lo, hi = fam.return_bounds
     program = _span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
-    costs, clipped = map(np.asarray, program(jnp.asarray(seed_ids), state.key,
-                                             jnp.full((n_seeds,), t_end - n_big, jnp.int32),
-                                             ms.dist))
+    costs, clipped = map(np.asarray, by_groups(
+        program, group_count(seed_groups, n_seeds), jnp.asarray(seed_ids), state.key,
+        jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
     out = []
     for i in range(n_seeds):
         entries = prior_entries(ms, i, t_end)

@@ -171,6 +171,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--span-episodes", type=int, default=None, metavar="E",
                    help="zero-shot episodes of each of those thetas (default 1: for a budget "
                         "of L x E episodes, one per theta gives the most independent samples)")
+    c.add_argument("--seed-groups", type=_seed_groups, default="auto", metavar="G",
+                   help="evaluate the seeds in G equal groups from threads, at most one per "
+                        "core (default auto: one per core on a CPU; one jitted call keeps "
+                        "XLA's CPU runtime near one core)")
     c.add_argument("--joint", action="store_true",
                    help="all seeds together (each at delta / S, S = seeds): the S statements "
                         "(x K windows with --all --union) hold together at the stated confidence")
@@ -540,7 +544,8 @@ def _certify(a) -> int:
         raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
     spans = certify.parse_spans(a.span)
     opts = dict(n_tasks=a.tasks, delta=a.delta, samples=a.samples, spans=spans,
-                span_samples=a.span_samples, span_episodes=a.span_episodes, joint=a.joint)
+                span_samples=a.span_samples, span_episodes=a.span_episodes, joint=a.joint,
+                seed_groups=a.seed_groups)
     if a.all:
         certs = certify.certify_all(a.dir, union=a.union, **opts)
     else:

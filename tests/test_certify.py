@@ -301,3 +301,18 @@ def test_span_settings_are_checked_before_any_rollout(run):
         certify(tr, res.state, n_tasks=10, span_episodes=0)
     with pytest.raises(ValueError, match="--span=8 is invalid"):
         certify(tr, res.state, n_tasks=10, spans=[8])
+
+
+def test_seed_groups_give_the_one_call_certificate(run):
+    """Seeds evaluated in groups from threads (two here) give the certificate of one vmapped
+    call over all seeds, field for field; a bad --seed-groups is one line."""
+    from pblrl_jax import certify as certify_mod
+
+    tr, res, certs = run
+    one = certify(tr, res.state, n_tasks=50, batch=20, samples_per_task=4, seed_groups=1)
+    two = certify(tr, res.state, n_tasks=50, batch=20, samples_per_task=4, seed_groups=2)
+    assert one == two
+    assert certify_mod.group_count(4, 6) == 3 and certify_mod.group_count(2, 7) == 1
+    assert certify_mod.group_count(1, 10) == 1
+    with pytest.raises(ValueError, match=r"--seed-groups=0 is invalid: allowed an integer"):
+        certify_mod.group_count(0, 4)

@@ -77,9 +77,11 @@ def statement_delta(base: float, union_windows: int = 1, seeds: int = 1,
 def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
                 step: Optional[int] = None, samples: int = 10, union_k: int = 1,
                 spans="auto", span_samples: Optional[int] = None,
-                span_episodes: Optional[int] = None, joint: bool = False) -> dict:
+                span_episodes: Optional[int] = None, joint: bool = False,
+                seed_groups="auto") -> dict:
     """Certify one checkpoint of `run_dir` and write its certificate files. `span_samples` and
-    `span_episodes` default to `certify.SPAN_SAMPLES` / `SPAN_EPISODES`."""
+    `span_episodes` default to `certify.SPAN_SAMPLES` / `SPAN_EPISODES`; `seed_groups` as
+    `certify.certify`'s."""
     from pblrl_jax.certify import SPAN_EPISODES, SPAN_SAMPLES, certify
 
     span_samples = SPAN_SAMPLES if span_samples is None else span_samples
@@ -98,7 +100,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
                         seed_ids=spec.seed_ids,
                         initial_cost=_initial_cost(run_dir, spec.seeds), spans=spans,
-                        span_samples=span_samples, span_episodes=span_episodes)
+                        span_samples=span_samples, span_episodes=span_episodes,
+                        seed_groups=seed_groups)
     except ValueError as e:
         raise ConfigError(f"{run_dir}: {e}") from None
     for s in seeds:
@@ -129,7 +132,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None,
                 samples: int = 10, union: bool = False, spans="auto",
                 span_samples: Optional[int] = None, span_episodes: Optional[int] = None,
-                joint: bool = False) -> list[dict]:
+                joint: bool = False, seed_groups="auto") -> list[dict]:
     """`certify_dir` for every kept checkpoint that follows a meta update, oldest first.
 
     The held-out tasks are the same at every checkpoint (their keys depend on the seed only), so
@@ -145,7 +148,7 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     k = len(steps) if union else 1
     return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k,
                         spans=spans, span_samples=span_samples, span_episodes=span_episodes,
-                        joint=joint)
+                        joint=joint, seed_groups=seed_groups)
             for s in steps]
 
 
