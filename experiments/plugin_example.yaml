@@ -5,7 +5,7 @@ description: Reptile (a plug-in method) on CartPole-Goal with uniform goals (a p
 env: cartpole-goal-uniform
 env_kwargs: {width: 0.5}
 method: reptile
-beta: 0.1
+reptile_lr: 0.1
 seeds: 4
 tasks: 200
 episodes: {cost: 10, finetune: 10}

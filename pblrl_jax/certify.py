@@ -93,18 +93,24 @@ def window_lengths(config) -> list[int]:
     """The window lengths the adaptive-N rule can reach from n_init (`pblrl._next_window_length`:
     grown ceil(n grow / B) B, shrunk floor(n / grow / B) B, or kept, clipped to [n_min, n_max]);
     [N] without adaptive N."""
-    if config.adaptive_n == ():
+    a, b = _adaptive_n(config), config.parallel_tasks
+    if a is None:
         return [int(config.N)]
-    a, b = config.adaptive_n_dict, config.parallel_tasks
-    seen, todo = set(), [int(a["n_init"])]
+    seen, todo = set(), [int(a.n_init)]
     while todo:
         n = todo.pop()
         if n in seen:
             continue
         seen.add(n)
-        todo += [int(min(math.ceil(n * a["grow"] / b) * b, a["n_max"])),
-                 int(max(math.floor(n / a["grow"] / b) * b, a["n_min"]))]
+        todo += [int(min(math.ceil(n * a.grow / b) * b, a.n_max)),
+                 int(max(math.floor(n / a.grow / b) * b, a.n_min))]
     return sorted(seen)
+
+
+def _adaptive_n(config):
+    """The run's adaptive window rule (`methods.pblrl.AdaptiveNConfig`), or None for a fixed N
+    (or a method without the option)."""
+    return getattr(config.options, "adaptive_n", None)
 
 
 def window_choices(config) -> int:
@@ -113,14 +119,17 @@ def window_choices(config) -> int:
     end e lies in (T - n_max, T] (the open window holds fewer than n_max tasks) and its length
     is one of `window_lengths`, so at most n_max * len(window_lengths) (start, length) pairs.
     1 for a fixed N: the window is then fixed by T alone."""
-    if config.adaptive_n == ():
+    a = _adaptive_n(config)
+    if a is None:
         return 1
-    return int(config.adaptive_n_dict["n_max"]) * len(window_lengths(config))
+    return int(a.n_max) * len(window_lengths(config))
 
 
 def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
+    from pblrl_jax import methods
+
     c = trainer.config
-    if c.method != "pblrl":
+    if not methods.get(c.method).has_bound:
         raise ValueError(f"certify needs a PB-LRL run; this run's method is {c.method!r}")
     if isinstance(n_tasks, bool) or not isinstance(n_tasks, int) or n_tasks < 1:
         raise ValueError(f"--tasks={n_tasks!r} must be an integer >= 1")
@@ -316,9 +325,8 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
 
 def span_base(config) -> int:
     """The window length that span candidates are multiples of: N, or adaptive_n's n_init."""
-    if config.adaptive_n != ():
-        return int(config.adaptive_n_dict["n_init"])
-    return int(config.N)
+    a = _adaptive_n(config)
+    return int(config.N) if a is None else int(a.n_init)
 
 
 def span_candidates(config, tasks_trained: int, spans="auto") -> tuple[int, ...]:

@@ -69,12 +69,12 @@ def _labels(dirs: list[str]) -> list[tuple[str, str]]:
 
 
 def _name(label: str, cfg: dict) -> str:
-    from pblrl_jax.methods import USES_N
+    from pblrl_jax.methods import uses_window
 
     if cfg.get("adaptive_n"):
         a = cfg["adaptive_n"]
         return f"{label} (adaptive N in [{a.get('n_min')}, {a.get('n_max')}])"
-    if "N=" in label or cfg.get("method", "pblrl") not in USES_N:
+    if "N=" in label or not uses_window(cfg.get("method", "pblrl")):
         return label
     return f"{label} (N={cfg.get('N')})"
 

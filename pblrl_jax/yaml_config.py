@@ -56,10 +56,19 @@ from typing import Any, Iterable, Optional
 import yaml
 
 from pblrl_jax import config as config_mod
+from pblrl_jax import runformat
 from pblrl_jax.config import Config
 from pblrl_jax.errors import ConfigError
 
-CONFIG_KEYS = tuple(f.name for f in dataclasses.fields(Config))
+
+def config_keys() -> tuple:
+    """The flat `Config` keys: the run-wide fields and every registered method's options (a
+    plug-in's too, once imported)."""
+    from pblrl_jax import methods
+
+    return tuple(k for k in config_mod.FIELDS if k != "options") + tuple(methods.option_keys())
+
+
 RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
                 "seed_groups": "auto", "on_diverge": "stop", "seed_ids": None}
 ON_DIVERGE = ("stop", "continue")
@@ -68,7 +77,12 @@ RUN_LEGACY = {"seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range",
               "logger")
 ENV_KWARG_KEYS = ("task", "reward_range")  # top-level shorthands for env_kwargs.<key>
-ALLOWED_KEYS = tuple(sorted(set(CONFIG_KEYS) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
+
+
+def allowed_keys() -> tuple:
+    """Every top-level key an experiment file may hold."""
+    return tuple(sorted(set(config_keys()) | set(RUN_DEFAULTS) | set(EXTRA_KEYS)))
+
 EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
                 "per_update": "episodes_per_update"}
 PRESETS = ("default", "paper")
@@ -166,7 +180,7 @@ class RunSpec:
             d["plugins"] = list(self.plugins)
         if self.logger:
             d["logger"] = list(self.logger)
-        d.update(self.config.to_dict())
+        d.update(runformat.config_mapping(self.config))
         d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
                  checkpoint_every=self.checkpoint_every, keep=self.keep)
         if self.seed_groups != 1:
@@ -179,7 +193,7 @@ class RunSpec:
 
     def identity(self) -> dict:
         """What determines the results (Config + seeds): a resume must match it exactly."""
-        d = self.config.to_dict()
+        d = runformat.config_mapping(self.config)
         d.update({k: getattr(self, k) for k in IDENTITY_RUN_KEYS})
         # Seed groups change results at the level of float rounding: part of the identity, but
         # only when used, so runs made before the option keep theirs.
@@ -284,7 +298,7 @@ def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set")
         parts = key.split(".")
         if not key or not all(parts):
             raise ConfigError(f"--set {item!r}: empty key")
-        _check_known(f"--set {item}", [parts[0]], ALLOWED_KEYS)
+        _check_known(f"--set {item}", [parts[0]], allowed_keys())
         node = spec
         for p in parts[:-1]:
             if node.get(p) is None:
@@ -317,6 +331,7 @@ def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = No
     """Reads an experiment file, applies `--set` strings and typed `settings` (e.g. the CLI's
     `{"seeds": 2, "tasks": 100}`, set as they are), and expands and validates it."""
     raw = read_yaml(path)
+    _load_plugins(path, raw.get("plugins"))  # first: their methods' option keys are known
     spec = apply_settings(apply_overrides(raw, overrides), settings)
     if spec.get("seed_ids") != raw.get("seed_ids") and spec.get("seeds") == raw.get("seeds"):
         spec.pop("seeds", None)  # a seed range given now sets the seed count: the file's goes
@@ -328,7 +343,7 @@ def apply_settings(spec: dict, settings: Optional[dict]) -> dict:
     spec = copy.deepcopy(spec)
     for key, v in (settings or {}).items():
         if v is not None:
-            _check_known("settings", [key], ALLOWED_KEYS)
+            _check_known("settings", [key], allowed_keys())
             spec[key] = v
     return spec
 
@@ -417,11 +432,11 @@ def add_grid(source: str, sweep: Any, grid: dict) -> Any:
 
 
 def _check_sweep_key(source: str, key: Any, value: Any) -> None:
-    top = str(key).split(".")[0]
+    top, keys = str(key).split(".")[0], config_keys()
     if key == "method":
         raise _err(source, "sweep over method: give method as a list instead")
-    if top not in CONFIG_KEYS or ("." in str(key) and top != "env_kwargs"):
-        allowed = [k for k in CONFIG_KEYS if k != "method"] + ["env_kwargs.<arg>"]
+    if top not in keys or ("." in str(key) and top != "env_kwargs"):
+        allowed = [k for k in keys if k != "method"] + ["env_kwargs.<arg>"]
         raise _bad(source, f"sweep.{key}", value, f"a sweep over one of {allowed}")
 
 
@@ -437,9 +452,9 @@ def point_name(point: dict) -> str:
 def parse(spec: dict, source: str = "<config>") -> Experiment:
     """Maps a mapping (see the module doc) onto `Config`s and run settings: one `RunSpec` per
     method x sweep point. Values are checked by `Config`'s own validator."""
-    _check_known(source, spec, ALLOWED_KEYS)
+    plugins = _load_plugins(source, spec.get("plugins"))  # first: their option keys are known
+    _check_known(source, spec, allowed_keys())
     base: dict = {}
-    plugins = _load_plugins(source, spec.get("plugins"))
 
     preset = spec.get("preset", "default")
     if preset not in PRESETS:
@@ -464,7 +479,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                     raise _err(source, f"episodes.{short} and {full} both given; keep one")
                 base[full] = episodes[short]
 
-    for k in CONFIG_KEYS:
+    for k in config_keys():
         if k in spec and k != "method":
             base[k] = spec[k]
     if "env_kwargs" in base:
@@ -481,7 +496,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
             base.setdefault("env_kwargs", {})
             base["env_kwargs"] = dict(base["env_kwargs"] or {}, **{key: spec[key]})
 
-    methods = spec.get("method", Config.method)
+    methods = spec.get("method", config_mod.DEFAULT_METHOD)
     method_list = isinstance(methods, list)
     if method_list:
         if not methods or len(set(map(str, methods))) != len(methods):
@@ -526,8 +541,7 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     runs = []
     for m in methods:
         for point in grid:
-            d = copy.deepcopy(base)
-            d["method"] = m
+            d = _for_method(base, m, methods if method_list else [m])
             for key, v in point.items():
                 if key.startswith("env_kwargs."):
                     d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
@@ -548,6 +562,18 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                                 description=description, plugins=plugins, logger=logger))
     return Experiment(source=source, spec=spec, runs=tuple(runs),
                       grouped=method_list or spec.get("sweep") is not None)
+
+
+def _for_method(base: dict, method: str, listed: list) -> dict:
+    """The config keys of one method of a method list: the options of the other listed methods
+    dropped (`method: [pblrl, maml]` with `maml_order: 1` sets MAML's order only)."""
+    from pblrl_jax import methods
+
+    owners = methods.option_keys()
+    d = {k: copy.deepcopy(v) for k, v in base.items()
+         if owners.get(k) in (None, method) or owners[k] not in listed}
+    d["method"] = method
+    return d
 
 
 def _load_plugins(source: str, specs: Any) -> tuple:
@@ -581,14 +607,14 @@ def _make_config(d: dict, where: str) -> Config:
 def stored_mapping(d: dict) -> dict:
     """A mapping a run wrote (config.yaml, experiment.yaml) with the legacy meaning of the keys it
     lacks (`config.LEGACY`, `RUN_LEGACY`): what it meant when it was written."""
-    return {**config_mod.LEGACY, **RUN_LEGACY, **d}
+    return {**runformat.LEGACY, **RUN_LEGACY, **d}
 
 
 def for_storage(d: dict) -> dict:
     """The inverse of `stored_mapping` for a user's experiment mapping about to be stored: the
     keys whose default changed are written out at today's default, so that the stored file keeps
     meaning what it means now."""
-    today = {k: getattr(Config(), k) for k in config_mod.LEGACY}
+    today = {k: getattr(Config(), k) for k in runformat.LEGACY}
     today.update({k: RUN_DEFAULTS[k] for k in RUN_LEGACY})
     return {**today, **d}
 
@@ -626,7 +652,10 @@ def _implied(k: str):
     """What an identity lacking key `k` means: identities leave out the options added later
     while they hold the value of a run made before them (`Config.to_dict`, `RunSpec.identity`),
     so a message shows that value, not a placeholder."""
-    implied = {**config_mod.OPTIONAL, **config_mod.LEGACY, "seed_groups": 1}
+    from pblrl_jax import methods
+
+    implied = {k: v for m in methods.REGISTRY.values() for k, v in m.options.defaults().items()}
+    implied.update({**runformat.OPTIONAL, **runformat.LEGACY, "seed_groups": 1})
     return implied.get(k, "<absent>")
 
 

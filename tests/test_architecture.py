@@ -23,7 +23,7 @@ LAYERS = {
 SHELL = {"pblrl_jax.driver", "pblrl_jax.rundir", "pblrl_jax.checkpoint", "pblrl_jax.yaml_config",
          "pblrl_jax.experiment", "pblrl_jax.sweep", "pblrl_jax.plotting",
          "pblrl_jax.compilation_cache", "pblrl_jax.export", "pblrl_jax.footprint",
-         "pblrl_jax.plugins", "pblrl_jax.tracking"}
+         "pblrl_jax.plugins", "pblrl_jax.tracking", "pblrl_jax.runformat"}
 
 
 def _modules() -> dict:

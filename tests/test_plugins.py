@@ -63,17 +63,33 @@ def test_the_plugin_experiment_runs_resumes_and_exports(tmp_path, env, capsys):
     assert "12 rows written" in capsys.readouterr().out
 
 
-def test_reptile_moves_mu_by_beta_toward_the_finetuned_weights():
+def test_reptile_moves_mu_by_its_own_step_toward_the_finetuned_weights():
     spec = importlib.util.spec_from_file_location("reptile_plugin_test", PLUGIN)
     spec.loader.exec_module(importlib.util.module_from_spec(spec))
     base = Config(env="cartpole-goal-uniform", method="reptile", horizon=30, cost_episodes=2,
                   finetune_episodes=2, episodes_per_update=1)
     tr = make_train(base)
     st = jax.tree.map(lambda x: x[0], tr.init(jnp.arange(1)))
-    mus = [np.asarray(tr.task(st, traced(base.replace(beta=b)))[0].method) for b in (0.5, 1.0)]
+    mus = [np.asarray(tr.task(st, traced(base.replace(reptile_lr=r)))[0].method)
+           for r in (0.5, 1.0)]
     mu0 = np.asarray(st.method)
     assert not np.allclose(mus[1], mu0)
     np.testing.assert_allclose(mus[0], (mu0 + mus[1]) / 2, rtol=1e-5, atol=1e-6)
+
+
+def test_a_plugin_declares_and_validates_its_own_hyper_parameter():
+    spec = importlib.util.spec_from_file_location("reptile_plugin_test", PLUGIN)
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))
+    c = Config(env="cartpole-goal-uniform", method="reptile", reptile_lr=0.25)
+    assert c.options.lr == 0.25 and c.to_dict()["reptile_lr"] == 0.25
+    assert Config.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="config reptile_lr=2.0 is invalid: allowed a number"):
+        c.replace(reptile_lr=2.0)
+    with pytest.raises(ValueError, match="it is an option of method 'reptile'"):
+        Config(reptile_lr=0.25)  # PB-LRL has no such option
+    with pytest.raises(ValueError, match="option key 'reptile_lr' is taken by method"):
+        methods.register_method("another", lambda *a: 0, lambda *a: 0,
+                                options=methods.REGISTRY["reptile"].options)
 
 
 def test_registration_refuses_taken_and_bad_names():

@@ -14,7 +14,7 @@ import os
 import time
 from typing import Optional
 
-from pblrl_jax import rundir
+from pblrl_jax import methods, rundir
 from pblrl_jax.certify import VACUOUS, initial_cost
 from pblrl_jax.commands.run import load_checkpoint
 from pblrl_jax.errors import CheckpointError, ConfigError
@@ -88,7 +88,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     if rundir.is_run_dir(run_dir):  # damaged metrics: one line, before any compute
         rundir.check_metrics(run_dir)
     spec, trainer, state, done = load_checkpoint(run_dir, step)
-    if spec.config.method != "pblrl":
+    if not methods.get(spec.config.method).has_bound:
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "
                           f"{spec.config.method!r}")
     base = spec.config.delta if delta is None else delta

@@ -143,11 +143,11 @@ def _value_text(v) -> str:
 
 
 def describe(spec: RunSpec) -> str:
-    from pblrl_jax.methods import USES_N
+    from pblrl_jax.methods import uses_window
 
     c = spec.config
     kw = ", ".join(f"{k}={_value_text(v)}" for k, v in c.env_kwargs)
-    n = f" N={c.N}" if c.method in USES_N else ""
+    n = f" N={c.N}" if uses_window(c.method) else ""
     a, b = spec.seed_range
     seeds = f"{spec.seeds} seeds" + (f" (ids {a}..{b - 1})" if a else "")
     return (f"{c.env}({kw}) method={c.method}{n}, {seeds} x {spec.tasks} "
@@ -803,9 +803,11 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
 
 
 def warn_no_meta_update(specs, quiet: bool) -> None:
+    from pblrl_jax.methods import uses_window
+
     for spec in specs:
         c = spec.config
-        if c.method in ("pblrl", "maml") and spec.tasks < c.N:
+        if uses_window(c.method) and spec.tasks < c.N:
             say(quiet, f"pblrl: warning: {spec.name or 'the run'}: tasks={spec.tasks} < N={c.N}: "
                        "no meta update will happen (nothing is learned across tasks)")
 

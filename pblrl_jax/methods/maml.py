@@ -42,13 +42,17 @@ exact gradient of a bandit's expected post-adaptation return, enumerated).
 
 from __future__ import annotations
 
+from typing import ClassVar, Optional
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from pblrl_jax.checks import fail, is_int, is_num
 from pblrl_jax.costs import trajectory_costs
 from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
                                       meta_period_done, no_meta_metrics, select)
+from pblrl_jax.methods.method import Method, MethodConfig, static
 from pblrl_jax.rollout import Trajectory, rollout
 from pblrl_jax.vpg import (advantages, lvc_surrogate, make_optimizer, reward_to_go,
                            reward_to_go_moments, surrogate)
@@ -59,6 +63,35 @@ DICE_BASELINE_RATE = 0.1  # EMA rate of the DiCE term's baseline b over earlier 
 
 
 @struct.dataclass
+class MAMLConfig(MethodConfig):
+    """MAML's own options; flat keys `maml_lr`, `maml_order`, `maml_estimator`."""
+
+    FLAT_PREFIX: ClassVar[str] = "maml_"
+    lr: float = 0.1  # traced: the inner (adaptation) SGD step size
+    order: int = static(2)  # ORDERS: 2 through the inner update, 1 with it stopped
+    estimator: str = static("fixed_adaptation")  # ESTIMATORS: the meta-gradient (module doc)
+
+    def validate(self, run) -> "MAMLConfig":
+        if self.order not in ORDERS:
+            fail("maml_order", self.order, f"one of {list(ORDERS)}")
+        if self.estimator not in ESTIMATORS:
+            fail("maml_estimator", self.estimator, f"one of {list(ESTIMATORS)}")
+        if not is_num(self.lr) or self.lr <= 0:
+            fail("maml_lr", self.lr, "a finite number > 0")
+        if run.cost_episodes < 2:
+            fail("cost_episodes", run.cost_episodes,
+                 "an integer >= 2 for method 'maml' (adaptation + evaluation episodes)")
+        if self.estimator in ("dice", "lvc") and self.order != 2:
+            fail("maml_estimator", self.estimator,
+                 f"'fixed_adaptation' with maml_order={self.order} ('{self.estimator}' needs "
+                 "order 2)")
+        if self.estimator == "dice" and is_int(run.parallel_tasks) and run.parallel_tasks > 1:
+            fail("parallel_tasks", run.parallel_tasks, "1 with maml_estimator 'dice' (its "
+                 "baseline is updated by every task, so a block's tasks are not independent)")
+        return self
+
+
+@struct.dataclass
 class MAMLState:
     phi: jax.Array  # f32[d]
     opt_state: object
@@ -66,7 +99,7 @@ class MAMLState:
     count: jax.Array  # f32[]
     # "dice" only (None otherwise, so earlier runs' state and checkpoints are unchanged):
     # f32[2] = (EMA of earlier tasks' evaluation return G_e, tasks seen).
-    value_baseline: object = None
+    value_baseline: Optional[jax.Array] = None
 
 
 def split_episodes(cost_episodes: int) -> tuple[int, int]:
@@ -78,7 +111,7 @@ def split_episodes(cost_episodes: int) -> tuple[int, int]:
 def init(ctx: MethodContext, cfg, key: jax.Array) -> MAMLState:
     phi = init_distribution(ctx, cfg, key).mu
     opt = make_optimizer(cfg.meta_optimizer)
-    vb = jnp.zeros((2,), jnp.float32) if cfg.maml_estimator == "dice" else None
+    vb = jnp.zeros((2,), jnp.float32) if cfg.options.estimator == "dice" else None
     return MAMLState(phi=phi, opt_state=opt.init(phi), grad_sum=jnp.zeros_like(phi),
                      count=jnp.float32(0.0), value_baseline=vb)
 
@@ -135,7 +168,7 @@ class TaskWork:
     """One task's meta-gradient and episodes, computed from phi (fixed within a window)."""
 
     grad: jax.Array  # f32[d]
-    value: object  # f32[] G_e ("dice"), or None
+    value: Optional[jax.Array]  # f32[] G_e ("dice"), or None
     cost: jax.Array  # f32[]
     cost_returns: jax.Array  # f32[cost_episodes]
     finetune_returns: jax.Array  # f32[finetune_episodes]
@@ -145,18 +178,18 @@ class TaskWork:
 def task_work(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg) -> TaskWork:
     """Adaptation and evaluation episodes, the meta-gradient, the fine-tuning. Reads phi and,
     for "dice", the value baseline (updated every task: `parallel_tasks` refuses "dice")."""
-    c, fam, policy = cfg, ctx.family, ctx.policy
+    c, opts, fam, policy = cfg, cfg.options, ctx.family, ctx.policy
     n_a, n_e = split_episodes(c.cost_episodes)
     k_a, k_e, k_ft = jax.random.split(key, 3)
     phi = state.phi
 
     traj_a = rollout(k_a, phi, fam.env, env_params, policy, n_a, c.horizon)
     w_a = advantages(traj_a, c.gamma, c.baseline)
-    phi_adapted = adapt(phi, traj_a, w_a, c.maml_lr, policy, c.maml_order)
+    phi_adapted = adapt(phi, traj_a, w_a, opts.lr, policy, opts.order)
     traj_e = rollout(k_e, phi_adapted, fam.env, env_params, policy, n_e, c.horizon)
     w_e = advantages(traj_e, c.gamma, c.baseline)
     value = None
-    if c.maml_estimator == "dice":
+    if opts.estimator == "dice":
         value = evaluation_value(traj_e, c.gamma)
         b_mean, b_n = state.value_baseline[0], state.value_baseline[1]
         baseline = jnp.where(b_n > 0, b_mean, 0.0)  # b from earlier tasks only
@@ -164,11 +197,11 @@ def task_work(ctx: MethodContext, state: MAMLState, key, env_params, task_index,
         if c.baseline == "normalize":  # the divisor of the evaluation advantages
             rtg = reward_to_go(traj_e.rewards, c.gamma)
             spread = reward_to_go_moments(rtg, traj_e.mask.astype(jnp.float32))[1] + 1e-8
-        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
+        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, opts.lr, policy, opts.order,
                           "dice", value, baseline, spread)
     else:
-        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, c.maml_lr, policy, c.maml_order,
-                          c.maml_estimator)
+        g = meta_gradient(phi, traj_a, w_a, traj_e, w_e, opts.lr, policy, opts.order,
+                          opts.estimator)
 
     _, ft_returns, ft_steps = finetune(ctx, c, k_ft, phi_adapted, env_params,
                                        c.finetune_episodes)
@@ -213,3 +246,7 @@ def task_fold(ctx: MethodContext, state: MAMLState, work: TaskWork, task_index, 
 def task_step(ctx: MethodContext, state: MAMLState, key, env_params, task_index, cfg):
     work = task_work(ctx, state, key, env_params, task_index, cfg)
     return task_fold(ctx, state, work, task_index, cfg)
+
+
+METHOD = Method(name="maml", init=init, task_step=task_step, options=MAMLConfig,
+                task_work=task_work, task_fold=task_fold, uses_window=True)

@@ -25,18 +25,144 @@ the arithmetic are exactly the above):
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Optional
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
 from pblrl_jax import bounds
+from pblrl_jax.checks import fail, is_int, is_num
 from pblrl_jax.costs import cost_weights, trajectory_costs
 from pblrl_jax.distributions import DiagGaussian, ema, kl, reparameterize
 from pblrl_jax.methods.common import (MethodContext, finetune, init_distribution,
                                       meta_period_done, select)
+from pblrl_jax.methods.method import Method, MethodConfig, static
 from pblrl_jax.rollout import rollout
 from pblrl_jax.vpg import make_optimizer, surrogate_grad
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveNConfig:
+    """`adaptive_n`'s settings (static). The first window's size is n_init (default n_min);
+    after each window n grows by `grow` where the window cost rose by more than z standard
+    errors over the previous window's (unstable), shrinks by `grow` where it changed by less
+    (stable but slow), and stays where it fell by more (learning); always within
+    [n_min, n_max] (`_next_window_length`)."""
+
+    n_min: int = 10
+    n_max: int = 100
+    n_init: Optional[int] = None  # None: n_min (resolved by `PBLRLConfig.validate`)
+    grow: float = 2.0
+    z: float = 1.0
+
+    @classmethod
+    def parse(cls, value) -> Optional["AdaptiveNConfig"]:
+        """A flat `adaptive_n` value: a mapping (even {}) turns it on, missing keys taking their
+        defaults; true = all defaults; false / null / () = off (None)."""
+        if value is True:
+            return cls()
+        if value is False or value is None or value == ():
+            return None
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, tuple) and all(isinstance(p, tuple) and len(p) == 2 for p in value):
+            value = dict(value)  # the sorted-pairs form earlier Configs held
+        if not isinstance(value, dict):
+            fail("adaptive_n", value, "a mapping {n_min, n_max, n_init, grow, z}, true (the "
+                 "defaults) or false (off)")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(value) - set(names), key=str)
+        if unknown:
+            fail(f"adaptive_n.{unknown[0]}", value[unknown[0]], f"keys {sorted(names)}")
+        return cls(**value)
+
+    def to_flat(self) -> dict:
+        """The mapping, keys sorted (the form stored runs hold)."""
+        return dict(sorted(dataclasses.asdict(self).items()))
+
+    def resolved(self) -> "AdaptiveNConfig":
+        """Checked (ValueError naming the key) with n_init filled in and grow, z as floats."""
+        for key in ("n_min", "n_max"):
+            if not is_int(getattr(self, key)) or getattr(self, key) < 1:
+                fail(f"adaptive_n.{key}", getattr(self, key), "an integer >= 1")
+        if self.n_max < self.n_min:
+            fail("adaptive_n.n_max", self.n_max, f"an integer >= n_min={self.n_min}")
+        n_init = self.n_min if self.n_init is None else self.n_init
+        if not is_int(n_init) or not self.n_min <= n_init <= self.n_max:
+            fail("adaptive_n.n_init", n_init,
+                 f"an integer in [n_min, n_max] = [{self.n_min}, {self.n_max}]")
+        if not is_num(self.grow) or self.grow <= 1:
+            fail("adaptive_n.grow", self.grow, "a number > 1")
+        if not is_num(self.z) or self.z < 0:
+            fail("adaptive_n.z", self.z, "a number >= 0")
+        return dataclasses.replace(self, n_init=n_init, grow=float(self.grow), z=float(self.z))
+
+
+@struct.dataclass
+class PBLRLConfig(MethodConfig):
+    """PB-LRL's own options, the paper's Section 6 (docs/EXTENSIONS.md), all static and off by
+    default (then the state and the arithmetic are Algorithm 1's); flat keys as named."""
+
+    adaptive_n: Optional[AdaptiveNConfig] = static(None)  # None: a fixed window of N tasks
+    meta_steps: int = static(1)  # meta steps per window; > 1: importance-sampled extra steps
+    meta_ess_min: float = static(0.5)  # guard: least ESS / n of the weights for an extra step
+    meta_buffer: int = static(0)  # tasks stored for meta_steps > 1 (0: N, or adaptive n_max)
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the window length is state (`adaptive_n`) rather than N."""
+        return self.adaptive_n is not None
+
+    @property
+    def buffered(self) -> bool:
+        """Whether the window's tasks are kept for importance-sampled steps (meta_steps > 1)."""
+        return self.meta_steps > 1
+
+    @classmethod
+    def from_flat(cls, flat: dict) -> "PBLRLConfig":
+        flat = dict(flat)
+        if "adaptive_n" in flat:
+            flat["adaptive_n"] = AdaptiveNConfig.parse(flat["adaptive_n"])
+        return super().from_flat(flat)
+
+    def to_flat(self) -> dict:
+        d = super().to_flat()
+        d["adaptive_n"] = () if self.adaptive_n is None else self.adaptive_n.to_flat()
+        return d
+
+    def validate(self, run) -> "PBLRLConfig":
+        """Checks; fills in adaptive_n's n_init and resolves meta_buffer (0 -> the largest
+        window) where meta_steps > 1."""
+        if run.cost_episodes < 1:
+            fail("cost_episodes", run.cost_episodes, "an integer >= 1 for method 'pblrl'")
+        a = None if self.adaptive_n is None else self.adaptive_n.resolved()
+        if not is_int(self.meta_steps) or self.meta_steps < 1:
+            fail("meta_steps", self.meta_steps, "an integer >= 1")
+        if not is_num(self.meta_ess_min) or not 0 < self.meta_ess_min <= 1:
+            fail("meta_ess_min", self.meta_ess_min, "a number with 0 < meta_ess_min <= 1")
+        if not is_int(self.meta_buffer) or self.meta_buffer < 0:
+            fail("meta_buffer", self.meta_buffer, "an integer >= 0 (0: the largest window)")
+        buffer = self.meta_buffer
+        if self.meta_steps > 1:
+            need = run.N if a is None else a.n_max
+            what = f"N={run.N}" if a is None else f"adaptive_n.n_max={a.n_max}"
+            if buffer == 0:
+                buffer = need
+            elif buffer < need:
+                fail("meta_buffer", buffer, f"an integer >= {what} (the window's tasks stored "
+                     "for meta_steps > 1); for a sweep over N, set it to the largest N")
+        return self.replace(adaptive_n=a, meta_buffer=buffer)
+
+    def block_multiples(self, run) -> dict:
+        if self.adaptive_n is None:
+            return {"N": run.N}
+        a = self.adaptive_n
+        return {"adaptive_n.n_init": a.n_init, "adaptive_n.n_max": a.n_max,
+                "adaptive_n.n_min": a.n_min}
+
 
 
 @struct.dataclass
@@ -143,12 +269,13 @@ class PBLRLState:
     opt_state: object
     window: Window
     last_window: LastWindow
-    # None unless the option is on, so a default run's state (and checkpoint) is unchanged.
-    adaptive: object = None
-    buffer: object = None
+    # Present only where the option is on (`PBLRLConfig.adaptive` / `.buffered`), so a default
+    # run's state (and checkpoint) is Algorithm 1's alone.
+    adaptive: Optional[AdaptiveN] = None
+    buffer: Optional[TaskBuffer] = None
     # Last, so that checkpoints written before it existed map leaf for leaf onto the others
-    # (checkpoint.OPTIONAL_STATE: restored as a fresh ring).
-    history: object = None
+    # (checkpoint.OPTIONAL_STATE: restored as a fresh ring). Always set by `init`.
+    history: Optional[PriorHistory] = None
 
 
 def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
@@ -157,14 +284,14 @@ def _zeros_like_dist(d: DiagGaussian) -> DiagGaussian:
 
 def init(ctx: MethodContext, cfg, key: jax.Array) -> PBLRLState:
     dist = init_distribution(ctx, cfg, key)
-    opt = make_optimizer(cfg.meta_optimizer)
+    opt, opts = make_optimizer(cfg.meta_optimizer), cfg.options
     adaptive = buffer = None
-    if cfg.adaptive_n:
+    if opts.adaptive:
         zero = jnp.float32(0.0)
-        adaptive = AdaptiveN(n=jnp.float32(cfg.adaptive_n_dict["n_init"]), cost_sq_sum=zero,
+        adaptive = AdaptiveN(n=jnp.float32(opts.adaptive_n.n_init), cost_sq_sum=zero,
                              prev_cost=zero, prev_var=zero, have_prev=jnp.bool_(False))
-    if cfg.meta_steps > 1:
-        b, d = cfg.meta_buffer, dist.mu.shape[0]
+    if opts.buffered:
+        b, d = opts.meta_buffer, dist.mu.shape[0]
         buffer = TaskBuffer(theta=jnp.zeros((b, d), jnp.float32),
                             grad=jnp.zeros((b, d), jnp.float32), cost=jnp.zeros((b,), jnp.float32))
     return PBLRLState(
@@ -218,10 +345,10 @@ def task_fold(ctx: MethodContext, state: PBLRLState, work: TaskWork, task_index,
         cost_sum=state.window.cost_sum + cost,
         count=state.window.count + 1.0,
     )
-    if state.adaptive is not None:
+    if cfg.options.adaptive:
         state = state.replace(adaptive=state.adaptive.replace(
             cost_sq_sum=state.adaptive.cost_sq_sum + cost ** 2))
-    if state.buffer is not None:
+    if cfg.options.buffered:
         i = state.window.count.astype(jnp.int32)
         b = state.buffer
         state = state.replace(buffer=TaskBuffer(
@@ -246,12 +373,13 @@ def task_step(ctx: MethodContext, state: PBLRLState, key, env_params, task_index
 def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     """The meta step, applied where task_index + 1 is a multiple of N, or where the window
     reaches its adaptive length (a select, not a branch: N is traced, and the step is cheap)."""
-    if state.adaptive is None:
-        is_meta = meta_period_done(task_index, c.N)
-        n_bound = c.N
-    else:
+    opts = c.options
+    if opts.adaptive:
         is_meta = window.count >= state.adaptive.n
         n_bound = state.adaptive.n
+    else:
+        is_meta = meta_period_done(task_index, c.N)
+        n_bound = c.N
     n = window.count
     mean_cost = window.cost_sum / jnp.maximum(n, 1.0)
     scale = 1.0 / jnp.maximum(n, 1.0) if c.grad_reduction == "mean" else 1.0
@@ -266,7 +394,7 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     direction, opt_state = opt.update(grad, state.opt_state, state.dist)
     dist = jax.tree.map(lambda p, u: p - c.beta * u, state.dist, direction)
     extra = {}
-    if state.buffer is not None:
+    if opts.buffered:
         dist, opt_state, extra = _importance_steps(state, dist, opt_state, n, regulariser, c)
     prior = ema(state.prior, dist, c.lam)
 
@@ -280,10 +408,9 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
         **extra,
     )
     adaptive = state.adaptive
-    if adaptive is not None:
+    if opts.adaptive:
         meta["window_n"] = n
-        adaptive = _next_window_length(adaptive, mean_cost, n, c.adaptive_n_dict,
-                                       c.parallel_tasks)
+        adaptive = _next_window_length(adaptive, mean_cost, n, opts.adaptive_n, c.parallel_tasks)
     meta = {k: (v if k == "is_meta" else jnp.where(is_meta, v, jnp.nan)) for k, v in meta.items()}
 
     empty = Window(grad=_zeros_like_dist(state.dist), cost_sum=jnp.float32(0.0),
@@ -298,7 +425,8 @@ def _maybe_meta_update(state: PBLRLState, window: Window, task_index, c):
     return new_state.replace(history=history), meta
 
 
-def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict, block: int = 1) -> AdaptiveN:
+def _next_window_length(a: AdaptiveN, mean_cost, n, rule: AdaptiveNConfig,
+                        block: int = 1) -> AdaptiveN:
     """The adaptive rule, at the close of a window of n tasks with mean cost `mean_cost`.
 
     d = mean cost - previous window's mean cost, se = sqrt(var_mean + previous var_mean)
@@ -312,10 +440,10 @@ def _next_window_length(a: AdaptiveN, mean_cost, n, spec: dict, block: int = 1) 
     var_tasks = jnp.maximum(a.cost_sq_sum / n - mean_cost ** 2, 0.0) * n / jnp.maximum(n - 1.0, 1.0)
     var_mean = var_tasks / n
     d = mean_cost - a.prev_cost
-    tol = spec["z"] * jnp.sqrt(var_mean + a.prev_var)
+    tol = rule.z * jnp.sqrt(var_mean + a.prev_var)
     # Division and multiplication by B = 1 are exact: the sequential rule unchanged bit for bit.
-    grown = jnp.minimum(jnp.ceil(a.n * spec["grow"] / block) * block, spec["n_max"])
-    shrunk = jnp.maximum(jnp.floor(a.n / spec["grow"] / block) * block, spec["n_min"])
+    grown = jnp.minimum(jnp.ceil(a.n * rule.grow / block) * block, rule.n_max)
+    shrunk = jnp.maximum(jnp.floor(a.n / rule.grow / block) * block, rule.n_min)
     n_next = jnp.where(d > tol, grown, jnp.where(jnp.abs(d) <= tol, shrunk, a.n))
     n_next = jnp.where(a.have_prev, n_next, a.n)
     return AdaptiveN(n=n_next.astype(jnp.float32), cost_sq_sum=jnp.float32(0.0),
@@ -356,7 +484,7 @@ def _importance_steps(state: PBLRLState, dist, opt_state, n, regulariser, c):
     opt = make_optimizer(c.meta_optimizer)
     buf, behaviour = state.buffer, state.dist
     scale = 1.0 if c.grad_reduction == "mean" else n  # "sum": n times the mean gradient
-    threshold = c.meta_ess_min * n
+    threshold = c.options.meta_ess_min * n
     w_first, ess_first = importance_weights(dist, behaviour, buf.theta, n)
 
     def step(carry, _):
@@ -373,7 +501,11 @@ def _importance_steps(state: PBLRLState, dist, opt_state, n, regulariser, c):
 
     (dist, opt_state, taken, w, ess), _ = jax.lax.scan(
         step, (dist, opt_state, jnp.float32(0.0), w_first, ess_first), None,
-        length=c.meta_steps - 1)
+        length=c.options.meta_steps - 1)
     extra = dict(meta_steps_taken=1.0 + taken, meta_ess_first=ess_first / n, meta_ess=ess / n,
                  meta_is_cost=w @ buf.cost)
     return dist, opt_state, extra
+
+
+METHOD = Method(name="pblrl", init=init, task_step=task_step, options=PBLRLConfig,
+                task_work=task_work, task_fold=task_fold, has_bound=True, uses_window=True)

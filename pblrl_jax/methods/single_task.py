@@ -14,9 +14,23 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from pblrl_jax.checks import fail
 from pblrl_jax.costs import episode_costs
 from pblrl_jax.distributions import DiagGaussian, sample
 from pblrl_jax.methods.common import MethodContext, finetune, init_distribution, no_meta_metrics
+from pblrl_jax.methods.method import Method, MethodConfig
+
+
+@struct.dataclass
+class SingleTaskConfig(MethodConfig):
+    """No options of its own; its check: an update's episodes divide the task's budget."""
+
+    def validate(self, run) -> "SingleTaskConfig":
+        if run.episodes_per_task % run.episodes_per_update:
+            fail("episodes_per_update", run.episodes_per_update,
+                 f"a divisor of cost_episodes + finetune_episodes = {run.episodes_per_task} "
+                 "for method 'single_task'")
+        return self
 
 
 @struct.dataclass
@@ -51,3 +65,7 @@ def task_fold(ctx: MethodContext, state: SingleTaskState, work, task_index, cfg)
 
 def task_step(ctx: MethodContext, state: SingleTaskState, key, env_params, task_index, cfg):
     return state, task_work(ctx, state, key, env_params, task_index, cfg)
+
+
+METHOD = Method(name="single_task", init=init, task_step=task_step, options=SingleTaskConfig,
+                task_work=task_work, task_fold=task_fold)

@@ -146,7 +146,9 @@ def test_dice_runs_in_the_loop_and_needs_order_2():
     vb = np.asarray(res.state.method.value_baseline)
     assert vb.shape == (2, 2) and (vb[:, 1] == 4).all() and np.isfinite(vb).all()
     assert res.metrics["finite"].all() and res.metrics["is_meta"][0].tolist() == [False, True] * 2
-    assert "maml_estimator" not in Config(method="maml").to_dict()  # old runs keep identity
+    from pblrl_jax.runformat import config_mapping
+
+    assert "maml_estimator" not in config_mapping(Config(method="maml"))  # old runs' identity
     with pytest.raises(ValueError, match="'dice' needs order 2"):
         Config(method="maml", maml_estimator="dice", maml_order=1)
     with pytest.raises(ValueError, match="maml_estimator='promp' is invalid: allowed one of"):
@@ -185,4 +187,6 @@ def test_lvc_runs_in_the_loop_with_parallel_tasks():
     res = experiment.run(c, n_seeds=2, n_tasks=4, chunk_size=4)
     assert res.state.method.value_baseline is None
     assert res.metrics["finite"].all() and res.metrics["is_meta"][0].tolist() == [False, True] * 2
-    assert "maml_estimator" in c.to_dict()  # recorded: another estimator than earlier runs'
+    from pblrl_jax.runformat import config_mapping
+
+    assert "maml_estimator" in config_mapping(c)  # recorded: another estimator than earlier's

@@ -42,8 +42,10 @@ def test_options_off_give_the_metrics_from_before_the_options(name, kw):
 
 def test_default_identity_unchanged_by_the_new_fields():
     c = Config(kernels="reference")  # the default before `kernels` existed
+    from pblrl_jax.runformat import config_mapping
+
     assert not {"adaptive_n", "meta_steps", "meta_ess_min", "meta_buffer", "kernels"} \
-        & set(c.to_dict())
+        & set(config_mapping(c))
     spec = yaml_config.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
                                keep=3)
     assert spec.identity_hash() == "50345b5dd7cb72fa"  # the hash runs made before them carry
