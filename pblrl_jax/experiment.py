@@ -88,7 +88,7 @@ def save(res: Results, out_dir: str) -> dict:
     """Writes `res` as a finished run directory (config.yaml, metrics/, summary.json,
     progress.json: the format of `pblrl run`, without checkpoints); returns the summary."""
     from pblrl_jax import rundir
-    from pblrl_jax.yaml_config import RunSpec
+    from pblrl_jax.runformat import RunSpec
 
     spec = RunSpec(config=res.config, seeds=res.n_seeds, tasks=res.n_tasks, chunk=res.n_tasks,
                    checkpoint_every=res.n_tasks, keep=1)

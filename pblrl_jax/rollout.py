@@ -8,6 +8,7 @@ have mask 0 and reward 0; the env state is frozen there so no garbage (NaN) can 
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Optional
 
 import jax
@@ -92,14 +93,49 @@ def rollout(
       A `Trajectory` with [H, E] buffers.
     """
     block = max(1, min(block, horizon))
-    n_blocks = -(-horizon // block)
-    padded = n_blocks * block
     k_reset, k_noise, k_step = jax.random.split(key, 3)
     obs0, state0 = jax.vmap(env.reset_env, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
     )
-    obs0 = obs0.astype(jnp.float32)
+    traits = env_traits(env)
+    stochastic_step = traits[0] if stochastic_step is None else stochastic_step
+    never_terminates = traits[1] if never_terminates is None else never_terminates
+    run = _full_horizon if never_terminates else _until_all_done
+    return run(theta, env, env_params, policy, obs0.astype(jnp.float32), state0, horizon, block,
+               _BlockDraws(policy, k_noise, k_step, block, n_episodes, stochastic_step))
 
+
+@dataclasses.dataclass(frozen=True)
+class _BlockDraws:
+    """Block b's action noise f32[block, E, ...] and step keys [block, E, 2]: drawn per block
+    (fold_in of the rollout's keys), so blocks that never run cost nothing, and the same values
+    whichever of the two rollouts draws them."""
+
+    policy: Policy
+    k_noise: jax.Array
+    k_step: jax.Array
+    block: int
+    n_episodes: int
+    stochastic_step: bool  # False: every step gets k_step itself (no keys drawn)
+
+    def __call__(self, b):
+        shape = (self.block, self.n_episodes)
+        noise = self.policy.noise(jax.random.fold_in(self.k_noise, b), shape)
+        if self.stochastic_step:
+            step_keys = jax.random.split(jax.random.fold_in(self.k_step, b), shape)
+        else:
+            step_keys = jnp.broadcast_to(self.k_step, shape + self.k_step.shape)
+        return noise, step_keys
+
+
+def _until_all_done(theta, env, env_params, policy: Policy, obs0, state0, horizon: int,
+                    block: int, block_draws: _BlockDraws) -> Trajectory:
+    """The masked rollout: blocks of `block` steps (a scan) in a while_loop that stops once every
+    episode is done; an episode's steps after its end are masked (reward 0) and its env state
+    frozen there. Buffers [ceil(H / block) block, E] trimmed to H."""
+    n_episodes = obs0.shape[0]
+    n_blocks = -(-horizon // block)
+    padded = n_blocks * block
     act_shape = () if policy.kind == "discrete" else (policy.action_dim,)
     act_dtype = jnp.int32 if policy.kind == "discrete" else jnp.float32
     bufs = Trajectory(
@@ -108,19 +144,7 @@ def rollout(
         rewards=jnp.zeros((padded, n_episodes), jnp.float32),
         mask=jnp.zeros((padded, n_episodes), jnp.bool_),
     )
-    traits = env_traits(env)
-    stochastic_step = traits[0] if stochastic_step is None else stochastic_step
-    never_terminates = traits[1] if never_terminates is None else never_terminates
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
-
-    def block_draws(b):
-        """Block b's action noise and step keys."""
-        noise = policy.noise(jax.random.fold_in(k_noise, b), (block, n_episodes))
-        if stochastic_step:
-            step_keys = jax.random.split(jax.random.fold_in(k_step, b), (block, n_episodes))
-        else:
-            step_keys = jnp.broadcast_to(k_step, (block, n_episodes) + k_step.shape)
-        return noise, step_keys
 
     def one_step(carry, xs):
         obs, state, alive = carry
@@ -147,7 +171,6 @@ def rollout(
     def body(carry):
         b, obs, state, alive, bufs = carry
         t0 = b * block
-        # Noise and step keys are drawn per block, so blocks that never run cost nothing.
         noise, step_keys = block_draws(b)
         xs = (t0 + jnp.arange(block), noise, step_keys)
         (obs, state, alive), out = jax.lax.scan(one_step, (obs, state, alive), xs)
@@ -156,26 +179,32 @@ def rollout(
         )
         return b + 1, obs, state, alive, bufs
 
-    if never_terminates:
-        # All blocks' draws at once (the same values as the loop's per-block draws), trimmed to
-        # the horizon; one scan over the horizon, nothing masked or frozen.
-        noise, step_keys = jax.vmap(block_draws)(jnp.arange(n_blocks))
-        noise, step_keys = jax.tree.map(
-            lambda x: x.reshape((padded,) + x.shape[2:])[:horizon], (noise, step_keys)
-        )
-
-        def plain_step(carry, xs):
-            obs, state = carry
-            z, k = xs
-            action = policy.act(policy.head(theta, obs), z)
-            next_obs, state, reward, _, _ = step(k, state, action, env_params)
-            out = (obs, action, reward.astype(jnp.float32))
-            return (next_obs.astype(jnp.float32), state), out
-
-        _, (obs, actions, rewards) = jax.lax.scan(plain_step, (obs0, state0), (noise, step_keys))
-        return Trajectory(obs=obs, actions=actions, rewards=rewards,
-                          mask=jnp.ones((horizon, n_episodes), jnp.bool_))
-
     alive0 = jnp.ones((n_episodes,), jnp.bool_)
     _, _, _, _, bufs = jax.lax.while_loop(cond, body, (jnp.int32(0), obs0, state0, alive0, bufs))
     return jax.tree.map(lambda x: x[:horizon], bufs)
+
+
+def _full_horizon(theta, env, env_params, policy: Policy, obs0, state0, horizon: int,
+                  block: int, block_draws: _BlockDraws) -> Trajectory:
+    """The rollout of an env that never terminates: every episode runs the full horizon, one
+    scan of `horizon` steps, nothing masked or frozen. All blocks' draws at once (the values of
+    the masked rollout's per-block draws), trimmed to the horizon; `terminated` is not read."""
+    n_episodes = obs0.shape[0]
+    n_blocks = -(-horizon // block)
+    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    noise, step_keys = jax.vmap(block_draws)(jnp.arange(n_blocks))
+    noise, step_keys = jax.tree.map(
+        lambda x: x.reshape((n_blocks * block,) + x.shape[2:])[:horizon], (noise, step_keys)
+    )
+
+    def plain_step(carry, xs):
+        obs, state = carry
+        z, k = xs
+        action = policy.act(policy.head(theta, obs), z)
+        next_obs, state, reward, _, _ = step(k, state, action, env_params)
+        out = (obs, action, reward.astype(jnp.float32))
+        return (next_obs.astype(jnp.float32), state), out
+
+    _, (obs, actions, rewards) = jax.lax.scan(plain_step, (obs0, state0), (noise, step_keys))
+    return Trajectory(obs=obs, actions=actions, rewards=rewards,
+                      mask=jnp.ones((horizon, n_episodes), jnp.bool_))

@@ -28,7 +28,6 @@ import dataclasses
 import glob
 import json
 import math
-import contextlib
 import os
 import shutil
 import socket
@@ -37,8 +36,11 @@ from typing import Optional
 
 import numpy as np
 
-from pblrl_jax import yaml_config
+from pblrl_jax import runformat, yaml_config
 from pblrl_jax.errors import DamagedMetrics, RunDirError
+from pblrl_jax.runformat import named_error as _named
+from pblrl_jax.runformat import replacing as _replacing
+from pblrl_jax.runformat import write_text
 
 LOCK_FILE = ".lock"
 CONFIG_FILE = "config.yaml"
@@ -315,44 +317,6 @@ def to_json(data) -> str:
     return json.dumps(_finite(plain), indent=2, allow_nan=False)
 
 
-def _discard(tmp: str) -> None:
-    """Removes a temporary file a failed write left (on a full disk it holds the space the
-    error message's own progress.json update needs)."""
-    try:
-        os.remove(tmp)
-    except OSError:
-        pass
-
-
-def _named(e: OSError, path: str) -> OSError:
-    """`e` with the file it was writing (a failed write() names none): a full disk's message
-    says which file."""
-    if e.filename is None:
-        e.filename = path
-    return e
-
-
-@contextlib.contextmanager
-def _replacing(path: str, tmp: str):
-    """Yields `tmp` to be written, then moves it over `path` (atomic); on any failure the
-    temporary is removed, and an OSError names `path` (the file the user asked for)."""
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    except OSError as e:
-        _discard(tmp)
-        raise _named(e, path)
-    except BaseException:
-        _discard(tmp)
-        raise
-
-
-def write_text(path: str, text: str) -> None:
-    """`path` replaced atomically by `text`."""
-    with _replacing(path, f"{path}.tmp{os.getpid()}") as tmp, open(tmp, "w") as f:
-        f.write(text)
-
-
 def write_json(path: str, data) -> None:
     write_text(path, to_json(data) + "\n")
 
@@ -383,11 +347,11 @@ def read_json(path: str):
 # config.yaml, experiment.yaml, progress.json
 
 
-def write_config(run_dir: str, spec: "yaml_config.RunSpec", header: str) -> None:
-    yaml_config.dump_yaml(spec.to_dict(), os.path.join(run_dir, CONFIG_FILE), header=header)
+def write_config(run_dir: str, spec: "runformat.RunSpec", header: str) -> None:
+    runformat.dump_yaml(spec.to_dict(), os.path.join(run_dir, CONFIG_FILE), header=header)
 
 
-def read_spec(run_dir: str) -> "yaml_config.RunSpec":
+def read_spec(run_dir: str) -> "runformat.RunSpec":
     return yaml_config.load_run_spec(os.path.join(run_dir, CONFIG_FILE), stored=True)
 
 
@@ -399,7 +363,7 @@ def seed_ids(run_dir: str, n_seeds: int) -> np.ndarray:
     """i64[S]: the seed ids of a run's S metric rows: config.yaml's `seed_ids: A:B` (A..B-1),
     else 0..S-1."""
     try:
-        rng = yaml_config.seed_range_value(read_config_mapping(run_dir).get("seed_ids"))
+        rng = runformat.seed_range_value(read_config_mapping(run_dir).get("seed_ids"))
     except Exception:  # no readable config.yaml: rows are seeds 0..S-1
         rng = None
     if rng is None or rng[1] - rng[0] != n_seeds:
@@ -408,13 +372,13 @@ def seed_ids(run_dir: str, n_seeds: int) -> np.ndarray:
 
 
 def write_experiment(group_dir: str, spec: dict, header: str) -> None:
-    yaml_config.dump_yaml(yaml_config.for_storage(spec), os.path.join(group_dir, EXPERIMENT_FILE),
-                          header=header)
+    runformat.dump_yaml(runformat.for_storage(spec), os.path.join(group_dir, EXPERIMENT_FILE),
+                        header=header)
 
 
 def read_experiment(group_dir: str) -> "yaml_config.Experiment":
     path = os.path.join(group_dir, EXPERIMENT_FILE)
-    return yaml_config.parse(yaml_config.stored_mapping(yaml_config.read_yaml(path)), source=path)
+    return yaml_config.parse(runformat.stored_mapping(yaml_config.read_yaml(path)), source=path)
 
 
 def read_progress(run_dir: str) -> dict:
@@ -760,7 +724,7 @@ def read_summary(run_dir: str) -> Optional[dict]:
     return s if isinstance(s, dict) else None
 
 
-def write_finished_run(run_dir: str, spec: "yaml_config.RunSpec", metrics: dict, wall_s: float,
+def write_finished_run(run_dir: str, spec: "runformat.RunSpec", metrics: dict, wall_s: float,
                        compile_s: float, header: str, extra_summary: Optional[dict] = None,
                        extra_progress: Optional[dict] = None) -> dict:
     """A whole run written at once (no checkpoints): config.yaml, metrics, summary.json,

@@ -46,9 +46,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
-import hashlib
 import itertools
-import json
 import os
 import re
 from typing import Any, Iterable, Optional
@@ -56,9 +54,10 @@ from typing import Any, Iterable, Optional
 import yaml
 
 from pblrl_jax import config as config_mod
-from pblrl_jax import runformat
+from pblrl_jax.checks import is_int as _is_int
 from pblrl_jax.config import Config
 from pblrl_jax.errors import ConfigError
+from pblrl_jax.runformat import ON_DIVERGE, RUN_DEFAULTS, RunSpec, seed_range_value, stored_mapping
 
 
 def config_keys() -> tuple:
@@ -69,11 +68,6 @@ def config_keys() -> tuple:
     return tuple(k for k in config_mod.FIELDS if k != "options") + tuple(methods.option_keys())
 
 
-RUN_DEFAULTS = {"seeds": 10, "tasks": 2000, "chunk": None, "checkpoint_every": None, "keep": 3,
-                "seed_groups": "auto", "on_diverge": "stop", "seed_ids": None}
-ON_DIVERGE = ("stop", "continue")
-# Run keys whose default changed after runs were made: what a stored file lacking them means.
-RUN_LEGACY = {"seed_groups": 1}
 EXTRA_KEYS = ("episodes", "sweep", "preset", "description", "plugins", "task", "reward_range",
               "logger")
 ENV_KWARG_KEYS = ("task", "reward_range")  # top-level shorthands for env_kwargs.<key>
@@ -86,10 +80,6 @@ def allowed_keys() -> tuple:
 EPISODE_KEYS = {"cost": "cost_episodes", "finetune": "finetune_episodes",
                 "per_update": "episodes_per_update"}
 PRESETS = ("default", "paper")
-# Keys that change results: a resume refuses a config.yaml whose values differ from the
-# checkpoint's here. tasks / chunk / checkpoint_every / keep / on_diverge / description may
-# change.
-IDENTITY_RUN_KEYS = ("seeds",)
 DEFAULT_CHUNK = 50
 
 
@@ -143,90 +133,6 @@ def parse_value(text: str) -> Any:
         return text
 
 
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-    """One run: a `Config` plus how many seeds and tasks, and how to chunk/checkpoint it."""
-
-    config: Config
-    seeds: int
-    tasks: int
-    chunk: int
-    checkpoint_every: int
-    keep: int
-    seed_groups: int = 1
-    on_diverge: str = "stop"  # ON_DIVERGE; how the runner treats a diverged seed, not results
-    seed_start: int = 0  # seed ids seed_start .. seed_start + seeds - 1 (`seed_ids: A:B`)
-    name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
-    description: str = ""
-    plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
-    logger: tuple = ()  # tracking.LOGGERS names; how a run is watched, not what it computes
-
-    @property
-    def seed_range(self) -> tuple[int, int]:
-        """(A, B): this run holds seeds A..B-1."""
-        return self.seed_start, self.seed_start + self.seeds
-
-    @property
-    def seed_ids(self):
-        """i32[S]: the seed ids A..B-1 (`loop.seed_key` gives each its stream)."""
-        import numpy as np
-
-        return np.arange(self.seed_start, self.seed_start + self.seeds, dtype=np.int32)
-
-    def to_dict(self) -> dict:
-        """The resolved, flat mapping written to a run's config.yaml."""
-        d = {"description": self.description} if self.description else {}
-        if self.plugins:
-            d["plugins"] = list(self.plugins)
-        if self.logger:
-            d["logger"] = list(self.logger)
-        d.update(runformat.config_mapping(self.config))
-        d.update(seeds=self.seeds, tasks=self.tasks, chunk=self.chunk,
-                 checkpoint_every=self.checkpoint_every, keep=self.keep)
-        if self.seed_groups != 1:
-            d["seed_groups"] = self.seed_groups
-        if self.on_diverge != "stop":  # written only when used: older files stay as they were
-            d["on_diverge"] = self.on_diverge
-        if self.seed_start:
-            d["seed_ids"] = format_seed_range(*self.seed_range)
-        return d
-
-    def identity(self) -> dict:
-        """What determines the results (Config + seeds): a resume must match it exactly."""
-        d = runformat.config_mapping(self.config)
-        d.update({k: getattr(self, k) for k in IDENTITY_RUN_KEYS})
-        # Seed groups change results at the level of float rounding: part of the identity, but
-        # only when used, so runs made before the option keep theirs.
-        if self.seed_groups != 1:
-            d["seed_groups"] = self.seed_groups
-        # A seed range from 0 is the run of that many seeds (same ids, same streams).
-        if self.seed_start:
-            d["seed_ids"] = format_seed_range(*self.seed_range)
-        return d
-
-    def identity_hash(self) -> str:
-        return identity_hash(self.identity())
-
-
-def format_seed_range(a: int, b: int) -> str:
-    """"A:B", the form `seed_ids` is written in."""
-    return f"{a}:{b}"
-
-
-def seed_range_value(v: Any) -> Optional[tuple[int, int]]:
-    """A `seed_ids` value ("A:B", or [A, B]) as (A, B) with integers 0 <= A < B; None where it
-    is not one."""
-    if isinstance(v, str):
-        parts = v.strip().split(":")
-        if len(parts) != 2 or not all(re.fullmatch(r"\s*\d+\s*", p) for p in parts):
-            return None
-        v = [int(p) for p in parts]
-    if (isinstance(v, (list, tuple)) and len(v) == 2 and all(_is_int(x) for x in v)
-            and 0 <= v[0] < v[1]):
-        return int(v[0]), int(v[1])
-    return None
-
-
 # `logger:` names (the writers are tracking.py's).
 LOGGERS = ("tensorboard", "wandb", "csv")
 
@@ -251,11 +157,6 @@ def check_loggers(value, source: str = "logger") -> tuple:
     return tuple(out)
 
 
-def identity_hash(identity: dict) -> str:
-    blob = json.dumps(identity, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
-
-
 @dataclasses.dataclass(frozen=True)
 class Experiment:
     """A loaded experiment file: its mapping (after overrides) and its grid of runs."""
@@ -272,10 +173,6 @@ def _err(source: str, msg: str) -> ConfigError:
 
 def _bad(source: str, key: str, value: Any, allowed: str) -> ConfigError:
     return _err(source, f"config {key}={value!r} is invalid: allowed {allowed}")
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def _check_known(source: str, keys: Iterable[str], allowed: Iterable[str], where: str = "") -> None:
@@ -451,21 +348,50 @@ def point_name(point: dict) -> str:
 
 def parse(spec: dict, source: str = "<config>") -> Experiment:
     """Maps a mapping (see the module doc) onto `Config`s and run settings: one `RunSpec` per
-    method x sweep point. Values are checked by `Config`'s own validator."""
+    method x sweep point. Values are checked by `Config`'s own validator (and the method's)."""
     plugins = _load_plugins(source, spec.get("plugins"))  # first: their option keys are known
     _check_known(source, spec, allowed_keys())
-    base: dict = {}
+    description = spec.get("description", "")
+    if not isinstance(description, str):
+        raise _bad(source, "description", description, "a string")
+    logger = check_loggers(spec.get("logger"), source)
+    base = _config_base(source, spec)
+    methods, method_list = _method_list(source, spec)
+    grid = [{}] if spec.get("sweep") is None else sweep_points(source, spec["sweep"])
+    settings = _run_settings(source, spec)
 
+    runs = []
+    for m in methods:
+        for point in grid:
+            d = _for_method(base, m, methods if method_list else [m])
+            for key, v in point.items():
+                if key.startswith("env_kwargs."):
+                    d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
+                else:
+                    d[key] = v
+            name = "/".join(p for p in ([str(m)] if method_list else []) + [point_name(point)]
+                            if p)
+            where = f"{source}" + (f" [{name}]" if name else "")
+            config = _make_config(d, where)
+            b = config.parallel_tasks
+            for key in ("tasks", "chunk"):
+                if settings[key] % b:
+                    raise _bad(where, key, settings[key], f"a multiple of parallel_tasks={b}")
+            runs.append(RunSpec(config=config, name=name, description=description,
+                                plugins=plugins, logger=logger, **settings))
+    return Experiment(source=source, spec=spec, runs=tuple(runs),
+                      grouped=method_list or spec.get("sweep") is not None)
+
+
+def _config_base(source: str, spec: dict) -> dict:
+    """The flat config keys every run of the file shares: the preset's, `episodes:`'s, the
+    file's own config keys and the env_kwargs shorthands (not `method`, nor a sweep's)."""
+    base: dict = {}
     preset = spec.get("preset", "default")
     if preset not in PRESETS:
         raise _bad(source, "preset", preset, f"one of {PRESETS}")
     if preset == "paper":
         base.update(config_mod.PAPER)
-
-    description = spec.get("description", "")
-    if not isinstance(description, str):
-        raise _bad(source, "description", description, "a string")
-    logger = check_loggers(spec.get("logger"), source)
 
     episodes = spec.get("episodes")
     if episodes is not None:
@@ -495,19 +421,22 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                 raise _err(source, f"{key} and env_kwargs.{key} both given; keep one")
             base.setdefault("env_kwargs", {})
             base["env_kwargs"] = dict(base["env_kwargs"] or {}, **{key: spec[key]})
+    return base
 
+
+def _method_list(source: str, spec: dict) -> tuple[list, bool]:
+    """(the methods to run, whether `method` was a list: each then runs into DIR/<method>)."""
     methods = spec.get("method", config_mod.DEFAULT_METHOD)
-    method_list = isinstance(methods, list)
-    if method_list:
-        if not methods or len(set(map(str, methods))) != len(methods):
-            raise _bad(source, "method", methods, "a non-empty list of methods without repeats")
-    else:
-        methods = [methods]
+    if not isinstance(methods, list):
+        return [methods], False
+    if not methods or len(set(map(str, methods))) != len(methods):
+        raise _bad(source, "method", methods, "a non-empty list of methods without repeats")
+    return methods, True
 
-    grid: list = [{}]
-    if spec.get("sweep") is not None:
-        grid = sweep_points(source, spec["sweep"])
 
+def _run_settings(source: str, spec: dict) -> dict:
+    """The `RunSpec` fields besides the config that every run of the file shares (seeds, seed
+    range, tasks, chunking, checkpoints, seed groups, on_diverge), checked and resolved."""
     seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
     seed_start = 0
     if spec.get("seed_ids") is not None:
@@ -537,31 +466,8 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
     on_diverge = spec.get("on_diverge", RUN_DEFAULTS["on_diverge"])
     if on_diverge not in ON_DIVERGE:
         raise _bad(source, "on_diverge", on_diverge, " or ".join(ON_DIVERGE))
-
-    runs = []
-    for m in methods:
-        for point in grid:
-            d = _for_method(base, m, methods if method_list else [m])
-            for key, v in point.items():
-                if key.startswith("env_kwargs."):
-                    d.setdefault("env_kwargs", {})[key.split(".", 1)[1]] = v
-                else:
-                    d[key] = v
-            name = "/".join(p for p in ([str(m)] if method_list else []) + [point_name(point)]
-                            if p)
-            where = f"{source}" + (f" [{name}]" if name else "")
-            config = _make_config(d, where)
-            b = config.parallel_tasks
-            for key, v in (("tasks", tasks), ("chunk", chunk)):
-                if v % b:
-                    raise _bad(where, key, v, f"a multiple of parallel_tasks={b}")
-            runs.append(RunSpec(config=config, seeds=seeds, tasks=tasks,
-                                chunk=chunk, checkpoint_every=ckpt, keep=keep,
-                                seed_groups=groups, on_diverge=on_diverge,
-                                seed_start=seed_start, name=name,
-                                description=description, plugins=plugins, logger=logger))
-    return Experiment(source=source, spec=spec, runs=tuple(runs),
-                      grouped=method_list or spec.get("sweep") is not None)
+    return dict(seeds=seeds, tasks=tasks, chunk=chunk, checkpoint_every=ckpt, keep=keep,
+                seed_groups=groups, on_diverge=on_diverge, seed_start=seed_start)
 
 
 def _for_method(base: dict, method: str, listed: list) -> dict:
@@ -604,21 +510,6 @@ def _make_config(d: dict, where: str) -> Config:
         raise ConfigError(f"{where}: {e}") from None
 
 
-def stored_mapping(d: dict) -> dict:
-    """A mapping a run wrote (config.yaml, experiment.yaml) with the legacy meaning of the keys it
-    lacks (`config.LEGACY`, `RUN_LEGACY`): what it meant when it was written."""
-    return {**runformat.LEGACY, **RUN_LEGACY, **d}
-
-
-def for_storage(d: dict) -> dict:
-    """The inverse of `stored_mapping` for a user's experiment mapping about to be stored: the
-    keys whose default changed are written out at today's default, so that the stored file keeps
-    meaning what it means now."""
-    today = {k: getattr(Config(), k) for k in runformat.LEGACY}
-    today.update({k: RUN_DEFAULTS[k] for k in RUN_LEGACY})
-    return {**today, **d}
-
-
 def load_run_spec(path: str, stored: bool = False) -> RunSpec:
     """Reads a resolved config.yaml (one run, no method list, no sweep). `stored`: the file was
     written by a run (a run directory's), so a key it lacks means its value at the time
@@ -629,43 +520,3 @@ def load_run_spec(path: str, stored: bool = False) -> RunSpec:
         raise ConfigError(f"{path}: a run's config.yaml must describe one run "
                           "(no method list, no sweep)")
     return exp.runs[0]
-
-
-def dump_yaml(data: dict, path: str, header: str = "") -> None:
-    """Writes `data` as YAML atomically (tmp file + rename)."""
-    tmp = f"{path}.tmp{os.getpid()}"
-    try:
-        with open(tmp, "w") as f:
-            if header:
-                f.write("".join(f"# {line}\n" for line in header.splitlines()))
-            yaml.safe_dump(data, f, sort_keys=False, default_flow_style=None)
-        os.replace(tmp, path)
-    except BaseException as e:
-        if os.path.exists(tmp):  # a full disk: the temporary holds space, and is no file of ours
-            os.remove(tmp)
-        if isinstance(e, OSError) and e.filename is None:
-            e.filename = path
-        raise
-
-
-def _implied(k: str):
-    """What an identity lacking key `k` means: identities leave out the options added later
-    while they hold the value of a run made before them (`Config.to_dict`, `RunSpec.identity`),
-    so a message shows that value, not a placeholder."""
-    from pblrl_jax import methods
-
-    implied = {k: v for m in methods.REGISTRY.values() for k, v in m.options.defaults().items()}
-    implied.update({**runformat.OPTIONAL, **runformat.LEGACY, "seed_groups": 1})
-    return implied.get(k, "<absent>")
-
-
-def diff_identity(a: dict, b: dict) -> list:
-    """Keys whose values differ between two identity dicts: [(key, a_value, b_value)], a key
-    one of them lacks shown at the value its absence means."""
-    out = []
-    for k in sorted(set(a) | set(b)):
-        va, vb = a.get(k, _implied(k)), b.get(k, _implied(k))
-        if json.dumps(va, sort_keys=True, default=str) != json.dumps(vb, sort_keys=True,
-                                                                     default=str):
-            out.append((k, va, vb))
-    return out

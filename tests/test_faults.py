@@ -702,7 +702,7 @@ def test_the_builtin_methods_pass_the_step_check():
 
 
 def test_an_identity_key_added_later_is_shown_at_its_implied_value():
-    from pblrl_jax.yaml_config import diff_identity
+    from pblrl_jax.runformat import diff_identity
 
     diffs = diff_identity({"N": 2}, {"N": 2, "kernels": "fused", "seed_groups": 2})
     assert diffs == [("kernels", "reference", "fused"), ("seed_groups", 1, 2)]

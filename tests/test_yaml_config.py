@@ -5,7 +5,7 @@ import os
 import pytest
 import yaml
 
-from pblrl_jax import yaml_config
+from pblrl_jax import runformat, yaml_config
 from pblrl_jax.errors import ConfigError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -45,7 +45,7 @@ def test_tiny_parses():
 def test_resolved_round_trip(tmp_path):
     r = yaml_config.parse(_with(alpha=3e-4, description="x"), "t").runs[0]
     path = str(tmp_path / "config.yaml")
-    yaml_config.dump_yaml(r.to_dict(), path, header="a header")
+    runformat.dump_yaml(r.to_dict(), path, header="a header")
     back = yaml_config.load_run_spec(path)
     assert back.identity() == r.identity() and back.identity_hash() == r.identity_hash()
     assert back.to_dict() == r.to_dict()
@@ -59,13 +59,13 @@ def test_stored_configs_without_kernels_mean_the_reference_kernels(tmp_path):
     r = yaml_config.parse(_with(kernels="reference"), "t").runs[0]
     assert "kernels" not in r.to_dict()
     path = str(tmp_path / "config.yaml")
-    yaml_config.dump_yaml(r.to_dict(), path)
+    runformat.dump_yaml(r.to_dict(), path)
     old = yaml_config.load_run_spec(path, stored=True)
     assert old.config.kernels == "reference" and old.identity_hash() == r.identity_hash()
     assert yaml_config.load_run_spec(path).config.kernels == "fast"  # not a stored file
     new = yaml_config.parse(_with(), "t").runs[0]
     assert new.config.kernels == "fast" and new.to_dict()["kernels"] == "fast"
-    yaml_config.dump_yaml(new.to_dict(), path)
+    runformat.dump_yaml(new.to_dict(), path)
     assert yaml_config.load_run_spec(path, stored=True).identity_hash() == new.identity_hash()
     with pytest.raises(ConfigError, match="kernels='slow' is invalid: allowed one of "
                                           r"\['fast', 'reference'\]"):
@@ -83,7 +83,7 @@ def test_seed_groups_default_to_auto_and_stored_files_without_them_mean_one(tmp_
     assert r.seed_groups == 2 and r.to_dict()["seed_groups"] == 2
     one = yaml_config.parse(_with(seeds=10, seed_groups=1), "t").runs[0]
     path = str(tmp_path / "config.yaml")
-    yaml_config.dump_yaml(one.to_dict(), path)
+    runformat.dump_yaml(one.to_dict(), path)
     assert "seed_groups" not in one.to_dict()
     back = yaml_config.load_run_spec(path, stored=True)
     assert back.seed_groups == 1 and back.identity_hash() == one.identity_hash()
@@ -323,7 +323,7 @@ def test_seed_ids_a_range_of_seeds(tmp_path):
     assert zero.identity_hash() == three.identity_hash()
     # The stored config.yaml reads back the same range; YAML's 2:5 is not base-60 124.
     path = str(tmp_path / "config.yaml")
-    yaml_config.dump_yaml(r.to_dict(), path)
+    runformat.dump_yaml(r.to_dict(), path)
     assert yaml_config.load_run_spec(path, stored=True).seed_range == (2, 5)
     (tmp_path / "e.yaml").write_text("env: cartpole-goal\ntasks: 10\nseed_ids: 2:5\n")
     assert yaml_config.load(str(tmp_path / "e.yaml")).runs[0].seed_range == (2, 5)

@@ -24,9 +24,9 @@ from typing import Optional
 
 import numpy as np
 
-from pblrl_jax import rundir, yaml_config
+from pblrl_jax import rundir, runformat
 from pblrl_jax.errors import RunDirError
-from pblrl_jax.yaml_config import RunSpec
+from pblrl_jax.runformat import RunSpec
 
 # Identity keys a merge may see differ between parts: they describe the seed range.
 RANGE_KEYS = ("seeds", "seed_ids", "seed_groups")
@@ -100,7 +100,7 @@ def check_parts(parts: list[Part]) -> None:
     ident = range_identity(first.spec)
     width = first.spec.seeds // first.spec.seed_groups
     for p in parts[1:]:
-        diffs = yaml_config.diff_identity(ident, range_identity(p.spec))
+        diffs = runformat.diff_identity(ident, range_identity(p.spec))
         if diffs:
             k, a, b = diffs[0]
             raise RunDirError(f"{p.path} is not the config of {first.path}: {k}: {a!r} -> {b!r}"
@@ -155,7 +155,7 @@ def merged_experiment(mapping: dict, spec: RunSpec) -> dict:
     """A group's experiment.yaml mapping with the merged seed range and seed groups."""
     out = {k: v for k, v in mapping.items() if k not in ("seeds", "seed_ids")}
     a, b = spec.seed_range
-    out.update({"seed_ids": yaml_config.format_seed_range(a, b)} if a else {"seeds": b})
+    out.update({"seed_ids": runformat.format_seed_range(a, b)} if a else {"seeds": b})
     out["seed_groups"] = spec.seed_groups
     return out
 
@@ -218,7 +218,7 @@ def write_run(out: str, plan: Plan) -> dict:
     parts, spec, done, steps = plan.parts, plan.spec, plan.done, plan.steps
     os.makedirs(out, exist_ok=True)
     with rundir.RunLock(out):
-        sources = [{"dir": os.path.abspath(p.path), "seed_ids": yaml_config.format_seed_range(
+        sources = [{"dir": os.path.abspath(p.path), "seed_ids": runformat.format_seed_range(
             *p.spec.seed_range)} for p in parts]
         rundir.write_config(out, spec, header=(
             f"Merged by `pblrl merge` on {time.strftime('%Y-%m-%d %H:%M:%S')} from\n"
@@ -246,7 +246,7 @@ def write_run(out: str, plan: Plan) -> dict:
                              totals["compile_s"], {"tasks_planned": spec.tasks,
                                                    "identity_hash": spec.identity_hash(),
                                                    "merged_from": sources})
-    return {"out": out, "seed_ids": yaml_config.format_seed_range(*spec.seed_range),
+    return {"out": out, "seed_ids": runformat.format_seed_range(*spec.seed_range),
             "tasks_done": done, "checkpoints": steps, "parts": sources}
 
 

@@ -18,10 +18,11 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import devices, driver, footprint, rundir, yaml_config
+from pblrl_jax import devices, driver, footprint, rundir, runformat, yaml_config
 from pblrl_jax.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
                               RunDirError, is_disk_full)
-from pblrl_jax.yaml_config import Experiment, RunSpec
+from pblrl_jax.runformat import RunSpec
+from pblrl_jax.yaml_config import Experiment
 
 
 def say(quiet: bool, msg: str) -> None:
@@ -218,7 +219,7 @@ def _fresh(run_dir: str, spec: RunSpec, trainer) -> _Session:
 
 
 def _check_identity(run_dir: str, meta: dict, spec: RunSpec) -> None:
-    diffs = yaml_config.diff_identity(meta.get("identity", {}), spec.identity())
+    diffs = runformat.diff_identity(meta.get("identity", {}), spec.identity())
     if diffs or meta.get("identity_hash") != spec.identity_hash():
         lines = "; ".join(f"{k}: {a!r} (checkpoint) -> {b!r} (config.yaml)" for k, a, b in diffs)
         raise ConfigError(
@@ -782,12 +783,12 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
         raise ConfigError(f"{path} holds another experiment ({what(list(stored))} there, "
                           f"{what(names)} in this command): give another --out, or "
                           "--overwrite to replace it")
-    auto = str(exp.spec.get("seed_groups", yaml_config.RUN_DEFAULTS["seed_groups"])) == "auto"
+    auto = str(exp.spec.get("seed_groups", runformat.RUN_DEFAULTS["seed_groups"])) == "auto"
     noted = []
     for spec in exp.runs:
         old = stored[spec.name if exp.grouped else ""]
         mine = dataclasses.replace(spec, seed_groups=old.seed_groups) if auto else spec
-        diffs = yaml_config.diff_identity(old.identity(), mine.identity())
+        diffs = runformat.diff_identity(old.identity(), mine.identity())
         if diffs:
             where = f"{path}/{spec.name}" if spec.name else path
             lines = "; ".join(f"{k}: {a!r} (run directory) -> {b!r} (this command)"

@@ -17,8 +17,9 @@ class MethodContext:
     """What a method is built with: the task family and the policy (both static).
 
     The config is not here: it reaches `init` and `task_step` as an argument, a `Config` pytree
-    whose traced fields (alpha, beta, lam, delta, N, gamma, maml_lr) are tracers inside the loop,
-    so a method cannot read them as Python numbers by mistake.
+    whose traced fields (alpha, beta, lam, delta, N, gamma, and the traced fields of the method's
+    own `cfg.options`, e.g. MAML's lr) are tracers inside the loop, so a method cannot read them
+    as Python numbers by mistake.
     """
 
     family: object

@@ -11,7 +11,7 @@ import pytest
 
 import envs
 from pblrl_jax.config import Config
-from pblrl_jax import yaml_config
+from pblrl_jax import runformat, yaml_config
 
 TASK = {"g": {"normal": [10.0, 1.0], "min": 9.0}, "m": {"uniform": [0.5, 1.5]},
         "max_torque": {"choice": [1.0, 2.0, 3.0]}}
@@ -125,6 +125,6 @@ def test_yaml_shorthand_and_identity_round_trip(tmp_path):
     hash(c.static_part().values().__repr__())
     jax.tree_util.tree_structure(c).__hash__()  # static fields hashable: the jit cache needs it
     again = Config.from_dict(c.to_dict())
-    assert again == c and yaml_config.RunSpec(config=again, seeds=1, tasks=2, chunk=2,
+    assert again == c and runformat.RunSpec(config=again, seeds=1, tasks=2, chunk=2,
                                               checkpoint_every=2, keep=1).identity_hash() \
         == spec.identity_hash()

@@ -9,7 +9,7 @@ import jaxlib
 import numpy as np
 import pytest
 
-from pblrl_jax import certify, experiment, sweep, yaml_config
+from pblrl_jax import certify, experiment, runformat, sweep
 from pblrl_jax.config import Config, traced
 from pblrl_jax.distributions import DiagGaussian
 from pblrl_jax.loop import make_train
@@ -46,7 +46,7 @@ def test_default_identity_unchanged_by_the_new_fields():
 
     assert not {"adaptive_n", "meta_steps", "meta_ess_min", "meta_buffer", "kernels"} \
         & set(config_mapping(c))
-    spec = yaml_config.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
+    spec = runformat.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
                                keep=3)
     assert spec.identity_hash() == "50345b5dd7cb72fa"  # the hash runs made before them carry
     on = Config(adaptive_n={"n_max": 40}, meta_steps=3)
@@ -220,7 +220,7 @@ def test_meta_steps_take_guarded_steps_vmapped_over_seeds_and_a_grid():
     meta = m["is_meta"]
     taken = m["meta_steps_taken"][meta]
     assert ((taken >= 1) & (taken <= 3)).all() and (taken > 1).any()
-    assert (m["meta_ess"][meta] >= c.meta_ess_min - 1e-6).all() | (taken == 1).all()
+    assert (m["meta_ess"][meta] >= c.options.meta_ess_min - 1e-6).all() | (taken == 1).all()
     assert np.isnan(m["meta_ess"][~meta]).all()
     # A grid over N (traced) with the same buffer: each point equals its own run.
     points = [{"N": 4}, {"N": 6}]
