@@ -27,7 +27,7 @@ paper's exact values.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Optional
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +36,9 @@ from flax import struct
 from pblrl_jax.checks import fail as _fail
 from pblrl_jax.checks import is_int as _is_int
 from pblrl_jax.checks import is_num as _is_num
+
+if TYPE_CHECKING:
+    from pblrl_jax.methods.method import MethodConfig
 
 REDUCTIONS = ("mean", "sum")
 DEFAULT_METHOD = "pblrl"
@@ -92,7 +95,7 @@ class Config:
     parallel_tasks: int = _static(1)
     # The method's own config (a `MethodConfig` pytree of the method's class: MAML's order and
     # inner step size, PB-LRL's Section-6 options, a plug-in's own); None: its defaults.
-    options: Any = None
+    options: Optional[MethodConfig] = None
 
     def __post_init__(self):
         # jax rebuilds a Config (with array or tracer leaves) on every unflatten: normalise and
@@ -207,7 +210,10 @@ def build_options(method: str, options, flat: dict):
             default = options_class(owners[k]).defaults()[k]
             _fail(k, v, f"the default ({default!r}) for method {method!r}: it is an option of "
                  f"method {owners[k]!r}")
-    base = options.to_flat() if isinstance(options, cls) else {}
+    if options is not None and not isinstance(options, cls):
+        _fail("options", type(options).__name__, f"a {cls.__name__} (the config of method "
+              f"{method!r})")
+    base = {} if options is None else options.to_flat()
     return cls.from_flat({**base, **{k: v for k, v in flat.items() if k in mine}})
 
 
