@@ -96,8 +96,8 @@ def cartpole_goal(max_steps: int = 300, s: float = 0.1, mean: float = 0.0) -> Ta
     return TaskFamily(
         name="cartpole-goal", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
-        return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
-        action_dim=2, max_steps=max_steps, kwargs={"s": s, "mean": mean},
+        return_bounds=(0.0, float(max_steps)), max_steps=max_steps,
+        kwargs={"s": s, "mean": mean},
     )
 
 
@@ -118,7 +118,6 @@ def cartpole_mass(max_steps: int = 300, mean: float = 1.0, std: float = 0.5,
     return TaskFamily(
         name="cartpole-mass", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.masscart, jnp.float32),
-        return_bounds=(0.0, float(max_steps)), obs_dim=4, action_kind="discrete",
-        action_dim=2, max_steps=max_steps,
+        return_bounds=(0.0, float(max_steps)), max_steps=max_steps,
         kwargs={"mean": mean, "std": std, "min_mass": min_mass},
     )

@@ -33,11 +33,11 @@ class TaskFamily:
         of an episode is (hi - G) / (hi - lo), in [0, 1] by construction (`pblrl_jax.costs`).
         Exact bounds derived from the reward where no `reward_range` is declared; else derived
         from the ranges (`clipped_return_bounds`).
-      obs_dim: observation size.
-      action_kind: "discrete" or "continuous".
-      action_dim: number of actions (discrete) or action size (continuous).
       max_steps: the horizon the bounds were declared for.
       kwargs: the task arguments, defaults filled in (for the record).
+      obs_dim: observation size; action_kind: "discrete" or "continuous"; action_dim: number of
+        actions (discrete) or action size (continuous). Read off the env's gymnax spaces
+        (`io_from_spaces`) where not given, as the built-in families leave them.
       reward_range: (r_lo, r_hi) per-step range that the cost clips each reward into, for
         families whose return has no derivable bound; None where `return_bounds` are exact.
       final_reward_range: the range for an episode's last step (terminal bonuses), containing
@@ -49,13 +49,20 @@ class TaskFamily:
     sample_params: Callable[[jax.Array], Any]
     task_param: Callable[[Any], jax.Array]
     return_bounds: tuple[float, float]
-    obs_dim: int
-    action_kind: str
-    action_dim: int
     max_steps: int
     kwargs: dict
     reward_range: Optional[tuple[float, float]] = None
     final_reward_range: Optional[tuple[float, float]] = None
+    obs_dim: Optional[int] = None
+    action_kind: Optional[str] = None
+    action_dim: Optional[int] = None
+
+    def __post_init__(self):
+        if None in (self.obs_dim, self.action_kind, self.action_dim):
+            derived = io_from_spaces(self.env, self.default_params)
+            for key, v in zip(("obs_dim", "action_kind", "action_dim"), derived):
+                if getattr(self, key) is None:
+                    object.__setattr__(self, key, v)
 
     @property
     def default_params(self) -> Any:
@@ -73,6 +80,17 @@ class TaskFamily:
     def never_terminates(self) -> bool:
         """Whether `env.step_env`'s `terminated` is always False (Swimmer-Vel's is)."""
         return bool(self.env.never_terminates)
+
+
+def io_from_spaces(env, params) -> tuple[int, str, int]:
+    """(obs_dim, action_kind, action_dim) of a gymnax env's spaces at `params`: the flattened
+    observation size; "discrete" with the number of actions for a `Discrete` action space (one
+    with `n`), else "continuous" with the flattened action size."""
+    space = env.action_space(params)
+    obs_dim = int(math.prod(env.observation_space(params).shape))
+    if hasattr(space, "n"):
+        return obs_dim, "discrete", int(space.n)
+    return obs_dim, "continuous", int(math.prod(space.shape))
 
 
 class FrozenMap(tuple):

@@ -281,16 +281,10 @@ def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None
     def task_param(p):
         return jnp.asarray(getattr(p, fields[0]) if fields else 0.0, jnp.float32)
 
-    space = env.action_space(params)
-    discrete = hasattr(space, "n")
-    obs_dim = int(math.prod(env.observation_space(params).shape))
     return TaskFamily(
         name=name, env=FlatObsEnv(env, stochastic=env_id not in DETERMINISTIC),
         sample_params=sample_params, task_param=task_param,
-        return_bounds=clipped_return_bounds(max_steps, rr), obs_dim=obs_dim,
-        action_kind="discrete" if discrete else "continuous",
-        action_dim=int(space.n) if discrete else int(math.prod(space.shape)),
-        max_steps=max_steps,
+        return_bounds=clipped_return_bounds(max_steps, rr), max_steps=max_steps,
         kwargs={"task": spec, "reward_range": None if reward_range is None else list(rr)},
         reward_range=rr,
     )

@@ -566,7 +566,7 @@ def lunarlander(max_steps: int = 300) -> TaskFamily:
         name="lunarlander", env=env, sample_params=lambda key: base,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=clipped_return_bounds(max_steps, DENSE_STEP_RANGE, DENSE_FINAL_RANGE),
-        obs_dim=8, action_kind="discrete", action_dim=4, max_steps=max_steps, kwargs={},
+        max_steps=max_steps, kwargs={},
         reward_range=DENSE_STEP_RANGE, final_reward_range=DENSE_FINAL_RANGE,
     )
 
@@ -596,8 +596,7 @@ def lunarlander_goal(max_steps: int = 300, goal_low: float = -1.0, goal_high: fl
         name=fam, env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=(clipped_return_bounds(max_steps, DENSE_STEP_RANGE, DENSE_FINAL_RANGE)
-                       if dense else SPARSE_BOUNDS), obs_dim=8,
-        action_kind="discrete", action_dim=4, max_steps=max_steps,
+                       if dense else SPARSE_BOUNDS), max_steps=max_steps,
         kwargs={"goal_low": goal_low, "goal_high": goal_high, "reward": reward},
         reward_range=DENSE_STEP_RANGE if dense else None,
         final_reward_range=DENSE_FINAL_RANGE if dense else None,

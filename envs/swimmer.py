@@ -423,8 +423,7 @@ def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
     return TaskFamily(
         name=fam, env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.v_goal, jnp.float32),
-        return_bounds=clipped_return_bounds(max_steps, reward_range), obs_dim=8,
-        action_kind="continuous", action_dim=2, max_steps=max_steps,
+        return_bounds=clipped_return_bounds(max_steps, reward_range), max_steps=max_steps,
         # backend only when not the default: Swimmer runs made before it existed keep their
         # identity (and resume).
         kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator,

@@ -34,8 +34,7 @@ def cartpole_goal_uniform(max_steps: int = 300, width: float = 0.5) -> TaskFamil
         name="cartpole-goal-uniform", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=(0.0, float(max_steps)),  # reward exp(-|x - x_goal|) in (0, 1] per step
-        obs_dim=4, action_kind="discrete", action_dim=2, max_steps=max_steps,
-        kwargs={"width": width},
+        max_steps=max_steps, kwargs={"width": width},  # spaces: read off the env's
     )
 
 
