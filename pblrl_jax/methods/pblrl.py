@@ -164,7 +164,6 @@ class PBLRLConfig(MethodConfig):
                 "adaptive_n.n_min": a.n_min}
 
 
-
 @struct.dataclass
 class Window:
     """Accumulators of the current window of N tasks."""
