@@ -18,10 +18,11 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import devices, driver, footprint, rundir, yaml_config
+from pblrl_jax import devices, driver, footprint, rundir, runformat, yaml_config
 from pblrl_jax.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
                               RunDirError, is_disk_full)
-from pblrl_jax.yaml_config import Experiment, RunSpec
+from pblrl_jax.runformat import RunSpec
+from pblrl_jax.yaml_config import Experiment
 
 
 def say(quiet: bool, msg: str) -> None:
@@ -157,11 +158,11 @@ def _value_text(v) -> str:
 
 
 def describe(spec: RunSpec) -> str:
-    from pblrl_jax.methods import USES_N
+    from pblrl_jax.methods import uses_window
 
     c = spec.config
     kw = ", ".join(f"{k}={_value_text(v)}" for k, v in c.env_kwargs)
-    n = f" N={c.N}" if c.method in USES_N else ""
+    n = f" N={c.N}" if uses_window(c.method) else ""
     a, b = spec.seed_range
     seeds = f"{spec.seeds} seeds" + (f" (ids {a}..{b - 1})" if a else "")
     return (f"{c.env}({kw}) method={c.method}{n}, {seeds} x {spec.tasks} "
@@ -229,7 +230,7 @@ def _fresh(run_dir: str, spec: RunSpec, trainer, sync: StartSync) -> _Session:
 
 
 def _check_identity(run_dir: str, meta: dict, spec: RunSpec) -> None:
-    diffs = yaml_config.diff_identity(meta.get("identity", {}), spec.identity())
+    diffs = runformat.diff_identity(meta.get("identity", {}), spec.identity())
     if diffs or meta.get("identity_hash") != spec.identity_hash():
         lines = "; ".join(f"{k}: {a!r} (checkpoint) -> {b!r} (config.yaml)" for k, a, b in diffs)
         raise ConfigError(
@@ -904,12 +905,12 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
         raise ConfigError(f"{path} holds another experiment ({what(list(stored))} there, "
                           f"{what(names)} in this command): give another --out, or "
                           "--overwrite to replace it")
-    auto = str(exp.spec.get("seed_groups", yaml_config.RUN_DEFAULTS["seed_groups"])) == "auto"
+    auto = str(exp.spec.get("seed_groups", runformat.RUN_DEFAULTS["seed_groups"])) == "auto"
     noted = []
     for spec in exp.runs:
         old = stored[spec.name if exp.grouped else ""]
         mine = dataclasses.replace(spec, seed_groups=old.seed_groups) if auto else spec
-        diffs = yaml_config.diff_identity(old.identity(), mine.identity())
+        diffs = runformat.diff_identity(old.identity(), mine.identity())
         if diffs:
             where = f"{path}/{spec.name}" if spec.name else path
             lines = "; ".join(f"{k}: {a!r} (run directory) -> {b!r} (this command)"
@@ -925,9 +926,11 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
 
 
 def warn_no_meta_update(specs, quiet: bool) -> None:
+    from pblrl_jax.methods import uses_window
+
     for spec in specs:
         c = spec.config
-        if c.method in ("pblrl", "maml") and spec.tasks < c.N:
+        if uses_window(c.method) and spec.tasks < c.N:
             say(quiet, f"pblrl: warning: {spec.name or 'the run'}: tasks={spec.tasks} < N={c.N}: "
                        "no meta update will happen (nothing is learned across tasks)")
 

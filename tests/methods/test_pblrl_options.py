@@ -9,7 +9,7 @@ import jaxlib
 import numpy as np
 import pytest
 
-from pblrl_jax import certify, experiment, sweep, yaml_config
+from pblrl_jax import certify, experiment, runformat, sweep
 from pblrl_jax.config import Config, traced
 from pblrl_jax.distributions import DiagGaussian
 from pblrl_jax.loop import make_train
@@ -42,9 +42,11 @@ def test_options_off_give_the_metrics_from_before_the_options(name, kw):
 
 def test_default_identity_unchanged_by_the_new_fields():
     c = Config(kernels="reference")  # the default before `kernels` existed
+    from pblrl_jax.runformat import config_mapping
+
     assert not {"adaptive_n", "meta_steps", "meta_ess_min", "meta_buffer", "kernels"} \
-        & set(c.to_dict())
-    spec = yaml_config.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
+        & set(config_mapping(c))
+    spec = runformat.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
                                keep=3)
     assert spec.identity_hash() == "50345b5dd7cb72fa"  # the hash runs made before them carry
     on = Config(adaptive_n={"n_max": 40}, meta_steps=3)
@@ -218,7 +220,7 @@ def test_meta_steps_take_guarded_steps_vmapped_over_seeds_and_a_grid():
     meta = m["is_meta"]
     taken = m["meta_steps_taken"][meta]
     assert ((taken >= 1) & (taken <= 3)).all() and (taken > 1).any()
-    assert (m["meta_ess"][meta] >= c.meta_ess_min - 1e-6).all() | (taken == 1).all()
+    assert (m["meta_ess"][meta] >= c.options.meta_ess_min - 1e-6).all() | (taken == 1).all()
     assert np.isnan(m["meta_ess"][~meta]).all()
     # A grid over N (traced) with the same buffer: each point equals its own run.
     points = [{"N": 4}, {"N": 6}]
