@@ -207,6 +207,19 @@ class Checkpointer:
         """Blocks until every started save is complete on disk."""
         self._mngr.wait_until_finished()
 
+    def resolve_step(self, step: Optional[int] = None) -> int:
+        """`step` (default the latest) if it is a kept checkpoint; else a CheckpointError naming
+        the steps there are."""
+        steps = self.steps()
+        if not steps:
+            raise CheckpointError(f"no checkpoint found in {self.directory}")
+        if step is None:
+            return steps[-1]
+        if step not in steps:
+            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}; "
+                                  f"available: {steps}")
+        return step
+
     def read_meta(self, step: int) -> dict:
         ocp = self._ocp
         try:
@@ -235,14 +248,7 @@ class Checkpointer:
         from `target`'s, or if its bytes do not match the digest recorded at save time (on
         every process alike).
         """
-        steps = self.steps()
-        if not steps:
-            raise CheckpointError(f"no checkpoint found in {self.directory}")
-        if step is None:
-            step = steps[-1]
-        elif step not in steps:
-            raise CheckpointError(f"no checkpoint at step {step} in {self.directory}; "
-                                  f"available: {steps}")
+        step = self.resolve_step(step)
         meta = self.read_meta(step)
         if meta.get("format_version") != FORMAT_VERSION:
             raise CheckpointError(f"checkpoint {self._where(step)} has format version "
@@ -285,7 +291,7 @@ class Checkpointer:
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted or incomplete: "
                 f"{failed or 'another process could not read its shards'}"
-                + self._others(step, steps)) from None
+                + self._others(step, self.steps())) from None
         if whole is not None or not rows:  # this process's copy of each leaf, whole
             leaves = {k: devices.whole_here(v) for k, v in leaves.items()}
         digest = rows_digest(leaves) if rows else leaves_digest(leaves)  # every process
@@ -293,7 +299,7 @@ class Checkpointer:
                                or digest != meta.get("leaves_sha256")):
             raise CheckpointError(
                 f"checkpoint {self._where(step)} is corrupted: its arrays do not match the "
-                f"SHA-256 recorded when it was saved" + self._others(step, steps))
+                f"SHA-256 recorded when it was saved" + self._others(step, self.steps()))
         if legacy:
             leaves = _fill_optional(struct_c, struct_t, leaves, leaves_t)
         treedef = jax.tree_util.tree_structure(target)

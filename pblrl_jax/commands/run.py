@@ -274,14 +274,7 @@ def _peek(run_dir: str, spec: RunSpec, step: Optional[int]) -> tuple[dict, int]:
 
     ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
     try:
-        steps = ckpt.steps()
-        if not steps:
-            raise CheckpointError(f"no checkpoint found in {ckpt.directory}")
-        if step is None:
-            step = steps[-1]
-        elif step not in steps:
-            raise CheckpointError(f"no checkpoint at step {step} in {ckpt.directory}; "
-                                  f"available: {steps}")
+        step = ckpt.resolve_step(step)
         meta = ckpt.read_meta(step)
         _check_identity(run_dir, meta, spec)
         return meta, step
