@@ -236,7 +236,8 @@ def _contacts(state: EnvState):
 
 
 def _substep(
-    state: EnvState, moving, first, kick_rate, budget, n_substeps: int, n_iterations: int
+    state: EnvState, moving, first, kick_rate, budget, n_substeps: int, n_iterations: int,
+    skip_free: bool = True,
 ) -> tuple[EnvState, jax.Array]:
     """One contact substep; `state.leg_rate` holds the legs' rates entering it."""
     h = DT / n_substeps
@@ -296,9 +297,24 @@ def _substep(
             lt = lt.at[j].set(new_lt)
         return (v, w, ln, lt), None
 
+    # The sweeps change nothing unless some point gets an impulse in the first one: starting from
+    # zero impulses, a point whose normal velocity is at or above its target gets none, so v and w
+    # stay as they are for the next point and for every later sweep. `touching` asks that with a
+    # margin far above rounding, so the sweeps run whenever they could act, and a lane in flight
+    # skips them (under vmap the loop runs while any lane of the batch touches). The sweeps are
+    # ~90% of a step's arithmetic, and a lander is in flight for most of an episode.
+    vn0 = jnp.sum((state.vel + _perp(state.omega, r) + extra_v) * n, -1)
+    touching = jnp.any(vn0 < vn_min + 1e-3 + 1e-5 * jnp.abs(vn_min)) | (not skip_free)
     zeros = jnp.zeros(10)
-    (v, w, ln, lt), _ = jax.lax.scan(
-        iterate, (state.vel, state.omega, zeros, zeros), None, length=n_iterations
+
+    def sweep(carry):
+        i, v, w, ln, lt = carry
+        (v, w, ln, lt), _ = iterate((v, w, ln, lt), None)
+        return i + 1, v, w, ln, lt
+
+    _, v, w, ln, lt = jax.lax.while_loop(
+        lambda c: touching & (c[0] < n_iterations), sweep,
+        (jnp.int32(0), state.vel, state.omega, zeros, zeros),
     )
     # Yield: a leg whose torque reached the cap opens just fast enough to keep its feet out.
     vp = v + _perp(w, r) + extra_v
@@ -390,11 +406,15 @@ class LunarLander(environment.Environment):
     stochastic_step = True
     never_terminates = False
 
-    def __init__(self, reward_mode: int = 0, n_substeps: int = 4, n_iterations: int = 8):
+    def __init__(self, reward_mode: int = 0, n_substeps: int = 4, n_iterations: int = 8,
+                 skip_free: bool = True):
         super().__init__()
         self._reward_mode = reward_mode
         self.n_substeps = n_substeps  # contact substeps per frame (static)
         self.n_iterations = n_iterations  # Gauss-Seidel sweeps per substep (static)
+        # Skip a substep's sweeps when no point can get an impulse (static; the result is the
+        # same either way, False runs every sweep, as a reference for the tests).
+        self.skip_free = skip_free
 
     @property
     def default_params(self) -> EnvParams:
@@ -470,7 +490,7 @@ class LunarLander(environment.Environment):
             st, budget = carry
             st, used = _substep(
                 st, moving, state.first, state.kick[3:], budget, self.n_substeps,
-                self.n_iterations,
+                self.n_iterations, self.skip_free,
             )
             return (st, jnp.maximum(budget - used, 0.0)), None
 

@@ -3,7 +3,9 @@
 Episodes stop at termination; a `lax.while_loop` writes into fixed-size [H, E] buffers and
 exits as soon as every episode of the batch is done (under `vmap` over seeds: every episode of
 every seed), so padding after the last episode ends costs nothing. Steps after an episode's end
-have mask 0 and reward 0; the env state is frozen there so no garbage (NaN) can appear.
+have mask 0 and reward 0, and their observation is frozen at the last one; the env state is
+parked at the episode's reset state (a valid state, so no garbage (NaN) can appear, and a cheap one
+to step for contact physics), and the steps taken from it are thrown away.
 """
 
 from __future__ import annotations
@@ -131,8 +133,9 @@ class _BlockDraws:
 def _until_all_done(theta, env, env_params, policy: Policy, obs0, state0, horizon: int,
                     block: int, block_draws: _BlockDraws) -> Trajectory:
     """The masked rollout: blocks of `block` steps (a scan) in a while_loop that stops once every
-    episode is done; an episode's steps after its end are masked (reward 0) and its env state
-    frozen there. Buffers [ceil(H / block) block, E] trimmed to H."""
+    episode is done; an episode's steps after its end are masked (reward 0), its observation
+    frozen and its env state parked at its reset state. Buffers [ceil(H / block) block, E]
+    trimmed to H."""
     n_episodes = obs0.shape[0]
     n_blocks = -(-horizon // block)
     padded = n_blocks * block
@@ -160,7 +163,10 @@ def _until_all_done(theta, env, env_params, policy: Policy, obs0, state0, horizo
             sel = new_alive.reshape(new_alive.shape + (1,) * (new.ndim - 1))
             return jnp.where(sel, new, old)
 
-        state = jax.tree.map(keep, next_state, state)
+        # A finished episode's state is parked at its reset state, not frozen at its last one: its
+        # further steps are thrown away, and from the reset state they are cheap for contact
+        # physics (a lander resting on the ground is the dearest state to step).
+        state = jax.tree.map(keep, next_state, state0)
         obs = keep(next_obs.astype(jnp.float32), obs)
         return (obs, state, new_alive), out
 

@@ -217,6 +217,36 @@ def test_jit_vmap_over_tasks():
     assert np.unique(np.asarray(r).round(4)).size > 1
 
 
+def test_skipping_free_sweeps_changes_nothing():
+    """A substep skips its contact sweeps when no point can get an impulse: bit-identical to
+    running every sweep, under vmap (where the sweeps run while any lane touches), through
+    landings, crashes and flight."""
+    def run(env):
+        def f(key):
+            keys = jax.random.split(key, 8)
+            obs, st = jax.vmap(env.reset_env, in_axes=(0, None))(keys, PARAMS)
+
+            def body(c, k):
+                obs, st = c
+                a = jax.vmap(ll.heuristic)(obs)
+                a = jnp.where(jnp.arange(8) < 2, 0, a)  # two lanes fall freely and crash
+                obs, st, r, term, _ = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))(
+                    jax.random.split(k, 8), st, a, PARAMS)
+                return (obs, st), (obs, r, term, st.contact)
+
+            return jax.lax.scan(body, (obs, st), jax.random.split(key, 250))[1]
+        return jax.jit(f)(jax.random.key(4))
+
+    obs, rew, term, contact = run(ll.LunarLander(skip_free=True))
+    obs_ref, rew_ref, term_ref, _ = run(ll.LunarLander(skip_free=False))
+    np.testing.assert_array_equal(np.asarray(obs), np.asarray(obs_ref))
+    np.testing.assert_array_equal(np.asarray(rew), np.asarray(rew_ref))
+    np.testing.assert_array_equal(np.asarray(term), np.asarray(term_ref))
+    contact = np.asarray(contact).any(-1)  # [T, 8] a leg touches
+    assert contact.any(1).sum() > 20 and (~contact.any(1)).sum() > 20  # both kinds of batch step
+    assert np.asarray(term)[:, :2].any(0).all()  # the free-falling lanes ended
+
+
 def test_registry_kwargs():
     with pytest.raises(ValueError):
         registry.make("lunarlander-goal", reward="nope")
