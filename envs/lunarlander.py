@@ -270,7 +270,10 @@ def _substep(
     capped_leg = state.leg_u < UPPER - 1e-6
 
     def iterate(carry, _):
+        # ln, lt as tuples of 10 per-point impulses: an array updated point by point is a
+        # scatter per point under vmap
         v, w, ln, lt = carry
+        ln, lt = list(ln), list(lt)
         for j in range(10):
             vp = v + _perp(w, r[j]) + extra_v[j]
             vn = vp @ n[j]
@@ -293,9 +296,8 @@ def _substep(
             dp = (new_ln - ln[j]) * n[j] + (new_lt - lt[j]) * t[j]
             v = v + dp / M_TOT
             w = w + _cross(r[j], dp) / inertia
-            ln = ln.at[j].set(new_ln)
-            lt = lt.at[j].set(new_lt)
-        return (v, w, ln, lt), None
+            ln[j], lt[j] = new_ln, new_lt
+        return (v, w, tuple(ln), tuple(lt)), None
 
     # The sweeps change nothing unless some point gets an impulse in the first one: starting from
     # zero impulses, a point whose normal velocity is at or above its target gets none, so v and w
@@ -305,7 +307,7 @@ def _substep(
     # ~90% of a step's arithmetic, and a lander is in flight for most of an episode.
     vn0 = jnp.sum((state.vel + _perp(state.omega, r) + extra_v) * n, -1)
     touching = jnp.any(vn0 < vn_min + 1e-3 + 1e-5 * jnp.abs(vn_min)) | (not skip_free)
-    zeros = jnp.zeros(10)
+    zero = jnp.zeros(())
 
     def sweep(carry):
         i, v, w, ln, lt = carry
@@ -314,8 +316,9 @@ def _substep(
 
     _, v, w, ln, lt = jax.lax.while_loop(
         lambda c: touching & (c[0] < n_iterations), sweep,
-        (jnp.int32(0), state.vel, state.omega, zeros, zeros),
+        (jnp.int32(0), state.vel, state.omega, (zero,) * 10, (zero,) * 10),
     )
+    ln, lt = jnp.stack(ln), jnp.stack(lt)
     # Yield: a leg whose torque reached the cap opens just fast enough to keep its feet out.
     vp = v + _perp(w, r) + extra_v
     vn = jnp.sum(vp * n, -1)
