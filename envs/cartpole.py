@@ -19,7 +19,10 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments.classic_control import cartpole as gx_cartpole
 
-from envs.family import TaskFamily, check_number
+from envs.family import BenchHints, TaskFamily, check_number
+
+# `pblrl bench`: gymnax's CartPole-v1 is the same physics, stepped in the same scan.
+BENCH = BenchHints(reference=("gymnax", "CartPole-v1"))
 
 
 @struct.dataclass
@@ -97,7 +100,7 @@ def cartpole_goal(max_steps: int = 300, s: float = 0.1, mean: float = 0.0) -> Ta
         name="cartpole-goal", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=(0.0, float(max_steps)), max_steps=max_steps,
-        kwargs={"s": s, "mean": mean},
+        kwargs={"s": s, "mean": mean}, bench=BENCH,
     )
 
 
@@ -119,5 +122,5 @@ def cartpole_mass(max_steps: int = 300, mean: float = 1.0, std: float = 0.5,
         name="cartpole-mass", env=env, sample_params=sample_params,
         task_param=lambda p: jnp.asarray(p.masscart, jnp.float32),
         return_bounds=(0.0, float(max_steps)), max_steps=max_steps,
-        kwargs={"mean": mean, "std": std, "min_mass": min_mass},
+        kwargs={"mean": mean, "std": std, "min_mass": min_mass}, bench=BENCH,
     )

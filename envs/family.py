@@ -16,6 +16,26 @@ from typing import Any, Callable, Optional, Sequence
 import jax
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchHints:
+    """What `pblrl bench` measures a family with, declared by the family (its cost per step
+    is the family's to know).
+
+    Attributes:
+      reference: (library, environment id) the bare env step is compared with: ("gymnax", id)
+        is stepped in the same vmapped scan as ours, ("gymnasium", id) one env from a Python
+        loop; None: no reference.
+      sizes: (key, value) pairs that replace bench's base sizes for this family (env_batch,
+        env_steps, reps, gym_steps, seeds, tasks): a slow family's smaller batches.
+      task_seconds: (seeds, seconds) the family's target for the loop's seconds per task at
+        that seed count, which bench marks met or missed; None: no target.
+    """
+
+    reference: Optional[tuple[str, str]] = None
+    sizes: tuple = ()
+    task_seconds: Optional[tuple[int, float]] = None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class TaskFamily:
     """A distribution over tasks of one gymnax environment.
@@ -42,6 +62,7 @@ class TaskFamily:
         families whose return has no derivable bound; None where `return_bounds` are exact.
       final_reward_range: the range for an episode's last step (terminal bonuses), containing
         `reward_range`; None: the same as `reward_range`.
+      bench: `BenchHints` for `pblrl bench` (reference, sizes, target).
     """
 
     name: str
@@ -56,6 +77,7 @@ class TaskFamily:
     obs_dim: Optional[int] = None
     action_kind: Optional[str] = None
     action_dim: Optional[int] = None
+    bench: BenchHints = BenchHints()
 
     def __post_init__(self):
         if None in (self.obs_dim, self.action_kind, self.action_dim):

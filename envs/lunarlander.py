@@ -37,7 +37,7 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from envs.family import (TaskFamily, check_choice, check_number, check_order,
+from envs.family import (BenchHints, TaskFamily, check_choice, check_number, check_order,
                          clipped_return_bounds)
 
 # --- gymnasium constants -------------------------------------------------------------------------
@@ -571,6 +571,11 @@ DENSE_FINAL_RANGE = (-100.0, 100.0)
 # at the end: every return lies in [-100, 100].
 SPARSE_BOUNDS = (-100.0, 100.0)
 REWARDS = {"sparse": 1, "dense": 2}
+# `pblrl bench`: smaller batches than CartPole's (a step costs ~10x more), and the loop's target
+# of 0.5 s per task at 10 seeds (Fig 4's setting; docs/LUNARLANDER.md).
+BENCH = BenchHints(reference=("gymnasium", "LunarLander-v3"),
+                   sizes=(("env_batch", 256), ("env_steps", 200), ("tasks", 10)),
+                   task_seconds=(10, 0.5))
 _ENVS: dict = {}
 
 
@@ -590,7 +595,7 @@ def lunarlander(max_steps: int = 300) -> TaskFamily:
         task_param=lambda p: jnp.asarray(p.x_goal, jnp.float32),
         return_bounds=clipped_return_bounds(max_steps, DENSE_STEP_RANGE, DENSE_FINAL_RANGE),
         max_steps=max_steps, kwargs={},
-        reward_range=DENSE_STEP_RANGE, final_reward_range=DENSE_FINAL_RANGE,
+        reward_range=DENSE_STEP_RANGE, final_reward_range=DENSE_FINAL_RANGE, bench=BENCH,
     )
 
 
@@ -622,5 +627,5 @@ def lunarlander_goal(max_steps: int = 300, goal_low: float = -1.0, goal_high: fl
                        if dense else SPARSE_BOUNDS), max_steps=max_steps,
         kwargs={"goal_low": goal_low, "goal_high": goal_high, "reward": reward},
         reward_range=DENSE_STEP_RANGE if dense else None,
-        final_reward_range=DENSE_FINAL_RANGE if dense else None,
+        final_reward_range=DENSE_FINAL_RANGE if dense else None, bench=BENCH,
     )

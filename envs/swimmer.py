@@ -62,7 +62,7 @@ from flax import struct
 from gymnax.environments import environment, spaces
 from mujoco import mjx
 
-from envs.family import (TaskFamily, check_choice, check_number, check_order,
+from envs.family import (BenchHints, TaskFamily, check_choice, check_number, check_order,
                          clipped_return_bounds)
 
 FRAME_SKIP = 4
@@ -428,5 +428,16 @@ def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
         # identity (and resume).
         kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator,
                 **({"backend": backend} if backend != "mjx" else {})},
-        reward_range=reward_range,
+        reward_range=reward_range, bench=_bench_hints(backend),
     )
+
+
+def _bench_hints(backend: str) -> BenchHints:
+    """`pblrl bench`'s sizes for Swimmer (a step costs ~100x CartPole's: few envs, 2 tasks, no
+    100-seed run); the C backend's target, 1.6 s per task at 10 seeds, holds for Fig 5's
+    config (`parallel_tasks: 25`; docs/SWIMMER.md)."""
+    return BenchHints(
+        reference=("gymnasium", "Swimmer-v5"),
+        sizes=(("env_batch", 16), ("env_steps", 50), ("reps", 3), ("seeds", (1, 10)),
+               ("tasks", 2)),
+        task_seconds=(10, 1.6) if backend == "mujoco" else None)

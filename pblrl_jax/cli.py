@@ -441,9 +441,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _settings(a) -> dict:
     """The typed run flags, passed to the config as they are (no string round trip)."""
-    keys = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups", "seed_ids",
-            "logger")
-    out = {k: getattr(a, k, None) for k in keys}
+    from pblrl_jax.runformat import RUN_DEFAULTS
+
+    out = {k: getattr(a, k, None) for k in (*RUN_DEFAULTS, "logger")}
     if out.get("chunk") is not None and out.get("checkpoint_every") is None:
         out["checkpoint_every"] = out["chunk"]
     return {k: v for k, v in out.items() if v is not None}

@@ -66,6 +66,12 @@ def test_quick_json_has_every_figure(env, capsys):
     assert f"target <= {bench.TARGET_WARM_START_S:g} s: {verdict}" in text
     c["meets_target"] = not c["meets_target"]
     assert f"s: {'MISSED' if verdict == 'met' else 'met'}" in bench.format_report(r)
+    # CartPole declares no seconds-per-task target; a family that does gets it marked.
+    assert loop["target_s_per_task"] is None and loop["meets_target"] is None
+    assert loop["s_per_task"] == pytest.approx(1 / loop["tasks_per_s"])
+    assert "s per task; target" not in text
+    loop.update(target_s_per_task=0.5, meets_target=False)
+    assert f"{loop['s_per_task']:.3g} s per task; target <= 0.5 s: MISSED" in bench.format_report(r)
 
 
 @pytest.mark.parametrize("argv, says", [
@@ -93,6 +99,11 @@ def test_plan_sizes_and_config():
     assert (cart.env, swim.env) == ("cartpole-goal", "swimmer-vel") and p.seed_groups == "auto"
     assert (cart.seeds, cart.tasks, cart.chunk, cart.env_batch) == ((1, 10, 100), 20, 20, 1024)
     assert swim.seeds == (1, 10) and swim.env_batch < cart.env_batch  # a slow family's sizes
+    # Sizes, reference and target are the family's own (envs: `BenchHints`).
+    assert cart.reference == ("gymnax", "CartPole-v1") and cart.task_seconds is None
+    assert swim.reference == ("gymnasium", "Swimmer-v5") and swim.task_seconds is None  # MJX
+    lunar = bench.make_plan(["lunarlander-goal"]).families[0]
+    assert (lunar.env_batch, lunar.tasks, lunar.task_seconds) == (256, 10, (10, 0.5))
     # The task arguments belong to the config's own env; every family keeps N.
     assert cart.spec["env_kwargs"] == {"s": 0.5} and "env_kwargs" not in swim.spec
     assert cart.spec["N"] == swim.spec["N"] == 20
@@ -117,6 +128,7 @@ def test_plan_keeps_parallel_tasks_blocks_whole():
     fig5 = os.path.join(EXPERIMENTS, "fig5.yaml")
     s = bench.make_plan(None, config_path=fig5, method="pblrl").families[0]
     assert (s.env, s.unit, s.tasks, s.chunk) == ("swimmer-vel", 25, 25, 25)
+    assert s.task_seconds == (10, 1.6)  # the C backend's target (fig5.yaml: backend mujoco)
     q = bench.make_plan(None, config_path=fig5, method="pblrl", quick=True,
                         overrides=["parallel_tasks=5"]).families[0]
     assert (q.unit, q.tasks, q.chunk) == (5, 5, 5)

@@ -49,35 +49,23 @@ import tempfile  # noqa: E402
 from typing import Callable, Optional, Sequence  # noqa: E402
 
 from pblrl_jax.errors import ConfigError, PblrlError  # noqa: E402
+from pblrl_jax.runformat import RUN_DEFAULTS  # noqa: E402
 
 DEFAULT_ENVS = ("cartpole-goal",)
 TARGET_WARM_START_S = 5.0  # for the default config (Config(), cartpole-goal)
 SOURCE = "pblrl bench"  # names the config in error messages when no --config is given
 
-# Sizes per family. The CartPole ones (BASE) would take hours on the slow families on a CPU:
-# those get smaller batches, fewer tasks (and Swimmer-Vel fewer seeds); flags override them.
+# The sizes of a loop and of the bare-step scan. They suit CartPole; a slow family declares
+# smaller ones in its `BenchHints.sizes` (envs/family.py), as it declares its reference and its
+# target; flags override both.
 BASE = {"env_batch": 1024, "env_steps": 300, "reps": 5, "gym_steps": 3000,
         "seeds": (1, 10, 100), "tasks": 20}
-FAMILY_SIZES = {
-    "lunarlander": {"env_batch": 256, "env_steps": 200, "tasks": 10},
-    "lunarlander-goal": {"env_batch": 256, "env_steps": 200, "tasks": 10},
-    "swimmer-vel": {"env_batch": 16, "env_steps": 50, "reps": 3, "seeds": (1, 10), "tasks": 2},
-}
 # --quick (tests): one seed count, two tasks in chunks of one, small batches; caps on the sizes
 # above.
 QUICK = {"env_batch": 64, "env_steps": 50, "reps": 2, "gym_steps": 200, "tasks": 2}
 # The peak's matmul size: n x n by n x n, 2 n^3 FLOPs (2048: 17 GFLOP, ~0.1-0.5 s on 2 cores).
 PEAK_N, PEAK_N_QUICK, PEAK_REPS = 2048, 256, 5
-
-# The reference each family is compared with: (library, environment id).
-REFERENCES = {
-    "cartpole-goal": ("gymnax", "CartPole-v1"),
-    "cartpole-mass": ("gymnax", "CartPole-v1"),
-    "lunarlander": ("gymnasium", "LunarLander-v3"),
-    "lunarlander-goal": ("gymnasium", "LunarLander-v3"),
-    "swimmer-vel": ("gymnasium", "Swimmer-v5"),
-}
-_RUN_KEYS = ("seeds", "tasks", "chunk", "checkpoint_every", "keep", "seed_groups")
+RUN_KEYS = tuple(RUN_DEFAULTS)  # the run keys of a YAML, which the bench's own flags set
 
 
 class WorkerFailed(PblrlError):
@@ -100,6 +88,8 @@ class FamilyPlan:
     tasks: int
     chunk: int
     unit: int = 1  # the config's parallel_tasks: tasks and chunks are multiples of it
+    reference: Optional[tuple] = None  # the family's (library, env id), `BenchHints.reference`
+    task_seconds: Optional[tuple] = None  # (seeds, s per task), `BenchHints.task_seconds`
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +144,7 @@ def base_spec(config_path: Optional[str], overrides: Sequence[str] = (),
     spec = yaml_config.apply_overrides(spec, overrides)
     if method is not None:
         spec["method"] = method
-    return {k: v for k, v in spec.items() if k not in _RUN_KEYS}
+    return {k: v for k, v in spec.items() if k not in RUN_KEYS}
 
 
 def family_spec(spec: dict, env: str) -> dict:
@@ -189,10 +179,10 @@ def _positive(flag: str, v) -> None:
         raise ConfigError(f"{flag} {v!r} is invalid: allowed an integer >= 1")
 
 
-def sizes(env: str, quick: bool, given: dict) -> dict:
-    """The sizes of family `env`: BASE, then its FAMILY_SIZES, then --quick's caps (one seed
-    count: the fewest), then the flags given (not None) win."""
-    s = {**BASE, **FAMILY_SIZES.get(env, {})}
+def sizes(family_sizes, quick: bool, given: dict) -> dict:
+    """A family's sizes: BASE, then the family's own (`BenchHints.sizes`, (key, value) pairs),
+    then --quick's caps (one seed count: the fewest), then the flags given (not None) win."""
+    s = {**BASE, **dict(family_sizes)}
     if quick:
         s.update({k: min(v, s[k]) for k, v in QUICK.items()})
         s["seeds"] = (min(s["seeds"]),)
@@ -228,8 +218,9 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
     fams = []
     for name in names:
         fs = family_spec(spec, name)
-        unit = spec_config(fs, f"{source} [env={name}]").config.parallel_tasks
-        sz = sizes(name, quick, given)
+        config = spec_config(fs, f"{source} [env={name}]").config
+        unit, hints = config.parallel_tasks, _family(config).bench
+        sz = sizes(hints.sizes, quick, given)
         # parallel_tasks B runs tasks in blocks of B: a family's default task count and chunk
         # are rounded up to blocks; a --tasks or --chunk that is not a multiple is refused.
         for flag, v in (("--tasks", tasks), ("--chunk", chunk)):
@@ -242,7 +233,8 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
                                gym_steps=sz["gym_steps"], seeds=tuple(sz["seeds"]),
                                tasks=n_tasks,
                                chunk=min(chunk or (unit if quick else n_tasks), n_tasks),
-                               unit=unit))
+                               unit=unit, reference=hints.reference,
+                               task_seconds=hints.task_seconds))
     return Plan(families=tuple(fams), source=source, seed_groups=groups, cache_dir=cache_dir,
                 quick=quick)
 
@@ -374,10 +366,11 @@ def gymnasium_steps_per_s(env_id: str, steps: int) -> dict:
 
 
 def reference_env_step(fp: FamilyPlan) -> dict:
-    """The family's reference (`REFERENCES`): {name, steps_per_s (None: n/a), note, ...}."""
-    if fp.env not in REFERENCES:
+    """The family's reference (`BenchHints.reference`): {name, steps_per_s (None: n/a), note,
+    ...}."""
+    if fp.reference is None:
         return {"name": None, "steps_per_s": None, "note": "no reference for this family"}
-    lib, env_id = REFERENCES[fp.env]
+    lib, env_id = fp.reference
     try:
         if lib == "gymnax":
             import gymnax
@@ -581,6 +574,10 @@ def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
         peak = result["peak"]["before"]["flops_per_s"]
         for r in loops:
             r["roofline"] = roofline(peak, flops["per_env_step"], r["env_steps_per_s_taken"])
+            r["s_per_task"] = 1.0 / r["tasks_per_s"]
+            target = fp.task_seconds is not None and r["seeds"] == fp.task_seconds[0]
+            r["target_s_per_task"] = fp.task_seconds[1] if target else None
+            r["meets_target"] = r["s_per_task"] <= fp.task_seconds[1] if target else None
         default = is_default_config(config)
         comp["target_s"] = TARGET_WARM_START_S if default else None
         comp["meets_target"] = (comp["warm_start_to_first_task_s"] <= TARGET_WARM_START_S
@@ -624,8 +621,12 @@ def family_rows(name: str, fam: dict) -> list:
         g = r["seed_groups"]
         who = f"{r['seeds']} seed{'s' if r['seeds'] > 1 else ''}" + (
             f", {g} groups" if g != 1 else "")
+        target = "-"
+        if r.get("target_s_per_task") is not None:
+            target = (f"{r['s_per_task']:.3g} s per task; target <= {r['target_s_per_task']:g} "
+                      "s: " + ("met" if r["meets_target"] else "MISSED"))
         rows += [(f"loop env steps/s, {who}", fmt_rate(r["env_steps_per_s_taken"]), "-"),
-                 (f"loop tasks/s, {who}", fmt_rate(r["tasks_per_s"]), "-"),
+                 (f"loop tasks/s, {who}", fmt_rate(r["tasks_per_s"]), target),
                  (f"loop peak RSS, {who}", f"{r['peak_rss_mib']:.0f} MiB", "-"),
                  (f"loop CPU (run phase), {who}", f"{r['cpu_percent']:.0f}%", "-")]
         if "roofline" in r:
