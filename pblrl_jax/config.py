@@ -27,6 +27,7 @@ paper's exact values.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 from typing import TYPE_CHECKING, Optional
 
 import jax
@@ -367,3 +368,15 @@ def _validate_parallel_tasks(c: Config) -> None:
 # Every flat key that is a pytree leaf for some built-in method (what `pblrl sweep --grid`
 # may name); `traced_keys(method)` is one method's.
 TRACED = traced_keys()
+
+
+def untraced(keys) -> list:
+    """The keys of `keys` that are no traced field (`TRACED`): what one vmapped call cannot
+    sweep (the one test `pblrl sweep`, its --grid and `sweep.grid_points` apply)."""
+    return [k for k in keys if k not in TRACED]
+
+
+def grid_product(axes: dict) -> list[dict]:
+    """{key: [values]} -> its points [{key: value}], the product with the last key varying
+    fastest (every grid of a sweep block, --grid and `sweep.grid_points`)."""
+    return [dict(zip(axes, vals)) for vals in itertools.product(*axes.values())]

@@ -12,7 +12,6 @@ grid point gives the same metrics as its own run (same seed keys).
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import time
 from typing import Callable, Optional
 
@@ -20,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from pblrl_jax import driver
-from pblrl_jax.config import TRACED, Config, stack
+from pblrl_jax.config import TRACED, Config, grid_product, stack, untraced
 from pblrl_jax.loop import Trainer, make_train
 
 
@@ -45,7 +44,7 @@ def parse_grid(specs: list[str]) -> dict:
             raise ValueError(f"--grid {spec!r}: expected key=v1,v2,...")
         key, values = spec.split("=", 1)
         key = key.strip()
-        if key not in TRACED:
+        if untraced([key]):
             raise ValueError(f"--grid {key!r} cannot be swept in one call; allowed: {TRACED}")
         if key in grid:
             raise ValueError(f"--grid {key!r} given twice")
@@ -62,13 +61,11 @@ def parse_grid(specs: list[str]) -> dict:
 def grid_points(config: Config, grid) -> list[dict]:
     """The points of `grid`: a mapping's Cartesian product ({key: [values]}), or a list of
     points [{key: value}] taken as given; each point validated as a Config."""
-    points = (list(grid) if isinstance(grid, (list, tuple)) else
-              [dict(zip(grid, vals)) for vals in itertools.product(*grid.values())])
+    points = list(grid) if isinstance(grid, (list, tuple)) else grid_product(grid)
     for p in points:
-        for key in p:
-            if key not in TRACED:
-                raise ValueError(f"grid key {key!r} cannot be swept in one call; allowed: "
-                                 f"{TRACED}")
+        for key in untraced(p):
+            raise ValueError(f"grid key {key!r} cannot be swept in one call; allowed: "
+                             f"{TRACED}")
         config.replace(**p)  # raises with the key, the value and what is allowed
     return points
 

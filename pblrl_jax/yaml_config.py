@@ -46,7 +46,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import difflib
-import itertools
 import os
 import re
 from typing import Any, Iterable, Optional
@@ -285,8 +284,7 @@ def sweep_points(source: str, sweep: Any) -> list:
     last key varying fastest) or a list of points as given, each a {key: value} mapping with
     the same keys, no point twice."""
     if not isinstance(sweep, list):
-        axes = sweep_grid(source, sweep)
-        return [dict(zip(axes, vals)) for vals in itertools.product(*axes.values())]
+        return config_mod.grid_product(sweep_grid(source, sweep))
     if not sweep:
         raise _bad(source, "sweep", sweep, "a non-empty list of points [{key: value, ...}, ...]")
     keys = None
@@ -318,8 +316,7 @@ def add_grid(source: str, sweep: Any, grid: dict) -> Any:
         for key in grid:
             if key in points[0]:
                 raise ConfigError(f"--grid {key!r} is also in {source}'s sweep points")
-        return [dict(p, **dict(zip(grid, vals))) for p in points
-                for vals in itertools.product(*grid.values())]
+        return [dict(p, **q) for p in points for q in config_mod.grid_product(grid)]
     out = dict(sweep or {})
     for key, values in grid.items():
         if key in out:

@@ -20,7 +20,7 @@ from typing import Optional
 
 from pblrl_jax import devices, rundir, yaml_config
 from pblrl_jax.commands.run import make_trainer, primary_does, say, warn_no_meta_update
-from pblrl_jax.config import TRACED
+from pblrl_jax.config import TRACED, untraced
 from pblrl_jax.errors import ConfigError
 
 
@@ -37,7 +37,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
         raise ConfigError("pblrl sweep needs at least one --grid key=v1,v2,... (or a sweep: "
                           "block in the config)")
     keys = list(sweep[0] if isinstance(sweep, list) else sweep)
-    not_traced = [k for k in keys if k not in TRACED]
+    not_traced = untraced(keys)
     if not_traced:
         raise ConfigError(f"{config_path}: sweep over {not_traced} cannot run in one call "
                           f"(allowed: {TRACED}); `pblrl run` runs such a sweep point by point")
