@@ -65,8 +65,6 @@ def _seed_groups(text: str):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from pblrl_jax.config import TRACED
-
     fmt = argparse.RawDescriptionHelpFormatter
     p = argparse.ArgumentParser(
         prog="pblrl", formatter_class=fmt,
@@ -74,7 +72,22 @@ def _parser() -> argparse.ArgumentParser:
                     "experiments.",
         epilog="run `pblrl COMMAND --help` for a command's options and examples")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _run_parser(sub, fmt)
+    _resume_parser(sub, fmt)
+    _plot_parser(sub, fmt)
+    _certify_parser(sub, fmt)
+    _render_parser(sub, fmt)
+    _sweep_parser(sub, fmt)
+    _export_parser(sub, fmt)
+    _merge_parser(sub, fmt)
+    _info_parser(sub, fmt)
+    _compare_parser(sub, fmt)
+    _bench_parser(sub, fmt)
+    return p
 
+
+def _run_parser(sub, fmt) -> None:
+    """`pblrl run`'s flags."""
     r = sub.add_parser("run", help="run an experiment from a YAML config",
                        description="Run an experiment YAML into a run directory (config.yaml, "
                                    "metrics/, checkpoints/, summary.json, plots/).",
@@ -108,6 +121,9 @@ def _parser() -> argparse.ArgumentParser:
     _common(r)
     _distributed_flags(r)
 
+
+def _resume_parser(sub, fmt) -> None:
+    """`pblrl resume`'s flags."""
     s = sub.add_parser("resume", help="continue a stopped run from its last checkpoint",
                        description="Continue a run (or every unfinished run of a group) from "
                                    "its latest checkpoint.",
@@ -122,6 +138,9 @@ def _parser() -> argparse.ArgumentParser:
     _common(s)
     _distributed_flags(s)
 
+
+def _plot_parser(sub, fmt) -> None:
+    """`pblrl plot`'s flags."""
     pl = sub.add_parser("plot", help="plot learning curves and bounds of runs",
                         description="Plot EMA-smoothed task return against task index for each "
                                     "run at or below DIR, with a band across seeds, and the "
@@ -138,6 +157,9 @@ def _parser() -> argparse.ArgumentParser:
                          "(default), +-std, the paper's +-0.1 std, or none")
     pl.add_argument("--title", help="figure title (default: env and task arguments)")
 
+
+def _certify_parser(sub, fmt) -> None:
+    """`pblrl certify`'s flags."""
     c = sub.add_parser("certify", help="certify the distribution a PB-LRL run learned",
                        description="Restore a run's checkpoint and, per seed, certify the "
                                    "distribution learned at the last meta update (PAC-Bayes + "
@@ -183,6 +205,9 @@ def _parser() -> argparse.ArgumentParser:
                         "checkpoint with --all)")
     c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
 
+
+def _render_parser(sub, fmt) -> None:
+    """`pblrl render`'s flags."""
     rd = sub.add_parser("render", help="a video of one episode of a run's learned policy",
                         description="Restore a run's checkpoint, take one seed's learned policy "
                                     "(the mean of its distribution, or a theta drawn from it), "
@@ -212,6 +237,11 @@ def _parser() -> argparse.ArgumentParser:
     rd.add_argument("--json", action="store_true", help="print what was written as JSON")
     rd.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
 
+
+def _sweep_parser(sub, fmt) -> None:
+    """`pblrl sweep`'s flags."""
+    from pblrl_jax.config import TRACED
+
     w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
                        description="Run every point of a grid of traced hyper-parameters times "
                                    "the seeds in one vmapped call.",
@@ -230,6 +260,9 @@ def _parser() -> argparse.ArgumentParser:
     _common(w)
     _distributed_flags(w)
 
+
+def _export_parser(sub, fmt) -> None:
+    """`pblrl export`'s flags."""
     e = sub.add_parser("export", help="write runs' metrics as one table (CSV or parquet)",
                        description="Write the metrics of every run at or below DIR as one tidy "
                                    "table: a row per (run, seed, task), a column per metric "
@@ -240,6 +273,9 @@ def _parser() -> argparse.ArgumentParser:
     dest.add_argument("--csv", metavar="FILE", help="CSV file ('-' or nothing: stdout)")
     dest.add_argument("--parquet", metavar="FILE", help="parquet file (needs pyarrow)")
 
+
+def _merge_parser(sub, fmt) -> None:
+    """`pblrl merge`'s flags."""
     mg = sub.add_parser("merge", help="join runs of one config holding disjoint seed ranges",
                         description="Join run directories of one config that hold disjoint "
                                     "seed ranges (`pblrl run --seed-ids A:B`, e.g. the jobs of "
@@ -253,6 +289,9 @@ def _parser() -> argparse.ArgumentParser:
     mg.add_argument("--quiet", action="store_true", help="no messages")
     mg.add_argument("--no-plot", action="store_true", help="do not write OUT/plots/")
 
+
+def _info_parser(sub, fmt) -> None:
+    """`pblrl info`'s flags."""
     i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
                        description="Show config, progress, checkpoints and latest metrics of "
                                    "each run at or below DIR.",
@@ -260,6 +299,9 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
 
+
+def _compare_parser(sub, fmt) -> None:
+    """`pblrl compare`'s flags."""
     cmp_ = sub.add_parser("compare", help="two runs side by side: intervals over seeds and "
                                           "the probability of improvement",
                           description="Per run, the per-seed mean task return over all tasks "
@@ -275,6 +317,9 @@ def _parser() -> argparse.ArgumentParser:
                       help="the late-learning measure's last tasks (default 200)")
     cmp_.add_argument("--json", action="store_true", help="print JSON instead of text")
 
+
+def _bench_parser(sub, fmt) -> None:
+    """`pblrl bench`'s flags."""
     b = sub.add_parser("bench", help="throughput per task family: env steps, loop, compile",
                        description="Measure, per task family: bare env steps/s against a "
                                    "reference (gymnax / gymnasium) where installed; the loop's "
@@ -311,7 +356,6 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--cache-dir", metavar="DIR",
                    help="persistent compilation cache of the loop runs (default as `pblrl run`; "
                         "'off' disables it); cold/warm compile always use a fresh one")
-    return p
 
 
 BENCH_EPILOG = """\
