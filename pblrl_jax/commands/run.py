@@ -465,9 +465,6 @@ def _follow(run_dir: str, spec: RunSpec, trainer, stop: StopFlag) -> RunOutcome:
 
 def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
              sync: Optional[StartSync] = None) -> RunOutcome:
-    import jax
-    from tqdm.auto import tqdm
-
     sync = sync or StartSync()
     try:
         s = (_fresh(run_dir, spec, trainer, sync) if fresh else
@@ -476,177 +473,218 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
         if is_disk_full(e):
             raise _disk_full(run_dir, spec, e) from None
         raise
-    identity, ident_hash = spec.identity(), spec.identity_hash()
-    last_ckpt = s.done
+    return _PrimaryRun(run_dir, spec, trainer, s, quiet=quiet, stop=stop, label=label,
+                       plot=plot).run()
 
-    def ckpt_meta() -> dict:
-        return {"identity": identity, "identity_hash": ident_hash, "config": spec.to_dict(),
-                "metrics_files": dict(s.digests), "totals": dict(s.totals),
-                "saved_at": time.time()}
 
-    def save(step: int) -> None:
+class _PrimaryRun:
+    """Process 0's side of one run session from where `_Session` stands to `spec.tasks`: the
+    driver's hooks (compile, before and after each chunk) as methods over one state, and the
+    files it writes (chunks, checkpoints, progress.json, summary.json, plots)."""
+
+    def __init__(self, run_dir: str, spec: RunSpec, trainer, session: _Session, *,
+                 quiet: bool, stop: StopFlag, label: str, plot: bool):
+        self.run_dir, self.spec, self.trainer, self.s = run_dir, spec, trainer, session
+        self.quiet, self.stop, self.label, self.plot = quiet, stop, label, plot
+        self.identity, self.ident_hash = spec.identity(), spec.identity_hash()
+        self.last_ckpt = session.done  # the task of the last checkpoint started
+        self.start = session.done  # where this session's driver call begins
+        self.bar = None  # the progress bar, opened once compiling is done
+        self.tracker = None
+
+    # --- files
+
+    def ckpt_meta(self) -> dict:
+        s = self.s
+        return {"identity": self.identity, "identity_hash": self.ident_hash,
+                "config": self.spec.to_dict(), "metrics_files": dict(s.digests),
+                "totals": dict(s.totals), "saved_at": time.time()}
+
+    def save(self, step: int) -> None:
         """Starts the checkpoint at `step`; a failed write (disk full, ...) is a one-line error
         that names the path and the checkpoint still intact."""
         try:
-            s.ckpt.save(step, s.state, ckpt_meta())
+            self.s.ckpt.save(step, self.s.state, self.ckpt_meta())
         except Exception as e:  # orbax raises many kinds
-            if is_disk_full(e):  # this save's own failure (an earlier async one: below)
-                s.ckpt.close(quiet=True)
-                raise _disk_full(run_dir, spec, e, write_progress,
+            if is_disk_full(e):  # this save's own failure (an earlier async one: `close`)
+                self.s.ckpt.close(quiet=True)
+                raise _disk_full(self.run_dir, self.spec, e, self.write_progress,
                                  what=f"the checkpoint at task {step}") from None
-            raise _fail_checkpoint(run_dir, step, e) from None
+            raise _fail_checkpoint(self.run_dir, step, e) from None
 
-    def close() -> None:
+    def close(self) -> None:
         try:
-            s.ckpt.close()  # waits for the async saves
+            self.s.ckpt.close()  # waits for the async saves
         except Exception as e:
             if is_disk_full(e):
                 raise
-            raise _fail_checkpoint(run_dir, s.done, e) from None
+            raise _fail_checkpoint(self.run_dir, self.s.done, e) from None
 
-    def write_progress(status: str, **extra) -> None:
+    def write_progress(self, status: str, **extra) -> None:
+        s = self.s
         s.progress.update(status=status, tasks_done=s.done, updated_at=time.time(),
                           pid=os.getpid(), host=socket.gethostname(), **s.totals, **extra)
-        rundir.write_progress(run_dir, s.progress)
+        rundir.write_progress(self.run_dir, s.progress)
 
-    tracker = None
-    try:
-        s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
-        write_progress("running")
-        if spec.logger:
-            from pblrl_jax.tracking import Tracker
-
-            tracker = Tracker(spec.logger, rundir.RunPaths(run_dir).tracking, s.done,
-                              name=os.path.basename(os.path.abspath(run_dir)),
-                              config=spec.to_dict())
-        if s.fresh:
-            save(0)
-        if s.done >= spec.tasks:
-            close()
-            write_progress("finished")
-            say(quiet, f"{label}: already finished ({s.done}/{spec.tasks} tasks)")
-            # Killed after its final checkpoint: the summary and plots may be missing.
-            wall = s.totals["run_s"] + s.totals["compile_s"]
-            rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                                 _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
-            if plot and not os.path.isfile(rundir.RunPaths(run_dir).returns_plot):
-                _plot(quiet, label, run_dir)
-            return RunOutcome(run_dir, "already_finished", s.done, s.totals["run_s"],
-                              s.totals["compile_s"])
-
-        bar = None
-        start = s.done
-
-        def on_compile(k: int, dt: float) -> None:
-            s.totals["compile_s"] += dt
-            cache = jax.config.jax_compilation_cache_dir
-            say(quiet, f"{label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
-                       + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
-
-        def before_chunk() -> bool:
-            """The driver's should_stop: opens the progress bar once compiling is done, and
-            stops on a signal."""
-            nonlocal bar
-            if bar is None:
-                bar = tqdm(total=spec.tasks, initial=start, desc=label, unit="task",
-                           disable=quiet, dynamic_ncols=True, file=sys.stderr, smoothing=0.3)
-            return _agreed_stop(stop)
-
-        def on_chunk(state, ran: int, m: dict, dt: float) -> None:
-            """Writes the chunk; tells the other processes whether to checkpoint now
-            (`_verdict`), or to stop if this raises."""
-            told = []  # the verdict, once sent
-            try:
-                record_chunk(state, ran, m, dt, told)
-            except BaseException:
-                if not told:
-                    _verdict(ABORT)
-                raise
-
-        def record_chunk(state, ran: int, m: dict, dt: float, told: list) -> None:
-            nonlocal last_ckpt
-            a, b = s.done, start + ran
-            newly = diverged_seeds(m, a, s.diverged)
-            # Every seed's metrics are kept, the diverged ones' too: the `finite` flag marks
-            # their tasks from the divergence on.
-            name, digest = rundir.write_chunk(run_dir, a, b, m)
-            s.digests[name] = digest
-            healthy = _healthy(m, {**s.diverged, **newly})
-            stats = _chunk_stats(m, dt, healthy)
-            s.totals["run_s"] += dt
-            s.totals["env_steps"] += stats["env_steps"]
-            s.done = b
-            extra = {"last_chunk": dict(stats, start=a, end=b)}
-            meta_stats = _last_meta(m, a, healthy)
-            if meta_stats:
-                extra["last_meta"] = meta_stats
-            if newly:
-                msg = _diverge_message(state, newly, last_ckpt,
-                                       len(s.diverged) + len(newly) < spec.seeds)
-                s.diverged.update(newly)
-                if spec.on_diverge == "stop" or len(s.diverged) == spec.seeds:
-                    # No checkpoint of the non-finite state: the last one holds finite numbers.
-                    write_progress("diverged", message=msg, **extra, **_diverged_extra(s))
-                    raise Diverged(f"{run_dir}: {msg}")
-                # Printed under --quiet too: the run's data changed meaning.
-                say(False, f"pblrl: warning: {label}: {msg.split('; the last')[0]}; "
-                           "on_diverge=continue: marked diverged, the other seeds go on")
-            s.state = state
-            extra.update(_diverged_extra(s))
-            now = b - last_ckpt >= spec.checkpoint_every or b == spec.tasks
-            told.append(_verdict(SAVE if now else GO))
-            if now:
-                save(b)
-                last_ckpt = b
-            write_progress("running", **extra)
-            if tracker is not None:
-                tracker.log_chunk(a, m, stats)
-            bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
-                                f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
-            bar.update(b - a)
-
-        try:
-            driver.run_chunks(trainer, s.state, spec.config, spec.tasks - s.done, spec.chunk,
-                              collect=False, on_compile=on_compile, on_chunk=on_chunk,
-                              should_stop=before_chunk, seed_groups=spec.seed_groups)
-        finally:
-            if bar is not None:
-                bar.close()
-
+    def write_summary(self) -> None:
+        s = self.s
         wall = s.totals["run_s"] + s.totals["compile_s"]
-        if stop.signum is not None and s.done < spec.tasks:
-            if last_ckpt != s.done:
-                save(s.done)
-            close()
-            name = signal.Signals(stop.signum).name
-            write_progress("interrupted", message=f"stopped by {name}")
-            rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                                 _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
-            raise Interrupted(
-                f"{label}: stopped by {name} after {s.done}/{spec.tasks} tasks; checkpoint saved "
-                f"at task {s.done}. Continue with: pblrl resume {run_dir}", stop.signum)
+        rundir.write_summary(self.run_dir, self.spec.config, wall, s.totals["compile_s"],
+                             _summary_extra(self.spec, s.diverged), drop_seeds=sorted(s.diverged))
 
-        close()
-        write_progress("finished")
-        rundir.write_summary(run_dir, spec.config, wall, s.totals["compile_s"],
-                             _summary_extra(spec, s.diverged), drop_seeds=sorted(s.diverged))
-        if plot:
-            _plot(quiet, label, run_dir)
-        return RunOutcome(run_dir, "finished", s.done, s.totals["run_s"], s.totals["compile_s"])
-    except BaseException as e:
-        s.ckpt.close(quiet=True)  # release orbax threads, so no noise after the error message
-        if isinstance(e, Exception) and not isinstance(e, PblrlError) and is_disk_full(e):
-            raise _disk_full(run_dir, spec, e, write_progress) from None
-        if isinstance(e, KeyboardInterrupt):  # a second signal: not "killed?" in `pblrl info`
-            try:
-                name = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
-                write_progress("aborted", message=f"aborted by a second {name}")
-            except Exception:
-                pass
-        raise
-    finally:
-        if tracker is not None:
-            tracker.close()
+    def outcome(self, status: str) -> RunOutcome:
+        s = self.s
+        return RunOutcome(self.run_dir, status, s.done, s.totals["run_s"], s.totals["compile_s"])
+
+    # --- the driver's hooks
+
+    def on_compile(self, k: int, dt: float) -> None:
+        import jax
+
+        self.s.totals["compile_s"] += dt
+        cache = jax.config.jax_compilation_cache_dir
+        say(self.quiet, f"{self.label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
+                        + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
+
+    def before_chunk(self) -> bool:
+        """The driver's should_stop: opens the progress bar once compiling is done, and stops
+        on a signal."""
+        if self.bar is None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.spec.tasks, initial=self.start, desc=self.label,
+                            unit="task", disable=self.quiet, dynamic_ncols=True,
+                            file=sys.stderr, smoothing=0.3)
+        return _agreed_stop(self.stop)
+
+    def on_chunk(self, state, ran: int, m: dict, dt: float) -> None:
+        """Writes the chunk; tells the other processes whether to checkpoint now
+        (`_verdict`), or to stop if this raises."""
+        told = []  # the verdict, once sent
+        try:
+            self.record_chunk(state, ran, m, dt, told)
+        except BaseException:
+            if not told:
+                _verdict(ABORT)
+            raise
+
+    def record_chunk(self, state, ran: int, m: dict, dt: float, told: list) -> None:
+        s, spec, run_dir = self.s, self.spec, self.run_dir
+        a, b = s.done, self.start + ran
+        newly = diverged_seeds(m, a, s.diverged)
+        # Every seed's metrics are kept, the diverged ones' too: the `finite` flag marks their
+        # tasks from the divergence on.
+        name, digest = rundir.write_chunk(run_dir, a, b, m)
+        s.digests[name] = digest
+        healthy = _healthy(m, {**s.diverged, **newly})
+        stats = _chunk_stats(m, dt, healthy)
+        s.totals["run_s"] += dt
+        s.totals["env_steps"] += stats["env_steps"]
+        s.done = b
+        extra = {"last_chunk": dict(stats, start=a, end=b)}
+        meta_stats = _last_meta(m, a, healthy)
+        if meta_stats:
+            extra["last_meta"] = meta_stats
+        if newly:
+            msg = _diverge_message(state, newly, self.last_ckpt,
+                                   len(s.diverged) + len(newly) < spec.seeds)
+            s.diverged.update(newly)
+            if spec.on_diverge == "stop" or len(s.diverged) == spec.seeds:
+                # No checkpoint of the non-finite state: the last one holds finite numbers.
+                self.write_progress("diverged", message=msg, **extra, **_diverged_extra(s))
+                raise Diverged(f"{run_dir}: {msg}")
+            # Printed under --quiet too: the run's data changed meaning.
+            say(False, f"pblrl: warning: {self.label}: {msg.split('; the last')[0]}; "
+                       "on_diverge=continue: marked diverged, the other seeds go on")
+        s.state = state
+        extra.update(_diverged_extra(s))
+        now = b - self.last_ckpt >= spec.checkpoint_every or b == spec.tasks
+        told.append(_verdict(SAVE if now else GO))
+        if now:
+            self.save(b)
+            self.last_ckpt = b
+        self.write_progress("running", **extra)
+        if self.tracker is not None:
+            self.tracker.log_chunk(a, m, stats)
+        self.bar.set_postfix_str(f"ret={stats['mean_return']:.1f}, "
+                                 f"steps/s={stats['env_steps_per_s']:.3g}", refresh=False)
+        self.bar.update(b - a)
+
+    # --- the session
+
+    def run(self) -> RunOutcome:
+        s, spec = self.s, self.spec
+        try:
+            s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
+            self.write_progress("running")
+            if spec.logger:
+                from pblrl_jax.tracking import Tracker
+
+                self.tracker = Tracker(spec.logger, rundir.RunPaths(self.run_dir).tracking,
+                                       s.done, name=os.path.basename(os.path.abspath(self.run_dir)),
+                                       config=spec.to_dict())
+            if s.fresh:
+                self.save(0)
+            if s.done >= spec.tasks:
+                return self.already_finished()
+            self.loop()
+            if self.stop.signum is not None and s.done < spec.tasks:
+                self.interrupted()
+            self.close()
+            self.write_progress("finished")
+            self.write_summary()
+            if self.plot:
+                _plot(self.quiet, self.label, self.run_dir)
+            return self.outcome("finished")
+        except BaseException as e:
+            s.ckpt.close(quiet=True)  # release orbax threads: no noise after the error message
+            if isinstance(e, Exception) and not isinstance(e, PblrlError) and is_disk_full(e):
+                raise _disk_full(self.run_dir, spec, e, self.write_progress) from None
+            if isinstance(e, KeyboardInterrupt):  # a second signal: not "killed?" in `info`
+                try:
+                    name = signal.Signals(getattr(e, "signum", signal.SIGINT)).name
+                    self.write_progress("aborted", message=f"aborted by a second {name}")
+                except Exception:
+                    pass
+            raise
+        finally:
+            if self.tracker is not None:
+                self.tracker.close()
+
+    def loop(self) -> None:
+        s, spec = self.s, self.spec
+        try:
+            driver.run_chunks(self.trainer, s.state, spec.config, spec.tasks - s.done,
+                              spec.chunk, collect=False, on_compile=self.on_compile,
+                              on_chunk=self.on_chunk, should_stop=self.before_chunk,
+                              seed_groups=spec.seed_groups)
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+
+    def already_finished(self) -> RunOutcome:
+        self.close()
+        self.write_progress("finished")
+        say(self.quiet, f"{self.label}: already finished ({self.s.done}/{self.spec.tasks} "
+                        "tasks)")
+        # Killed after its final checkpoint: the summary and plots may be missing.
+        self.write_summary()
+        if self.plot and not os.path.isfile(rundir.RunPaths(self.run_dir).returns_plot):
+            _plot(self.quiet, self.label, self.run_dir)
+        return self.outcome("already_finished")
+
+    def interrupted(self) -> None:
+        s = self.s
+        if self.last_ckpt != s.done:
+            self.save(s.done)
+        self.close()
+        name = signal.Signals(self.stop.signum).name
+        self.write_progress("interrupted", message=f"stopped by {name}")
+        self.write_summary()
+        raise Interrupted(
+            f"{self.label}: stopped by {name} after {s.done}/{self.spec.tasks} tasks; checkpoint "
+            f"saved at task {s.done}. Continue with: pblrl resume {self.run_dir}",
+            self.stop.signum)
 
 
 def _on_disk(run_dir: str) -> list[int]:
