@@ -73,7 +73,11 @@ class Policy:
       kind: "discrete" or "continuous".
       action_dim: number of actions (discrete) or action size (continuous).
       init_theta: `key -> f32[d]`, flax's default initialisation, flattened.
-      head: `(theta: f32[d], obs: f32[..., o]) -> head output` (logits, or (mean, log_std)).
+      head: `(theta: f32[d], obs: f32[..., o]) -> head output` (logits, or (mean, log_std)):
+        `apply(unravel(theta), obs)`.
+      unravel: `theta -> params`, the flax parameter tree of theta (slices of it).
+      apply: `(params, obs) -> head output`; a rollout unravels theta once, outside its loop,
+        rather than slicing it again at every step.
       noise_shape: shape of the per-step noise for one action.
       noise: `(key, shape) -> f32[*shape, *noise_shape]` (discrete: one uniform per action
         ("fast") or a Gumbel per action ("reference"); continuous: standard normal per dim).
@@ -86,6 +90,8 @@ class Policy:
     action_dim: int
     init_theta: Callable
     head: Callable
+    unravel: Callable
+    apply: Callable
     noise_shape: tuple
     noise: Callable
     act: Callable
@@ -114,8 +120,11 @@ def make_policy(
     def init_theta(key: jax.Array) -> jax.Array:
         return ravel_pytree(module.init(key, dummy)["params"])[0]
 
+    def apply(params, obs: jax.Array):
+        return module.apply({"params": params}, obs)
+
     def head(theta: jax.Array, obs: jax.Array):
-        return module.apply({"params": unravel(theta)}, obs)
+        return apply(unravel(theta), obs)
 
     if gaussian:
         def noise(key, shape):
@@ -158,6 +167,7 @@ def make_policy(
 
     return Policy(
         n_params=int(flat.shape[0]), kind=action_kind, action_dim=action_dim,
-        init_theta=init_theta, head=head, noise_shape=noise_shape, noise=noise, act=act,
+        init_theta=init_theta, head=head, unravel=unravel, apply=apply,
+        noise_shape=noise_shape, noise=noise, act=act,
         log_prob=log_prob,
     )

@@ -148,12 +148,13 @@ def _until_all_done(theta, env, env_params, policy: Policy, obs0, state0, horizo
         mask=jnp.zeros((padded, n_episodes), jnp.bool_),
     )
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    params = policy.unravel(theta)  # once: the step slices no weights
 
     def one_step(carry, xs):
         obs, state, alive = carry
         t, z, k = xs
         alive = alive & (t < horizon)
-        action = policy.act(policy.head(theta, obs), z)
+        action = policy.act(policy.apply(params, obs), z)
         next_obs, next_state, reward, terminated, _ = step(k, state, action, env_params)
         reward = jnp.where(alive, reward.astype(jnp.float32), 0.0)
         out = Trajectory(obs=obs, actions=action, rewards=reward, mask=alive)
@@ -198,6 +199,7 @@ def _full_horizon(theta, env, env_params, policy: Policy, obs0, state0, horizon:
     n_episodes = obs0.shape[0]
     n_blocks = -(-horizon // block)
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    params = policy.unravel(theta)
     noise, step_keys = jax.vmap(block_draws)(jnp.arange(n_blocks))
     noise, step_keys = jax.tree.map(
         lambda x: x.reshape((n_blocks * block,) + x.shape[2:])[:horizon], (noise, step_keys)
@@ -206,7 +208,7 @@ def _full_horizon(theta, env, env_params, policy: Policy, obs0, state0, horizon:
     def plain_step(carry, xs):
         obs, state = carry
         z, k = xs
-        action = policy.act(policy.head(theta, obs), z)
+        action = policy.act(policy.apply(params, obs), z)
         next_obs, state, reward, _, _ = step(k, state, action, env_params)
         out = (obs, action, reward.astype(jnp.float32))
         return (next_obs.astype(jnp.float32), state), out
