@@ -21,6 +21,7 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, Sequence
 
 import flax.linen as nn
@@ -146,9 +147,21 @@ def make_policy(
             return jax.random.uniform(key, shape + (1,))
 
         def act(logits, u):
-            # Inverse CDF: the action is the number of cumulative probabilities <= u.
-            cdf = jnp.cumsum(jax.nn.softmax(logits, axis=-1), axis=-1)[..., :-1]
-            return jnp.sum(cdf <= u, axis=-1, dtype=jnp.int32)
+            # Inverse CDF: the action is the number of cumulative probabilities <= u. The
+            # softmax and the running sum are written out over the (few, static) actions: the
+            # same operations in the same order as `jax.nn.softmax` and `jnp.cumsum` (max, exp of
+            # the difference, left-to-right sums, division), as elementwise ops that fuse into
+            # the step instead of a reduction kernel each.
+            ls = [logits[..., k] for k in range(action_dim)]
+            m = functools.reduce(jnp.maximum, ls)
+            e = [jnp.exp(x - jax.lax.stop_gradient(m)) for x in ls]
+            total = functools.reduce(jnp.add, e)
+            count, cdf = jnp.zeros(u.shape[:-1], jnp.int32), None
+            for k in range(action_dim - 1):
+                p_k = e[k] / total
+                cdf = p_k if cdf is None else cdf + p_k
+                count = count + (cdf <= u[..., 0]).astype(jnp.int32)
+            return count
         noise_shape = (1,)
     else:
         def noise(key, shape):
