@@ -110,10 +110,8 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     from pblrl_jax import rundir
-    from pblrl_jax.metrics import task_returns
 
     if band not in BANDS:
         raise ValueError(f"band={band!r}: allowed {BANDS}")
@@ -123,6 +121,37 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
         if len(dirs) != 1:
             raise ValueError("several directories: give --out FILE.png")
         out = rundir.RunPaths(dirs[0]).returns_plot
+    runs, run_dirs = _load_runs(dirs)
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    if ema_weight is None:
+        ema_weight = default_ema(max(m["steps"].shape[1] for _, m, _ in runs))
+    head = title or _title([c for _, _, c in runs])
+    root, ext = os.path.splitext(out)
+    ext = ext or ".png"
+    written = [_plot_returns(runs, out, ema_weight, band, head, dpi)]
+    # `pblrl certify`'s output, oldest first.
+    meta_runs = [(_name(lb, c), m, rundir.read_certificates(r))
+                 for (lb, m, c), r in zip(runs, run_dirs) if has_bound(m)]
+    if meta_runs:
+        written.append(_plot_bounds(meta_runs, f"{root}_bounds{ext}", band, head, dpi))
+    span_runs = [(lb, certs[-1]) for lb, _, certs in meta_runs
+                 if certs and certs[-1]["seeds"] and "span_candidates" in certs[-1]["seeds"][0]]
+    if span_runs:
+        written.append(plot_spans(span_runs, f"{root}_spans{ext}", head, dpi))
+    option_runs = [(_name(lb, c), m) for lb, m, c in runs
+                   if "window_n" in m or "meta_ess" in m]
+    if option_runs:
+        written.append(_plot_meta_options(option_runs, f"{root}_meta{ext}", head, dpi))
+    return written
+
+
+def _load_runs(dirs: list[str]) -> tuple[list, list]:
+    """([(label, metrics, config mapping)], [run dir]) of the runs at or below `dirs` that
+    have at least one finished chunk; a run whose config.yaml was edited is warned about."""
+    import sys
+
+    from pblrl_jax import rundir
+
     runs, run_dirs = [], []
     for label, r in _labels(dirs):
         m, covered = rundir.load_metrics(r)
@@ -130,22 +159,27 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
             continue
         warning = rundir.config_edited(r)
         if warning:
-            import sys
-
             print(f"pblrl plot: warning: {warning}", file=sys.stderr)
-        cfg = rundir.read_config_mapping(r)
-        runs.append((label, m, cfg))
+        runs.append((label, m, rundir.read_config_mapping(r)))
         run_dirs.append(r)
     if not runs:
         raise FileNotFoundError(f"{', '.join(dirs)}: no metrics yet (no finished chunk)")
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    if ema_weight is None:
-        ema_weight = default_ema(max(m["steps"].shape[1] for _, m, _ in runs))
-    band_txt = {"ci95": "95% bootstrap CI of the mean", "std": "±1 std",
-                "0.1std": "±0.1 std", "none": "no band"}[band]
-    head = title or _title([c for _, _, c in runs])
-    seeds = sorted({m["steps"].shape[0] for _, m, _ in runs})
+    return runs, run_dirs
 
+
+def _band_text(band: str) -> str:
+    return {"ci95": "95% bootstrap CI of the mean", "std": "±1 std", "0.1std": "±0.1 std",
+            "none": "no band"}[band]
+
+
+def _plot_returns(runs: list, out: str, ema_weight: float, band: str, head: str,
+                  dpi: int) -> str:
+    """The learning curves: each run's EMA-smoothed task return, mean and band over seeds."""
+    import matplotlib.pyplot as plt
+
+    from pblrl_jax.metrics import task_returns
+
+    seeds = sorted({m["steps"].shape[0] for _, m, _ in runs})
     fig, ax = plt.subplots(figsize=(8, 4.8))
     for label, m, cfg in runs:
         ret = ema(task_returns(m), ema_weight)  # [S, T]
@@ -156,81 +190,65 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
     ax.set_xlabel("task index")
     ax.set_ylabel("task return (mean over its episodes)")
     # Long task descriptions (LunarLander-Goal's kwargs) would run off the figure: wrap them.
-    ax.set_title(textwrap.fill(f"{head}: task return, EMA {ema_weight:g}, {band_txt} over "
-                               f"{'/'.join(map(str, seeds))} seeds", 95), fontsize=10)
+    ax.set_title(textwrap.fill(f"{head}: task return, EMA {ema_weight:g}, {_band_text(band)} "
+                               f"over {'/'.join(map(str, seeds))} seeds", 95), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
-    written = [out]
+    return out
 
-    # `pblrl certify`'s output, oldest first.
-    meta_runs = [(_name(lb, c), m, rundir.read_certificates(r)) for (lb, m, c), r in zip(runs, run_dirs)
-                 if has_bound(m)]
-    if meta_runs:
-        root, ext = os.path.splitext(out)
-        out_b = f"{root}_bounds{ext or '.png'}"
-        fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
-        for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
-            for label, m, certs in meta_runs:
-                if key not in m or np.all(np.isnan(m[key])):
-                    continue
-                # Tasks where any seed updated (adaptive N: the seeds' windows end apart).
-                idx = np.nonzero(np.any(m["is_meta"], axis=0))[0]
-                v = np.asarray(m[key][:, idx], np.float64)  # [S, M], NaN where a seed did not
-                mean = np.nanmean(v, axis=0)
-                (line,) = ax.plot(idx + 1, mean, label=label, lw=1.2, marker="." if
-                                  len(idx) < 40 else None)
-                _band(ax, idx + 1, v, mean, band, line.get_color())
-                if certs and key in ("bound_sqrt", "bound_klinv", "window_cost"):
-                    # `pblrl certify`: held-out zero-shot cost of each certified window's P, at
-                    # the meta update that closed the window (older certificates: the last).
-                    xs = [c.get("last_meta_task", idx[-1] + 1) for c in certs]
-                    h = [np.array([x["heldout_cost"] for x in c["seeds"]]) for c in certs]
-                    ax.errorbar(xs, [v.mean() for v in h],
-                                yerr=[v.std() for v in h] if len(h[0]) > 1 else None,
-                                fmt="x", ms=8, capsize=3, color=line.get_color(),
-                                label=f"{label}: held-out cost of $P_k$ "
-                                      f"({certs[-1]['heldout_tasks']} tasks)")
-                    post = [c for c in certs if c["seeds"] and "posterior_bound" in c["seeds"][0]]
-                    if post and key == "bound_klinv":
-                        # The learned P_{k+1}: its certified bound and its held-out cost.
-                        xp = [c["last_meta_task"] for c in post]
-                        for field, fmt, what in (("posterior_bound", "^",
-                                                  "posterior bound of $P_{k+1}$"),
-                                                 ("posterior_heldout_cost", "v",
-                                                  "held-out cost of $P_{k+1}$")):
-                            ax.plot(xp, [np.mean([x[field] for x in c["seeds"]]) for c in post],
-                                    fmt, ms=7, color=line.get_color(), mfc="none",
-                                    label=f"{label}: {what}")
-            ax.set_title(desc, fontsize=9)
-            ax.set_ylabel(BOUND_UNITS[key], fontsize=8)
-            ax.grid(alpha=0.3)
-            if ax.get_legend_handles_labels()[0]:  # every panel's markers are named
-                ax.legend(fontsize=6)
-        for ax in axes[1]:
-            ax.set_xlabel("task index of the meta update")
-        fig.suptitle(textwrap.fill(f"{head}: PAC-Bayes bound at each meta update (mean over "
-                                   f"seeds, {band_txt})", 110), fontsize=10)
-        fig.tight_layout()
-        fig.savefig(out_b, dpi=dpi)
-        plt.close(fig)
-        written.append(out_b)
 
-    span_runs = [(lb, certs[-1]) for lb, _, certs in meta_runs
-                 if certs and certs[-1]["seeds"] and "span_candidates" in certs[-1]["seeds"][0]]
-    if span_runs:
-        root, ext = os.path.splitext(out)
-        written.append(plot_spans(span_runs, f"{root}_spans{ext or '.png'}", head, dpi))
+def _plot_bounds(meta_runs: list, out: str, band: str, head: str, dpi: int) -> str:
+    """The PAC-Bayes bound's panels at each meta update, with the certificates' markers."""
+    import matplotlib.pyplot as plt
 
-    option_runs = [(_name(lb, c), m) for lb, m, c in runs
-                   if "window_n" in m or "meta_ess" in m]
-    if option_runs:
-        root, ext = os.path.splitext(out)
-        out_m = f"{root}_meta{ext or '.png'}"
-        written.append(_plot_meta_options(option_runs, out_m, head, dpi))
-    return written
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), sharex=True)
+    for ax, (key, desc) in zip(axes.flat, BOUND_KEYS):
+        for label, m, certs in meta_runs:
+            if key not in m or np.all(np.isnan(m[key])):
+                continue
+            # Tasks where any seed updated (adaptive N: the seeds' windows end apart).
+            idx = np.nonzero(np.any(m["is_meta"], axis=0))[0]
+            v = np.asarray(m[key][:, idx], np.float64)  # [S, M], NaN where a seed did not
+            mean = np.nanmean(v, axis=0)
+            (line,) = ax.plot(idx + 1, mean, label=label, lw=1.2, marker="." if
+                              len(idx) < 40 else None)
+            _band(ax, idx + 1, v, mean, band, line.get_color())
+            if certs and key in ("bound_sqrt", "bound_klinv", "window_cost"):
+                _certificate_markers(ax, key, label, certs, idx, line.get_color())
+        ax.set_title(desc, fontsize=9)
+        ax.set_ylabel(BOUND_UNITS[key], fontsize=8)
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:  # every panel's markers are named
+            ax.legend(fontsize=6)
+    for ax in axes[1]:
+        ax.set_xlabel("task index of the meta update")
+    fig.suptitle(textwrap.fill(f"{head}: PAC-Bayes bound at each meta update (mean over "
+                               f"seeds, {_band_text(band)})", 110), fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
+def _certificate_markers(ax, key: str, label: str, certs: list, idx, color) -> None:
+    """`pblrl certify`'s figures on a bound panel: the held-out zero-shot cost of each certified
+    window's P, at the meta update that closed the window (older certificates: the last); on
+    the kl-inverse panel also the learned P_{k+1}'s certified bound and held-out cost."""
+    xs = [c.get("last_meta_task", idx[-1] + 1) for c in certs]
+    h = [np.array([x["heldout_cost"] for x in c["seeds"]]) for c in certs]
+    ax.errorbar(xs, [v.mean() for v in h], yerr=[v.std() for v in h] if len(h[0]) > 1 else None,
+                fmt="x", ms=8, capsize=3, color=color,
+                label=f"{label}: held-out cost of $P_k$ ({certs[-1]['heldout_tasks']} tasks)")
+    post = [c for c in certs if c["seeds"] and "posterior_bound" in c["seeds"][0]]
+    if post and key == "bound_klinv":
+        xp = [c["last_meta_task"] for c in post]
+        for field, fmt, what in (("posterior_bound", "^", "posterior bound of $P_{k+1}$"),
+                                 ("posterior_heldout_cost", "v", "held-out cost of $P_{k+1}$")):
+            ax.plot(xp, [np.mean([x[field] for x in c["seeds"]]) for c in post], fmt, ms=7,
+                    color=color, mfc="none", label=f"{label}: {what}")
 
 
 def plot_spans(span_runs: list, out: str, head: str, dpi: int = 120) -> str:
