@@ -53,17 +53,21 @@ def main() -> None:
                        c.horizon, block=BLOCK)
         return traj.lengths
 
+    # Task t of every group draws from the same keys; one call per group covers all its tasks.
+    keys = jax.vmap(lambda t: jax.random.split(jax.random.fold_in(jax.random.key(12345), t),
+                                               group))(jnp.arange(a.tasks))  # [tasks, group]
     out = {}
     for kind, n_ep in (("cost", c.cost_episodes), ("finetune", c.episodes_per_update)):
-        fn = jax.jit(jax.vmap(lambda k, d: lengths(k, d, n_ep)))  # over the seeds of a group
+        # vmap over the tasks of one call, and within a task over the seeds of a group (the
+        # group's rollout is one batch, as in the loop)
+        fn = jax.jit(jax.vmap(jax.vmap(lambda k, d: lengths(k, d, n_ep)), in_axes=(0, None)))
         useful = executed = 0
         for g0 in range(0, n_seeds - group + 1, group):
             d = jax.tree.map(lambda x: x[g0:g0 + group], dist)
-            for t in range(a.tasks):
-                keys = jax.random.split(jax.random.fold_in(jax.random.key(12345), t), group)
-                ln = np.asarray(fn(keys, d))  # [group, episodes]
-                useful += int(ln.sum())
-                executed += ln.size * int(-(-ln.max() // BLOCK) * BLOCK)
+            ln = np.asarray(fn(keys, d))  # [tasks, group, episodes]
+            useful += int(ln.sum())
+            padded = -(-ln.max(axis=(1, 2)) // BLOCK) * BLOCK  # per task: the group's steps
+            executed += int((ln[0].size * padded).sum())
         out[kind] = {"run": a.dir, "tasks_done": int(done), "rollout": kind,
                      "lanes": group * n_ep, "tasks": a.tasks, "useful_steps": useful,
                      "executed_lane_steps": executed, "idle_fraction": 1 - useful / executed,
