@@ -13,13 +13,19 @@ Protocol (docs/RESULTS.md, "Tuned with equal budgets"):
   2. Each grid runs with `pblrl sweep` on TUNING seeds: root seed 1000, ids 0..S-1, whose streams
      are disjoint from the reporting seeds' (root 0), for the full task budget.
   3. The best point by mean return over all tasks is run with `pblrl run` on 10 fresh seeds
-     (root 0, ids 0..9) and reported: return over all tasks and the last 200, mean +- std.
+     (root 0, ids 0..9) and reported: return over all tasks and the last 200, mean +- std with
+     the 95% bootstrap interval of the mean and the IQM with its interval (`pblrl_jax.intervals`),
+     and per setting PB-LRL's probability of improvement over each other method.
 Settings: CartPole-Goal s = 0.1 (N = 25, Fig 2a) and s = 0.5 (N = 50, Fig 2b). Every step
 writes its own directory under OUT and is skipped when finished, so an interrupted table
 continues where it stopped. Two settings run side by side (one process each: one per core).
 
     python experiments/tune_baselines.py --out runs/tuned                 # the full protocol
     python experiments/tune_baselines.py --out /tmp/t --tasks 100 --tune-seeds 1 --report-seeds 2
+    python experiments/tune_baselines.py --out runs/tuned --chosen docs/results_tuned.json
+
+`--chosen FILE` skips step 1-2: it takes each row's chosen point and tuning returns from an
+earlier table's .json and runs (or reuses) only the reporting runs, about a third of the cost.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pblrl_command import pblrl, write_table
+from pblrl_jax.intervals import interval, probability_of_improvement
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, "tuning.yaml")
@@ -77,7 +84,17 @@ def returns(run_dir: str) -> np.ndarray:
     return task_returns(m)
 
 
-def tune_and_report(setting: str, method: str, a) -> dict:
+def chosen_points(path: str) -> dict:
+    """{(setting, method): (best point, {point: tuning return})} of an earlier table's .json."""
+    try:
+        rows = json.load(open(path))
+        return {(r["setting"], r["method"]): (r["best"], r["grid"]) for r in rows}
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"--chosen {path}: not a tune_baselines .json ({e})") from None
+
+
+def tune(setting: str, method: str, a) -> dict:
+    """{point: tuning return} of the method's 9 points (`pblrl sweep`, skipped when done)."""
     sets, grid = METHODS[method]
     base = SETTINGS[setting] + sets
     tune_dir = os.path.join(a.out, setting, method, "tuning")
@@ -94,7 +111,19 @@ def tune_and_report(setting: str, method: str, a) -> dict:
         d = os.path.join(tune_dir, name)
         if os.path.isfile(os.path.join(d, "summary.json")):
             points[name] = float(returns(d).mean())
-    best = max(points, key=points.get)
+    return points
+
+
+def tune_and_report(setting: str, method: str, a, chosen=None) -> dict:
+    sets, _ = METHODS[method]
+    base = SETTINGS[setting] + sets
+    if chosen is not None:
+        if (setting, method) not in chosen:
+            raise SystemExit(f"--chosen {a.chosen}: no row for {setting} {method}")
+        best, points = chosen[setting, method]
+    else:
+        points = tune(setting, method, a)
+        best = max(points, key=points.get)
     report = os.path.join(a.out, setting, method, "report")
     if not os.path.isfile(os.path.join(report, "summary.json")):
         if os.path.isdir(os.path.join(report, "checkpoints")):
@@ -112,7 +141,8 @@ def tune_and_report(setting: str, method: str, a) -> dict:
                 tuning_return_best=points[best],
                 return_all=[float(r.mean(1).mean()), float(r.mean(1).std())],
                 return_last_200=[float(r[:, -w:].mean(1).mean()), float(r[:, -w:].mean(1).std())],
-                report_seeds=r.shape[0], tasks=r.shape[1], report_wall_s=s["wall_s"])
+                return_all_seeds=r.mean(1).tolist(), return_last_200_seeds=r[:, -w:].mean(1).tolist(),
+                chosen_from=a.chosen, report_seeds=r.shape[0], tasks=r.shape[1], report_wall_s=s["wall_s"])
 
 
 def main() -> None:
@@ -124,21 +154,49 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=2000)
     ap.add_argument("--tune-seeds", type=int, default=2)
     ap.add_argument("--report-seeds", type=int, default=10)
+    ap.add_argument("--chosen", metavar="FILE",
+                    help="an earlier table's .json: report its chosen points, skip the tuning")
     a = ap.parse_args()
+    chosen = None if a.chosen is None else chosen_points(a.chosen)
 
     def one_setting(setting):
-        return [tune_and_report(setting, m, a) for m in a.methods]
+        return [tune_and_report(setting, m, a, chosen) for m in a.methods]
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         rows = [r for part in pool.map(one_setting, a.settings) for r in part]
+    write_table(a.out, "tuned", table(rows), rows)
+
+
+def cell(values) -> str:
+    """mean +- std [95% interval of the mean]; IQM [95% interval], over seeds."""
+    v, iv = np.asarray(values), interval(values)
+    (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
+    return (f"{v.mean():.1f} +- {v.std():.1f} [{lo:.1f}, {hi:.1f}]; "
+            f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
+
+
+def table(rows: list) -> str:
+    """The markdown table (intervals over the reporting seeds), then PB-LRL's probability of
+    improvement over each other method of its setting."""
     lines = ["| setting | method | chosen point (of 9) | tuning return (seeds 1000+) | "
              "return, all tasks | return, last 200 |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['setting']} | {r['method']} | {r['best']} | "
-                     f"{r['tuning_return_best']:.1f} | {r['return_all'][0]:.1f} +- "
-                     f"{r['return_all'][1]:.1f} | {r['return_last_200'][0]:.1f} +- "
-                     f"{r['return_last_200'][1]:.1f} |")
-    write_table(a.out, "tuned", "\n".join(lines), rows)
+                     f"{r['tuning_return_best']:.1f} | {cell(r['return_all_seeds'])} | "
+                     f"{cell(r['return_last_200_seeds'])} |")
+    ref = {r["setting"]: r for r in rows if r["method"] == "pblrl"}
+    others = [r for r in rows if r["method"] != "pblrl" and r["setting"] in ref]
+    if others:
+        lines += ["", "Probability of improvement of PB-LRL over each method, P(X_pblrl > X_other)"
+                      " + P(=)/2 over the seed pairs [95% bootstrap interval]:", "",
+                  "| setting | over | return, all tasks | last 200 |", "|---|---|---|---|"]
+        for r in others:
+            cells = []
+            for key in ("return_all_seeds", "return_last_200_seeds"):
+                p = probability_of_improvement(ref[r["setting"]][key], r[key])
+                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            lines.append(f"| {r['setting']} | {r['method']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

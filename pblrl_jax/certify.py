@@ -75,6 +75,12 @@ SPAN_MULTIPLES = (1, 2, 5, 10, 20)
 # the episodes of the first release's 2 x cost_episodes(10) and has 25x its samples.
 SPAN_SAMPLES = 50
 SPAN_EPISODES = 1
+# Span tasks per jitted call, and one seed per call on a CPU (`span_seed_groups`): each of a
+# call's lanes carries its own theta (L per task), and at 10 tasks x 5 seeds x L = 50 the lanes'
+# weights spill out of the cache and most batches hold a lane touching LunarLander's ground
+# (its contact sweeps run for the whole batch). Measured on 2 cores, Fig 4's run, 50 span tasks
+# x 10 seeds: 117 s at 10 tasks x 5 seeds per call, 61 s at 2 x 5, 31 s at 2 x 1.
+SPAN_TASK_BATCH = 2
 
 
 def initial_cost(metrics: dict):
@@ -270,7 +276,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
         span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
                                  heldout_cost=[x["posterior_heldout_cost"] for x in out],
                                  initial_cost=initial_cost, episodes=span_episodes,
-                                 seed_groups=groups)
+                                 seed_groups=seed_groups)
         for x, sp in zip(out, span):
             x.update(sp)
             if sp["span_bound"] < x["posterior_bound"]:
@@ -288,6 +294,15 @@ def group_count(seed_groups, n_seeds: int) -> int:
         raise ValueError(f"--seed-groups={seed_groups!r} is invalid: allowed an integer >= 1 "
                          "or auto")
     return max(g for g in range(1, min(seed_groups, n_seeds) + 1) if n_seeds % g == 0)
+
+
+def span_seed_groups(seed_groups, n_seeds: int) -> int:
+    """The seed groups of the span evaluation: "auto" is one seed per call where
+    `devices.default_seed_groups` splits the seeds at all (a CPU; `SPAN_TASK_BATCH`), else 1;
+    an integer as `group_count`."""
+    if seed_groups == "auto":
+        return n_seeds if devices.default_seed_groups(n_seeds) > 1 else 1
+    return group_count(seed_groups, n_seeds)
 
 
 def by_groups(program, groups: int, *args):
@@ -444,7 +459,7 @@ def span_bound(sample_cost: float, kl_div: float, n: int, samples: int, delta: f
 
 def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
                       samples: int = SPAN_SAMPLES, seed_ids=None, heldout_cost=None,
-                      initial_cost=None, task_batch: int = 10,
+                      initial_cost=None, task_batch: int = SPAN_TASK_BATCH,
                       episodes: int = SPAN_EPISODES, seed_groups="auto") -> list[dict]:
     """Span certificates of each seed's current distribution Q = P_{k+1} (keys SPAN_FIELDS).
 
@@ -465,7 +480,8 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
         posterior_heldout_cost), compared with the bound.
       initial_cost: f32[S] (optional) the initial policy's cost, for `span_vacuous`.
       task_batch: span tasks evaluated together (vmapped).
-      seed_groups: as `certify`'s.
+      seed_groups: "auto" (`span_seed_groups`: one seed per call on a CPU) or an integer, as
+        `certify`'s.
     """
     ms = state.method
     n_seeds = state.task_index.shape[0]
@@ -480,7 +496,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
     lo, hi = fam.return_bounds
     program = _span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
     costs, clipped = map(np.asarray, by_groups(
-        program, group_count(seed_groups, n_seeds), jnp.asarray(seed_ids), state.key,
+        program, span_seed_groups(seed_groups, n_seeds), jnp.asarray(seed_ids), state.key,
         jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
     out = []
     for i in range(n_seeds):
