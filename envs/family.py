@@ -63,6 +63,10 @@ class TaskFamily:
       final_reward_range: the range for an episode's last step (terminal bonuses), containing
         `reward_range`; None: the same as `reward_range`.
       bench: `BenchHints` for `pblrl bench` (reference, sizes, target).
+      span_batch: (tasks per call, one seed per call on a CPU) of `pblrl certify`'s span
+        evaluation, whose lanes each carry their own theta. Narrow calls suit an env that XLA
+        steps (the lanes' weights stay in cache, LunarLander's contact sweeps are skipped more
+        often); an env stepped on the host (Swimmer's MuJoCo C) pays per call instead.
     """
 
     name: str
@@ -78,6 +82,7 @@ class TaskFamily:
     action_kind: Optional[str] = None
     action_dim: Optional[int] = None
     bench: BenchHints = BenchHints()
+    span_batch: tuple[int, bool] = (2, True)
 
     def __post_init__(self):
         if None in (self.obs_dim, self.action_kind, self.action_dim):

@@ -429,6 +429,9 @@ def swimmer_vel(max_steps: int = 300, v_min: float = 0.1, v_max: float = 0.2,
         kwargs={"v_min": v_min, "v_max": v_max, "integrator": integrator,
                 **({"backend": backend} if backend != "mjx" else {})},
         reward_range=reward_range, bench=_bench_hints(backend),
+        # 25 span tasks x 10 seeds x L = 50 (C backend, 2 cores): 109 s at 10 tasks x 5 seeds
+        # per call, slower at 2 x 1 (the default for XLA-stepped envs).
+        span_batch=(10, False),
     )
 
 

@@ -75,12 +75,12 @@ SPAN_MULTIPLES = (1, 2, 5, 10, 20)
 # the episodes of the first release's 2 x cost_episodes(10) and has 25x its samples.
 SPAN_SAMPLES = 50
 SPAN_EPISODES = 1
-# Span tasks per jitted call, and one seed per call on a CPU (`span_seed_groups`): each of a
-# call's lanes carries its own theta (L per task), and at 10 tasks x 5 seeds x L = 50 the lanes'
-# weights spill out of the cache and most batches hold a lane touching LunarLander's ground
-# (its contact sweeps run for the whole batch). Measured on 2 cores, Fig 4's run, 50 span tasks
-# x 10 seeds: 117 s at 10 tasks x 5 seeds per call, 61 s at 2 x 5, 31 s at 2 x 1.
-SPAN_TASK_BATCH = 2
+# The span evaluation's calls come from the family (`TaskFamily.span_batch`): by default 2 tasks
+# per jitted call and one seed per call on a CPU. Each of a call's lanes carries its own theta
+# (L per task); at 10 tasks x 5 seeds x L = 50 the lanes' weights spill out of the cache and most
+# batches hold a lane touching LunarLander's ground (its contact sweeps run for the whole
+# batch). Measured on 2 cores, Fig 4's run, 50 span tasks x 10 seeds: 117 s at 10 tasks x 5
+# seeds per call, 61 s at 2 x 5, 31 s at 2 x 1.
 
 
 def initial_cost(metrics: dict):
@@ -177,41 +177,64 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     delta = _check(trainer, n_tasks, delta, samples_per_task)
     groups = group_count(seed_groups, state.task_index.shape[0])
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
-        if (isinstance(span_samples, bool) or not isinstance(span_samples, int)
-                or span_samples < 1):
-            raise ValueError(f"--span-samples={span_samples!r} must be an integer >= 1")
-        if (isinstance(span_episodes, bool) or not isinstance(span_episodes, int)
-                or span_episodes < 1):
-            raise ValueError(f"--span-episodes={span_episodes!r} must be an integer >= 1")
-        span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
-    fam = trainer.family
+        _check_span_args(trainer, state, spans, span_samples, span_episodes)
     n_seeds = state.task_index.shape[0]
     seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
-    ms = state.method
-    lw = ms.last_window
-    n_win = np.asarray(lw.n)
+    n_win = np.asarray(state.method.last_window.n)
     if float(np.min(n_win)) < 1:
         raise ValueError("no meta update has happened yet: nothing to certify")
     if len(set(n_win.tolist())) != 1:
-        # Adaptive N: seeds whose last windows differ in length are certified in groups of
-        # equal length (one compiled program per length), then put back in seed order.
-        init = None if initial_cost is None else np.asarray(initial_cost)
-        out = [None] * n_seeds
-        for length in sorted(set(n_win.tolist())):
-            idx = np.nonzero(n_win == length)[0]
-            part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
-                           seed_ids[idx], batch, samples_per_task,
-                           None if init is None else init[idx], spans, span_samples, span_episodes,
-                           seed_groups)
-            for i, cert in zip(idx, part):
-                out[i] = cert
-        return out
-    n = int(n_win[0])
+        return _by_window_length(trainer, state, n_win, n_tasks, delta, seed_ids, batch,
+                                 samples_per_task, initial_cost, spans, span_samples,
+                                 span_episodes, seed_groups)
+    out = _window_certificates(trainer, state, int(n_win[0]), n_tasks, delta, seed_ids,
+                               min(batch, n_tasks), samples_per_task, initial_cost, groups)
+    if spans is not None:
+        span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
+                                 heldout_cost=[x["posterior_heldout_cost"] for x in out],
+                                 initial_cost=initial_cost, episodes=span_episodes,
+                                 seed_groups=seed_groups)
+        lo, hi = trainer.family.return_bounds
+        for x, sp in zip(out, span):
+            x.update(sp)
+            if sp["span_bound"] < x["posterior_bound"]:
+                x["statement"] = span_statement(x, lo, hi)
+    return out
+
+
+def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes) -> None:
+    for flag, v in (("--span-samples", span_samples), ("--span-episodes", span_episodes)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{flag}={v!r} must be an integer >= 1")
+    span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
+
+
+def _by_window_length(trainer: Trainer, state, n_win, n_tasks, delta, seed_ids, *rest):
+    """Adaptive N: seeds whose last windows differ in length are certified in groups of equal
+    length (one compiled program per length), then put back in seed order. `rest`: `certify`'s
+    arguments from `batch` on."""
+    batch, samples, initial, spans, span_samples, span_episodes, seed_groups = rest
+    init = None if initial is None else np.asarray(initial)
+    out = [None] * len(seed_ids)
+    for length in sorted(set(n_win.tolist())):
+        idx = np.nonzero(n_win == length)[0]
+        part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
+                       seed_ids[idx], batch, samples, None if init is None else init[idx],
+                       spans, span_samples, span_episodes, seed_groups)
+        for i, cert in zip(idx, part):
+            out[i] = cert
+    return out
+
+
+def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: float,
+                         seed_ids, batch: int, L: int, initial_cost, groups: int) -> list[dict]:
+    """The one-window certificate (`FIELDS`) of every seed, whose last windows all have n tasks:
+    the held-out costs of P_k and P_{k+1}, and window k's tasks re-created for P_{k+1}."""
+    ms = state.method
+    lw = ms.last_window
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n
-    lo, hi = fam.return_bounds
-    L = samples_per_task
-    run_heldout, run_posterior = _programs(trainer, n, n_tasks, min(batch, n_tasks), L)
+    run_heldout, run_posterior = _programs(trainer, n, n_tasks, batch, L)
     h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
                                              lw.dist, ms.dist))
     post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
@@ -219,69 +242,71 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     post_costs, post_clipped, task_params = map(np.asarray, post)
     kl_k = np.asarray(jax.vmap(kl)(lw.dist, lw.prior))
     kl_post = np.asarray(jax.vmap(kl)(ms.dist, lw.prior))
-
-    def klinv(q, rhs):
-        return float(_kl_inverse(jnp.float32(q), jnp.float32(rhs)))
-
     # Adaptive N: the certified window is chosen by the data; its statements (those that take
     # the window's tasks as the sample: test_bound_pk, Maurer's step of posterior_bound) pay a
     # union over every window it could be. 1 for a fixed N.
     choices = window_choices(trainer.config)
-    out = []
-    for i in range(n_seeds):
-        wc, d = float(lw.cost[i]), delta
-        dw = d / choices
-        # The training-time window bound, with the loop's own arithmetic (bounds.py).
-        b_sqrt = float(bounds.sqrt_bound(wc, kl_k[i], n, d))
-        b_klinv = float(_kl_inverse_bound(wc, kl_k[i], n, d))
-        b_mc = float(_kl_inverse_bound(klinv(wc, math.log(2.0 / d) / n), kl_k[i], n, d))
-        c_l = float(post_costs[i].mean())
-        # Given the training run, the fresh thetas are independent whichever window it chose:
-        # the sample step needs no union.
-        s_bound = klinv(c_l, math.log(1.0 / d) / (n * L))
-        b_post = klinv(s_bound, (float(kl_post[i]) + math.log(2.0 * math.sqrt(n) / dw)) / n)
-        hp, hq = float(h_pk[i].mean()), float(h_post[i].mean())
-        init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
-        vacuous = bool(b_post >= VACUOUS or (init is not None and b_post >= init))
-        guarantee = lo + (1.0 - b_post) * (hi - lo)
-        conf = 1.0 - 2.0 * d
-        statement = (
-            f"With probability >= {conf:g} (over the window's tasks and the certificate's "
-            f"episodes), the distribution learned at task {int(starts[i]) + n} has expected "
-            f"zero-shot cost <= {b_post:.4f} on a new task, i.e. expected return >= "
-            f"{guarantee:.4g} (cost range {lo:g}..{hi:g})"
-            + ("; VACUOUS: this says nothing useful" if vacuous else ""))
-        out.append(dict(
-            seed=int(seed_ids[i]), tasks_trained=int(state.task_index[i]), window_tasks=n,
-            window_start=int(starts[i]), window_cost=wc, kl=float(kl_k[i]), bound_sqrt=b_sqrt,
-            bound_klinv=b_klinv, bound_klinv_mc=b_mc,
-            test_bound_pk=klinv(wc, math.log(1.0 / dw) / n),
-            heldout_tasks=n_tasks, heldout_cost=hp, heldout_cost_std=float(h_pk[i].std()),
-            heldout_test_bound=klinv(hp, math.log(1.0 / d) / n_tasks),
-            heldout_below_bound_klinv=bool(hp < b_klinv),
-            heldout_below_bound_klinv_mc=bool(hp < b_mc), delta=d,
-            posterior_samples_per_task=L, posterior_window_cost=c_l,
-            posterior_sample_bound=s_bound, posterior_kl=float(kl_post[i]),
-            posterior_bound=b_post, posterior_confidence=conf,
-            posterior_return_guarantee=float(guarantee),
-            posterior_heldout_cost=hq,
-            posterior_heldout_test_bound=klinv(hq, math.log(1.0 / d) / n_tasks),
-            posterior_heldout_return=float(lo + (1.0 - hq) * (hi - lo)),
-            posterior_heldout_below=bool(hq < b_post),
-            clipped_step_fraction=float(post_clipped[i].mean()), initial_cost=init,
-            vacuous=vacuous, window_task_params=task_params[i].tolist(),
-            window_choices=choices, statement=statement,
-        ))
-    if spans is not None:
-        span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
-                                 heldout_cost=[x["posterior_heldout_cost"] for x in out],
-                                 initial_cost=initial_cost, episodes=span_episodes,
-                                 seed_groups=seed_groups)
-        for x, sp in zip(out, span):
-            x.update(sp)
-            if sp["span_bound"] < x["posterior_bound"]:
-                x["statement"] = span_statement(x, lo, hi)
-    return out
+    init = None if initial_cost is None else np.asarray(initial_cost)
+    return [_seed_certificate(
+        trainer.family.return_bounds, n, n_tasks, delta, L, choices, seed=int(seed_ids[i]),
+        tasks_trained=int(state.task_index[i]), start=int(starts[i]),
+        window_cost=float(lw.cost[i]), kl_k=kl_k[i], kl_post=float(kl_post[i]),
+        post_costs=post_costs[i], post_clipped=post_clipped[i], task_params=task_params[i],
+        h_pk=h_pk[i], h_post=h_post[i], init=None if init is None else float(init[i]))
+        for i in range(len(seed_ids))]
+
+
+def _klinv(q: float, rhs: float) -> float:
+    return float(_kl_inverse(jnp.float32(q), jnp.float32(rhs)))
+
+
+def _seed_certificate(return_bounds, n, n_tasks, d, L, choices, *, seed, tasks_trained, start,
+                      window_cost, kl_k, kl_post, post_costs, post_clipped, task_params, h_pk,
+                      h_post, init) -> dict:
+    """One seed's `FIELDS` from its window's numbers (float32 kl-inverses, as the loop's;
+    kl_k: f32, the training-time KL)."""
+    lo, hi = return_bounds
+    wc, dw = window_cost, d / choices
+    # The training-time window bound, with the loop's own arithmetic (bounds.py).
+    b_sqrt = float(bounds.sqrt_bound(wc, kl_k, n, d))
+    b_klinv = float(_kl_inverse_bound(wc, kl_k, n, d))
+    b_mc = float(_kl_inverse_bound(_klinv(wc, math.log(2.0 / d) / n), kl_k, n, d))
+    c_l = float(post_costs.mean())
+    # Given the training run, the fresh thetas are independent whichever window it chose:
+    # the sample step needs no union.
+    s_bound = _klinv(c_l, math.log(1.0 / d) / (n * L))
+    b_post = _klinv(s_bound, (kl_post + math.log(2.0 * math.sqrt(n) / dw)) / n)
+    hp, hq = float(h_pk.mean()), float(h_post.mean())
+    vacuous = bool(b_post >= VACUOUS or (init is not None and b_post >= init))
+    guarantee = lo + (1.0 - b_post) * (hi - lo)
+    conf = 1.0 - 2.0 * d
+    statement = (
+        f"With probability >= {conf:g} (over the window's tasks and the certificate's "
+        f"episodes), the distribution learned at task {start + n} has expected "
+        f"zero-shot cost <= {b_post:.4f} on a new task, i.e. expected return >= "
+        f"{guarantee:.4g} (cost range {lo:g}..{hi:g})"
+        + ("; VACUOUS: this says nothing useful" if vacuous else ""))
+    return dict(
+        seed=seed, tasks_trained=tasks_trained, window_tasks=n,
+        window_start=start, window_cost=wc, kl=float(kl_k), bound_sqrt=b_sqrt,
+        bound_klinv=b_klinv, bound_klinv_mc=b_mc,
+        test_bound_pk=_klinv(wc, math.log(1.0 / dw) / n),
+        heldout_tasks=n_tasks, heldout_cost=hp, heldout_cost_std=float(h_pk.std()),
+        heldout_test_bound=_klinv(hp, math.log(1.0 / d) / n_tasks),
+        heldout_below_bound_klinv=bool(hp < b_klinv),
+        heldout_below_bound_klinv_mc=bool(hp < b_mc), delta=d,
+        posterior_samples_per_task=L, posterior_window_cost=c_l,
+        posterior_sample_bound=s_bound, posterior_kl=kl_post,
+        posterior_bound=b_post, posterior_confidence=conf,
+        posterior_return_guarantee=float(guarantee),
+        posterior_heldout_cost=hq,
+        posterior_heldout_test_bound=_klinv(hq, math.log(1.0 / d) / n_tasks),
+        posterior_heldout_return=float(lo + (1.0 - hq) * (hi - lo)),
+        posterior_heldout_below=bool(hq < b_post),
+        clipped_step_fraction=float(post_clipped.mean()), initial_cost=init,
+        vacuous=vacuous, window_task_params=task_params.tolist(),
+        window_choices=choices, statement=statement,
+    )
 
 
 def group_count(seed_groups, n_seeds: int) -> int:
@@ -296,11 +321,11 @@ def group_count(seed_groups, n_seeds: int) -> int:
     return max(g for g in range(1, min(seed_groups, n_seeds) + 1) if n_seeds % g == 0)
 
 
-def span_seed_groups(seed_groups, n_seeds: int) -> int:
+def span_seed_groups(seed_groups, n_seeds: int, one_seed_per_call: bool = True) -> int:
     """The seed groups of the span evaluation: "auto" is one seed per call where
-    `devices.default_seed_groups` splits the seeds at all (a CPU; `SPAN_TASK_BATCH`), else 1;
-    an integer as `group_count`."""
-    if seed_groups == "auto":
+    `devices.default_seed_groups` splits the seeds at all (a CPU) and the family asks for it
+    (`TaskFamily.span_batch`), else `group_count`'s; an integer as `group_count`."""
+    if seed_groups == "auto" and one_seed_per_call:
         return n_seeds if devices.default_seed_groups(n_seeds) > 1 else 1
     return group_count(seed_groups, n_seeds)
 
@@ -459,7 +484,7 @@ def span_bound(sample_cost: float, kl_div: float, n: int, samples: int, delta: f
 
 def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
                       samples: int = SPAN_SAMPLES, seed_ids=None, heldout_cost=None,
-                      initial_cost=None, task_batch: int = SPAN_TASK_BATCH,
+                      initial_cost=None, task_batch: int | None = None,
                       episodes: int = SPAN_EPISODES, seed_groups="auto") -> list[dict]:
     """Span certificates of each seed's current distribution Q = P_{k+1} (keys SPAN_FIELDS).
 
@@ -479,9 +504,10 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
       heldout_cost: f32[S] (optional) Q's mean cost on held-out tasks (`certify`'s
         posterior_heldout_cost), compared with the bound.
       initial_cost: f32[S] (optional) the initial policy's cost, for `span_vacuous`.
-      task_batch: span tasks evaluated together (vmapped).
-      seed_groups: "auto" (`span_seed_groups`: one seed per call on a CPU) or an integer, as
-        `certify`'s.
+      task_batch: span tasks evaluated together (vmapped; default the family's
+        `span_batch`).
+      seed_groups: "auto" (`span_seed_groups`: one seed per call on a CPU, where the family's
+        `span_batch` asks for it) or an integer, as `certify`'s.
     """
     ms = state.method
     n_seeds = state.task_index.shape[0]
@@ -494,9 +520,11 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
     n_big, J = max(cands), len(cands)
     fam = trainer.family
     lo, hi = fam.return_bounds
+    fam_batch, one_seed = fam.span_batch
+    task_batch = fam_batch if task_batch is None else task_batch
     program = _span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
     costs, clipped = map(np.asarray, by_groups(
-        program, span_seed_groups(seed_groups, n_seeds), jnp.asarray(seed_ids), state.key,
+        program, span_seed_groups(seed_groups, n_seeds, one_seed), jnp.asarray(seed_ids), state.key,
         jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
     out = []
     for i in range(n_seeds):

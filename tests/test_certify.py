@@ -316,3 +316,7 @@ def test_seed_groups_give_the_one_call_certificate(run):
     assert certify_mod.group_count(1, 10) == 1
     with pytest.raises(ValueError, match=r"--seed-groups=0 is invalid: allowed an integer"):
         certify_mod.group_count(0, 4)
+    # The span evaluation's "auto": one seed per call wherever the seeds are split at all.
+    split = certify_mod.devices.default_seed_groups(6) > 1
+    assert certify_mod.span_seed_groups("auto", 6) == (6 if split else 1)
+    assert certify_mod.span_seed_groups(4, 6) == 3

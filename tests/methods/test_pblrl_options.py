@@ -31,13 +31,14 @@ def test_options_off_give_the_metrics_from_before_the_options(name, kw):
     _, m = tr.run_chunk(tr.init(jnp.arange(2)), traced(c), 12)
     keys = sorted(k.split("/", 1)[1] for k in golden.files if k.startswith(name + "/"))
     assert keys == sorted(m)  # no metric added, none lost
+    # Not bit-equality: XLA's CPU code follows the host's vector ISA, and an AVX-512 host
+    # rounded a few ops differently from the host that wrote the file (2 of 24 `default`
+    # values 1 ulp apart, same jaxlib). A change of the arithmetic moves these by far more than 1e-5.
     same_build = str(golden["jaxlib_version"]) == jaxlib.__version__
+    rtol, atol = (1e-5, 1e-6) if same_build else (1e-4, 1e-5)  # another XLA rounds more freely
     for k in keys:
         want, got = golden[f"{name}/{k}"], np.asarray(m[k])
-        if same_build:
-            np.testing.assert_array_equal(got, want, err_msg=k)
-        else:  # another XLA may round differently
-            np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5, err_msg=k)
+        np.testing.assert_allclose(got, want, rtol=rtol, atol=atol, err_msg=k)
 
 
 def test_default_identity_unchanged_by_the_new_fields():
