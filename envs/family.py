@@ -67,6 +67,8 @@ class TaskFamily:
         evaluation, whose lanes each carry their own theta. Narrow calls suit an env that XLA
         steps (the lanes' weights stay in cache, LunarLander's contact sweeps are skipped more
         often); an env stepped on the host (Swimmer's MuJoCo C) pays per call instead.
+        Measured on 2 cores, Fig 4's run, 50 span tasks x 10 seeds x L = 50: 117 s at 10 tasks
+        x 5 seeds per call, 61 s at 2 x 5, 31 s at 2 x 1 (`benchmarks/certify_parts.py`).
     """
 
     name: str

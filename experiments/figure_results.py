@@ -50,17 +50,19 @@ def run_result(run_dir: str) -> dict:
                                                                   "finetune_returns") if k in m))}
 
 
-def table(results: dict, title: str, reference: str | None = None) -> str:
-    """The markdown table: per run, mean +- std [95% CI of the mean] and IQM [95% CI] over
-    seeds; then the probability that `reference` (default: the first run) improves on each
-    other run, P(X_ref > X_other) over seed pairs with its 95% interval."""
-    def cell(v):
-        iv = interval(v)
-        v = np.asarray(v)
-        (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
-        return (f"{v.mean():.2f} +- {v.std():.2f} [{lo:.2f}, {hi:.2f}]; "
-                f"IQM {iv['iqm']:.2f} [{qlo:.2f}, {qhi:.2f}]")
+def cell(values, digits: int = 2) -> str:
+    """A table cell over seeds: "mean +- std [95% interval of the mean]; IQM [95% interval]"."""
+    iv, v = interval(values), np.asarray(values)
+    (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
+    f = f"{{:.{digits}f}}".format
+    return (f"{f(v.mean())} +- {f(v.std())} [{f(lo)}, {f(hi)}]; "
+            f"IQM {f(iv['iqm'])} [{f(qlo)}, {f(qhi)}]")
 
+
+def table(results: dict, title: str, reference: str | None = None) -> str:
+    """The markdown table: per run, `cell` over seeds; then the probability that `reference`
+    (default: the first run) improves on each other run, P(X_ref > X_other) over seed pairs
+    with its 95% interval."""
     episodes = {r.get("episodes_per_task") for r in results.values()} - {None}
     per = f"the mean over its {episodes.pop()} episodes" if len(episodes) == 1 else \
         "the mean over its episodes"

@@ -38,7 +38,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pblrl_command import pblrl, write_table
-from pblrl_jax.intervals import interval, probability_of_improvement
+from figure_results import cell
+from pblrl_jax.intervals import probability_of_improvement
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, "tuning.yaml")
@@ -167,14 +168,6 @@ def main() -> None:
     write_table(a.out, "tuned", table(rows), rows)
 
 
-def cell(values) -> str:
-    """mean +- std [95% interval of the mean]; IQM [95% interval], over seeds."""
-    v, iv = np.asarray(values), interval(values)
-    (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
-    return (f"{v.mean():.1f} +- {v.std():.1f} [{lo:.1f}, {hi:.1f}]; "
-            f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
-
-
 def table(rows: list) -> str:
     """The markdown table (intervals over the reporting seeds), then PB-LRL's probability of
     improvement over each other method of its setting."""
@@ -182,8 +175,8 @@ def table(rows: list) -> str:
              "return, all tasks | return, last 200 |", "|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['setting']} | {r['method']} | {r['best']} | "
-                     f"{r['tuning_return_best']:.1f} | {cell(r['return_all_seeds'])} | "
-                     f"{cell(r['return_last_200_seeds'])} |")
+                     f"{r['tuning_return_best']:.1f} | {cell(r['return_all_seeds'], 1)} | "
+                     f"{cell(r['return_last_200_seeds'], 1)} |")
     ref = {r["setting"]: r for r in rows if r["method"] == "pblrl"}
     others = [r for r in rows if r["method"] != "pblrl" and r["setting"] in ref]
     if others:

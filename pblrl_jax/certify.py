@@ -75,12 +75,6 @@ SPAN_MULTIPLES = (1, 2, 5, 10, 20)
 # the episodes of the first release's 2 x cost_episodes(10) and has 25x its samples.
 SPAN_SAMPLES = 50
 SPAN_EPISODES = 1
-# The span evaluation's calls come from the family (`TaskFamily.span_batch`): by default 2 tasks
-# per jitted call and one seed per call on a CPU. Each of a call's lanes carries its own theta
-# (L per task); at 10 tasks x 5 seeds x L = 50 the lanes' weights spill out of the cache and most
-# batches hold a lane touching LunarLander's ground (its contact sweeps run for the whole
-# batch). Measured on 2 cores, Fig 4's run, 50 span tasks x 10 seeds: 117 s at 10 tasks x 5
-# seeds per call, 61 s at 2 x 5, 31 s at 2 x 1.
 
 
 def initial_cost(metrics: dict):
@@ -184,9 +178,11 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if float(np.min(n_win)) < 1:
         raise ValueError("no meta update has happened yet: nothing to certify")
     if len(set(n_win.tolist())) != 1:
-        return _by_window_length(trainer, state, n_win, n_tasks, delta, seed_ids, batch,
-                                 samples_per_task, initial_cost, spans, span_samples,
-                                 span_episodes, seed_groups)
+        def part(sub_state, sub_ids, sub_init):
+            return certify(trainer, sub_state, n_tasks, delta, sub_ids, batch, samples_per_task,
+                           sub_init, spans, span_samples, span_episodes, seed_groups)
+
+        return _by_window_length(state, n_win, seed_ids, initial_cost, part)
     out = _window_certificates(trainer, state, int(n_win[0]), n_tasks, delta, seed_ids,
                                min(batch, n_tasks), samples_per_task, initial_cost, groups)
     if spans is not None:
@@ -209,19 +205,17 @@ def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes
     span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
 
 
-def _by_window_length(trainer: Trainer, state, n_win, n_tasks, delta, seed_ids, *rest):
+def _by_window_length(state, n_win, seed_ids, initial_cost, part) -> list[dict]:
     """Adaptive N: seeds whose last windows differ in length are certified in groups of equal
-    length (one compiled program per length), then put back in seed order. `rest`: `certify`'s
-    arguments from `batch` on."""
-    batch, samples, initial, spans, span_samples, span_episodes, seed_groups = rest
-    init = None if initial is None else np.asarray(initial)
+    length (`part(state, seed_ids, initial_cost)` of the group: one compiled program per
+    length), then put back in seed order."""
+    init = None if initial_cost is None else np.asarray(initial_cost)
     out = [None] * len(seed_ids)
     for length in sorted(set(n_win.tolist())):
         idx = np.nonzero(n_win == length)[0]
-        part = certify(trainer, jax.tree.map(lambda x: x[idx], state), n_tasks, delta,
-                       seed_ids[idx], batch, samples, None if init is None else init[idx],
-                       spans, span_samples, span_episodes, seed_groups)
-        for i, cert in zip(idx, part):
+        sub = part(jax.tree.map(lambda x: x[idx], state), seed_ids[idx],
+                   None if init is None else init[idx])
+        for i, cert in zip(idx, sub):
             out[i] = cert
     return out
 
