@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import jax
@@ -146,7 +147,8 @@ def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
 def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = None,
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
             initial_cost=None, spans="auto", span_samples: int = SPAN_SAMPLES,
-            span_episodes: int = SPAN_EPISODES, seed_groups="auto") -> list[dict]:
+            span_episodes: int = SPAN_EPISODES, seed_groups="auto",
+            seconds: dict | None = None) -> list[dict]:
     """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
     for a PB-LRL `LoopState` [S].
 
@@ -167,7 +169,10 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
       seed_groups: the seeds' evaluations run in this many groups side by side from threads
         (`group_count`; "auto": one per core on a CPU): one jitted call keeps XLA's CPU runtime
         near one core.
+      seconds: (optional) a dict that receives the wall seconds of each evaluation, compile
+        included, added up over adaptive N's groups: "heldout", "posterior", "span".
     """
+    seconds = {} if seconds is None else seconds
     delta = _check(trainer, n_tasks, delta, samples_per_task)
     groups = group_count(seed_groups, state.task_index.shape[0])
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
@@ -180,22 +185,29 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if len(set(n_win.tolist())) != 1:
         def part(sub_state, sub_ids, sub_init):
             return certify(trainer, sub_state, n_tasks, delta, sub_ids, batch, samples_per_task,
-                           sub_init, spans, span_samples, span_episodes, seed_groups)
+                           sub_init, spans, span_samples, span_episodes, seed_groups, seconds)
 
         return _by_window_length(state, n_win, seed_ids, initial_cost, part)
     out = _window_certificates(trainer, state, int(n_win[0]), n_tasks, delta, seed_ids,
-                               min(batch, n_tasks), samples_per_task, initial_cost, groups)
+                               min(batch, n_tasks), samples_per_task, initial_cost, groups,
+                               seconds)
     if spans is not None:
+        t0 = time.perf_counter()
         span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
                                  heldout_cost=[x["posterior_heldout_cost"] for x in out],
                                  initial_cost=initial_cost, episodes=span_episodes,
                                  seed_groups=seed_groups)
+        _add_seconds(seconds, "span", t0)
         lo, hi = trainer.family.return_bounds
         for x, sp in zip(out, span):
             x.update(sp)
             if sp["span_bound"] < x["posterior_bound"]:
                 x["statement"] = span_statement(x, lo, hi)
     return out
+
+
+def _add_seconds(seconds: dict, part: str, t0: float) -> None:
+    seconds[part] = seconds.get(part, 0.0) + time.perf_counter() - t0
 
 
 def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes) -> None:
@@ -221,7 +233,8 @@ def _by_window_length(state, n_win, seed_ids, initial_cost, part) -> list[dict]:
 
 
 def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: float,
-                         seed_ids, batch: int, L: int, initial_cost, groups: int) -> list[dict]:
+                         seed_ids, batch: int, L: int, initial_cost, groups: int,
+                         seconds: dict) -> list[dict]:
     """The one-window certificate (`FIELDS`) of every seed, whose last windows all have n tasks:
     the held-out costs of P_k and P_{k+1}, and window k's tasks re-created for P_{k+1}."""
     ms = state.method
@@ -229,11 +242,15 @@ def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: f
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n
     run_heldout, run_posterior = _programs(trainer, n, n_tasks, batch, L)
+    t0 = time.perf_counter()
     h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
                                              lw.dist, ms.dist))
+    _add_seconds(seconds, "heldout", t0)
+    t0 = time.perf_counter()
     post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
                      jnp.asarray(starts, jnp.int32), ms.dist)
     post_costs, post_clipped, task_params = map(np.asarray, post)
+    _add_seconds(seconds, "posterior", t0)
     kl_k = np.asarray(jax.vmap(kl)(lw.dist, lw.prior))
     kl_post = np.asarray(jax.vmap(kl)(ms.dist, lw.prior))
     # Adaptive N: the certified window is chosen by the data; its statements (those that take

@@ -96,12 +96,13 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     base = spec.config.delta if delta is None else delta
     each = statement_delta(base, union_k, spec.seeds, joint)
     t0 = time.perf_counter()
+    parts = {}
     try:
         seeds = certify(trainer, state, n_tasks=n_tasks, delta=each, samples_per_task=samples,
                         seed_ids=spec.seed_ids,
                         initial_cost=_initial_cost(run_dir, spec.seeds), spans=spans,
                         span_samples=span_samples, span_episodes=span_episodes,
-                        seed_groups=seed_groups)
+                        seed_groups=seed_groups, seconds=parts)
     except ValueError as e:
         raise ConfigError(f"{run_dir}: {e}") from None
     for s in seeds:
@@ -120,6 +121,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         "spans": spans, "span_samples_per_task": span_samples if spans is not None else None,
         "span_episodes_per_sample": span_episodes if spans is not None else None,
         "seconds": time.perf_counter() - t0,
+        # Wall seconds of each evaluation, compile included (certify.certify's `seconds`).
+        "part_seconds": parts,
         "all_heldout_below_bound_klinv": all(s["heldout_below_bound_klinv"] for s in seeds),
         "all_posterior_heldout_below": all(s["posterior_heldout_below"] for s in seeds),
         "any_vacuous": any(s["vacuous"] for s in seeds),
@@ -209,4 +212,9 @@ def format_certificate(cert: dict) -> str:
                     f"{cert.get('union_windows', 1)} windows, each at delta "
                     f"{cert['delta']:g}) holds at once with probability >= "
                     f"{cert['joint_confidence']:g}")
+    parts = cert.get("part_seconds") or {}
+    if "seconds" in cert:
+        rows.append(f"certify took {cert['seconds']:.1f} s"
+                    + (" (" + ", ".join(f"{k} {v:.1f} s" for k, v in parts.items()) + ")"
+                       if parts else ""))
     return "\n".join(rows)
