@@ -171,7 +171,7 @@ def _certify_parser(sub, fmt) -> None:
                        epilog=CERTIFY_EPILOG, formatter_class=fmt)
     c.add_argument("dir", metavar="DIR", help="a PB-LRL run directory")
     c.add_argument("--tasks", type=int, default=1000, metavar="M",
-                   help="held-out tasks per seed (default 1000)")
+                   help="held-out tasks per seed (default %(default)s)")
     c.add_argument("--delta", type=float, metavar="D", help="confidence (default: the run's)")
     which = c.add_mutually_exclusive_group()
     which.add_argument("--step", type=int, metavar="TASKS",
@@ -180,7 +180,7 @@ def _certify_parser(sub, fmt) -> None:
                        help="certify every kept checkpoint past the first meta update (the "
                             "bounds figure then shows the held-out cost at each)")
     c.add_argument("--samples", type=int, default=10, metavar="L",
-                   help="fresh thetas of the learned distribution per window task (default 10)")
+                   help="fresh thetas of the learned distribution per window task (default %(default)s)")
     c.add_argument("--union", action="store_true",
                    help="with --all: every window at delta / K (K = windows certified), so the "
                         "K statements hold together with probability 1 - 2 delta")
@@ -219,7 +219,7 @@ def _render_parser(sub, fmt) -> None:
                         epilog=RENDER_EPILOG, formatter_class=fmt)
     rd.add_argument("dir", metavar="DIR", help="a run directory with checkpoints")
     rd.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4", help="the video file")
-    rd.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
+    rd.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default %(default)s)")
     rd.add_argument("--task", default="new", metavar="T|new",
                     help="task T of the seed's task stream (T < tasks done: one it trained on), "
                          "or new: a fresh task from the family (default)")
@@ -314,7 +314,7 @@ def _compare_parser(sub, fmt) -> None:
     cmp_.add_argument("dir_a", metavar="DIR_A", help="run directory A")
     cmp_.add_argument("dir_b", metavar="DIR_B", help="run directory B")
     cmp_.add_argument("--last", type=int, default=200, metavar="K",
-                      help="the late-learning measure's last tasks (default 200)")
+                      help="the late-learning measure's last tasks (default %(default)s)")
     cmp_.add_argument("--json", action="store_true", help="print JSON instead of text")
 
 

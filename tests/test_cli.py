@@ -338,3 +338,28 @@ def test_run_header_shows_a_task_spec_as_written_and_n_only_where_read():
         "task={m: {uniform: [0.5, 1.5], min: 0.1}}" in text, text
     assert "((" not in text and " N=" not in text
     assert " N=10," in describe(yaml_config.parse({"method": "pblrl", "N": 10}, source="t").runs[0])
+
+
+def test_help_states_the_defaults_their_owners_use(capsys):
+    """A default the help restates (where argparse does not hold the value) is the one its
+    owning module uses: certify's span sample sizes, the run format's kept checkpoints, the
+    bench's sizes."""
+    from pblrl_jax import certify
+    from pblrl_jax.commands import bench
+    from pblrl_jax.runformat import RUN_DEFAULTS
+
+    def help_of(command):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        return " ".join(capsys.readouterr().out.split())
+
+    c = help_of("certify")
+    assert f"per span task (default {certify.SPAN_SAMPLES})" in c
+    assert f"those thetas (default {certify.SPAN_EPISODES}:" in c
+    assert "(default 1000)" in c and "(default 10)" in c  # argparse's own defaults
+    assert f"checkpoints kept (default {RUN_DEFAULTS['keep']})" in help_of("run")
+    b = help_of("bench")
+    seeds = " ".join(map(str, bench.BASE["seeds"]))
+    for text in (f"(default {seeds})", f"(default {bench.BASE['tasks']})",
+                 f"(default {bench.BASE['env_batch']};", f"(default {bench.BASE['env_steps']})"):
+        assert text in b, text
