@@ -42,15 +42,15 @@ CLIPS = ("min", "max")
 DETERMINISTIC = ("Pendulum-v1", "CartPole-v1", "MountainCar-v0", "MountainCarContinuous-v0")
 
 
-def _pendulum_range(params, spec) -> tuple[float, float]:
+def _pendulum_range(params, ranges) -> tuple[float, float]:
     """Pendulum's reward -(theta^2 + 0.1 theta_dot^2 + 0.001 u^2) with |theta| <= pi,
     |theta_dot| <= max_speed, |u| <= max_torque: the largest values the task can draw."""
-    speed = max(_largest(params, spec, "max_speed"), 1.0)  # reset draws |theta_dot| <= 1
-    torque = _largest(params, spec, "max_torque")
+    speed = max(_largest(params, ranges, "max_speed"), 1.0)  # reset draws |theta_dot| <= 1
+    torque = _largest(params, ranges, "max_torque")
     return (-(math.pi ** 2 + 0.1 * speed ** 2 + 0.001 * torque ** 2), 0.0)
 
 
-def _acrobot_range(params, spec):
+def _acrobot_range(params, ranges):
     # Acrobot-v1 in gymnax: -1 per step until the goal, 0 at it.
     return (-1.0, 0.0)
 
@@ -63,11 +63,11 @@ KNOWN_RANGES = {
 }
 
 
-def _largest(params, spec, field: str) -> float:
+def _largest(params, ranges, field: str) -> float:
     """The largest value `field` takes over the task distribution (its default if not drawn)."""
-    if field not in spec:
+    if field not in ranges:
         return float(getattr(params, field))
-    d = spec[field]
+    d = ranges[field]
     if "max" in d:
         return float(d["max"])
     if "uniform" in d:
@@ -254,13 +254,13 @@ def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None
         raise ValueError(f"env={name!r} is invalid: allowed gymnax/<id> with id one of "
                          f"{sorted(gymnax.registered_envs)}")
     env, params = gymnax.make(env_id)
-    spec = check_task(name, params, task)
+    ranges = check_task(name, params, task)
     if reward_range is None:
         if env_id not in KNOWN_RANGES:
             _fail(name, "reward_range", None, "[low, high], the per-step reward range (needed: "
                   f"{env_id}'s is not known here; known: {sorted(KNOWN_RANGES)})")
         try:
-            rr = KNOWN_RANGES[env_id](params, spec)
+            rr = KNOWN_RANGES[env_id](params, ranges)
         except ValueError as e:
             raise ValueError(f"env {name!r}: task.{e}") from None
     else:
@@ -269,13 +269,13 @@ def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None
             _fail(name, "reward_range", reward_range, "[low, high] with low < high")
         rr = (float(reward_range[0]), float(reward_range[1]))
     base = params.replace(max_steps_in_episode=max_steps)
-    fields = list(spec)
+    fields = list(ranges)
 
     def sample_params(key: jax.Array):
         if not fields:
             return base
         keys = jax.random.split(key, len(fields))
-        return base.replace(**{f: _draw(k, spec[f], getattr(params, f))
+        return base.replace(**{f: _draw(k, ranges[f], getattr(params, f))
                                for f, k in zip(fields, keys)})
 
     def task_param(p):
@@ -285,6 +285,6 @@ def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None
         name=name, env=FlatObsEnv(env, stochastic=env_id not in DETERMINISTIC),
         sample_params=sample_params, task_param=task_param,
         return_bounds=clipped_return_bounds(max_steps, rr), max_steps=max_steps,
-        kwargs={"task": spec, "reward_range": None if reward_range is None else list(rr)},
+        kwargs={"task": ranges, "reward_range": None if reward_range is None else list(rr)},
         reward_range=rr,
     )

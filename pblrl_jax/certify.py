@@ -130,15 +130,15 @@ def window_choices(config) -> int:
 def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
     from pblrl_jax import methods
 
-    c = trainer.config
-    if not methods.get(c.method).has_bound:
-        raise ValueError(f"certify needs a PB-LRL run; this run's method is {c.method!r}")
+    cfg = trainer.config
+    if not methods.get(cfg.method).has_bound:
+        raise ValueError(f"certify needs a PB-LRL run; this run's method is {cfg.method!r}")
     if isinstance(n_tasks, bool) or not isinstance(n_tasks, int) or n_tasks < 1:
         raise ValueError(f"--tasks={n_tasks!r} must be an integer >= 1")
     if (isinstance(samples_per_task, bool) or not isinstance(samples_per_task, int)
             or samples_per_task < 1):
         raise ValueError(f"--samples={samples_per_task!r} must be an integer >= 1")
-    delta = c.delta if delta is None else delta
+    delta = cfg.delta if delta is None else delta
     if not (isinstance(delta, (int, float)) and 0 < delta < 1):
         raise ValueError(f"--delta={delta!r} must satisfy 0 < delta < 1")
     return float(delta)
@@ -372,7 +372,7 @@ def span_statement(x: dict, lo: float, hi: float) -> str:
 @functools.lru_cache(maxsize=16)
 def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
     """The jitted held-out and posterior evaluations (cached: one compile per shape)."""
-    c = trainer.config
+    cfg = trainer.config
     fam, policy = trainer.family, trainer.context.policy
 
     def episodes(key, dist, params):
@@ -381,7 +381,7 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
     n_batches = -(-n_tasks // batch)
 
     def heldout(seed_id, dist):
-        key = jax.random.fold_in(seed_key(c.seed, seed_id), HELDOUT_STREAM)
+        key = jax.random.fold_in(seed_key(cfg.seed, seed_id), HELDOUT_STREAM)
 
         def one(k):
             k_task, k_ep = jax.random.split(k)
@@ -392,7 +392,7 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
 
     def posterior(seed_id, loop_key, start, dist):
         """Window k's tasks re-created, L fresh thetas of `dist` on each: costs [N, L]."""
-        root = jax.random.fold_in(seed_key(c.seed, seed_id), POSTERIOR_STREAM)
+        root = jax.random.fold_in(seed_key(cfg.seed, seed_id), POSTERIOR_STREAM)
 
         def one_task(t):
             params = fam.sample_params(task_keys(loop_key, t)[0])
@@ -580,11 +580,11 @@ def _span_program(trainer: Trainer, n: int, L: int, batch: int, episodes: int):
     """Jitted: the last n tasks before `start + n` re-created, L fresh thetas of `dist` on each,
     `episodes` zero-shot episodes per theta: (costs f32[S, n, L], clipped fractions
     f32[S, n, L]), vmapped over seeds."""
-    c = trainer.config
+    cfg = trainer.config
     fam, policy = trainer.family, trainer.context.policy
 
     def costs(seed_id, loop_key, start, dist):
-        root = jax.random.fold_in(seed_key(c.seed, seed_id), SPAN_STREAM)
+        root = jax.random.fold_in(seed_key(cfg.seed, seed_id), SPAN_STREAM)
 
         def one_task(t):
             params = fam.sample_params(task_keys(loop_key, t)[0])
@@ -599,10 +599,10 @@ def _span_program(trainer: Trainer, n: int, L: int, batch: int, episodes: int):
 def _episodes(trainer: Trainer, key, dist, params, episodes: int | None = None):
     """(mean cost of `episodes` (default `cost_episodes`) zero-shot episodes of one theta ~ dist
     on a task, the fraction of their steps clipped)."""
-    c = trainer.config
-    episodes = c.cost_episodes if episodes is None else episodes
+    cfg = trainer.config
+    episodes = cfg.cost_episodes if episodes is None else episodes
     fam, policy = trainer.family, trainer.context.policy
     k_theta, k_roll = jax.random.split(key)
     theta, _ = sample(k_theta, dist)
-    traj = rollout(k_roll, theta, fam.env, params, policy, episodes, c.horizon)
+    traj = rollout(k_roll, theta, fam.env, params, policy, episodes, cfg.horizon)
     return jnp.mean(trajectory_costs(traj, fam)), clipped_fraction(traj, fam)

@@ -180,7 +180,8 @@ def _certify_parser(sub, fmt) -> None:
                        help="certify every kept checkpoint past the first meta update (the "
                             "bounds figure then shows the held-out cost at each)")
     c.add_argument("--samples", type=int, default=10, metavar="L",
-                   help="fresh thetas of the learned distribution per window task (default %(default)s)")
+                   help="fresh thetas of the learned distribution per window task "
+                        "(default %(default)s)")
     c.add_argument("--union", action="store_true",
                    help="with --all: every window at delta / K (K = windows certified), so the "
                         "K statements hold together with probability 1 - 2 delta")

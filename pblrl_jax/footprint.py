@@ -88,14 +88,14 @@ def metrics_bytes_per_task(config) -> int:
 def estimate(spec, trainer, tasks_left: Optional[int] = None) -> Footprint:
     """The footprint of `spec` (a RunSpec) run by `trainer`, with `tasks_left` of its tasks
     still to run (default all of them)."""
-    c = spec.config
+    cfg = spec.config
     fam = trainer.family
     s, k, t = spec.seeds, spec.chunk, spec.tasks
     left = t if tasks_left is None else max(0, tasks_left)
     state = state_bytes(trainer)
-    per_task = metrics_bytes_per_task(c)
-    episodes = max(c.cost_episodes, c.episodes_per_update) * max(1, c.parallel_tasks)
-    work = episodes * (c.horizon * (fam.obs_dim + fam.action_dim + 4) * 4 + state)
+    per_task = metrics_bytes_per_task(cfg)
+    episodes = max(cfg.cost_episodes, cfg.episodes_per_update) * max(1, cfg.parallel_tasks)
+    work = episodes * (cfg.horizon * (fam.obs_dim + fam.action_dim + 4) * 4 + state)
     n_arrays = metrics_arrays()
     # What grows with which setting, for the refusal's advice.
     parts = {"fewer seeds": 3 * s * state + s * work,

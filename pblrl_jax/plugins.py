@@ -17,22 +17,22 @@ import sys
 _LOADED: dict[str, object] = {}
 
 
-def resolve(spec: str, base_dir: str) -> str:
+def resolve(ref: str, base_dir: str) -> str:
     """A module name as it is; a .py path made absolute (relative to `base_dir`)."""
-    if spec.endswith(".py") or os.sep in spec:
-        return os.path.abspath(os.path.join(base_dir, spec))
-    return spec
+    if ref.endswith(".py") or os.sep in ref:
+        return os.path.abspath(os.path.join(base_dir, ref))
+    return ref
 
 
-def load(spec: str) -> object:
+def load(ref: str) -> object:
     """Imports one plugin (once per process); raises ImportError with the reason."""
-    if spec in _LOADED:
-        return _LOADED[spec]
-    if spec.endswith(".py"):
-        if not os.path.isfile(spec):
-            raise ImportError(f"no such file {spec}")
-        name = "pblrl_plugin_" + os.path.splitext(os.path.basename(spec))[0]
-        mod_spec = importlib.util.spec_from_file_location(name, spec)
+    if ref in _LOADED:
+        return _LOADED[ref]
+    if ref.endswith(".py"):
+        if not os.path.isfile(ref):
+            raise ImportError(f"no such file {ref}")
+        name = "pblrl_plugin_" + os.path.splitext(os.path.basename(ref))[0]
+        mod_spec = importlib.util.spec_from_file_location(name, ref)
         module = importlib.util.module_from_spec(mod_spec)
         sys.modules[name] = module
         try:
@@ -41,6 +41,6 @@ def load(spec: str) -> object:
             sys.modules.pop(name, None)
             raise
     else:
-        module = importlib.import_module(spec)
-    _LOADED[spec] = module
+        module = importlib.import_module(ref)
+    _LOADED[ref] = module
     return module

@@ -371,8 +371,8 @@ def seed_ids(run_dir: str, n_seeds: int) -> np.ndarray:
     return np.arange(rng[0], rng[1])
 
 
-def write_experiment(group_dir: str, spec: dict, header: str) -> None:
-    runformat.dump_yaml(runformat.for_storage(spec), os.path.join(group_dir, EXPERIMENT_FILE),
+def write_experiment(group_dir: str, doc: dict, header: str) -> None:
+    runformat.dump_yaml(runformat.for_storage(doc), os.path.join(group_dir, EXPERIMENT_FILE),
                         header=header)
 
 

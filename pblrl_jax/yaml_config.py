@@ -161,7 +161,7 @@ class Experiment:
     """A loaded experiment file: its mapping (after overrides) and its grid of runs."""
 
     source: str
-    spec: dict
+    doc: dict
     runs: tuple
     grouped: bool  # True when `method` is a list or `sweep` is given: runs go to subdirs
 
@@ -183,9 +183,9 @@ def _check_known(source: str, keys: Iterable[str], allowed: Iterable[str], where
             raise _err(source, f"unknown key {where + str(k)!r}{hint}; allowed: {allowed}")
 
 
-def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set") -> dict:
+def apply_overrides(doc: dict, overrides: Iterable[str], source: str = "--set") -> dict:
     """Applies `key=value` strings (dotted keys reach into mappings: `env_kwargs.s=0.5`)."""
-    spec = copy.deepcopy(spec)
+    doc = copy.deepcopy(doc)
     for item in overrides or ():
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected key=value, e.g. --set N=25")
@@ -195,7 +195,7 @@ def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set")
         if not key or not all(parts):
             raise ConfigError(f"--set {item!r}: empty key")
         _check_known(f"--set {item}", [parts[0]], allowed_keys())
-        node = spec
+        node = doc
         for p in parts[:-1]:
             if node.get(p) is None:
                 node[p] = {}
@@ -203,7 +203,7 @@ def apply_overrides(spec: dict, overrides: Iterable[str], source: str = "--set")
                 raise ConfigError(f"--set {item!r}: {p!r} is not a mapping")
             node = node[p]
         node[parts[-1]] = parse_value(text)
-    return spec
+    return doc
 
 
 def read_yaml(path: str) -> dict:
@@ -211,16 +211,16 @@ def read_yaml(path: str) -> dict:
         raise ConfigError(f"{path}: no such config file")
     try:
         with open(path) as f:
-            spec = yaml.load(f, Loader=_Loader)
+            doc = yaml.load(f, Loader=_Loader)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
-    if spec is None or spec == {}:
+    if doc is None or doc == {}:
         raise ConfigError(f"{path}: the file is empty; an experiment names at least its env "
                           "(see experiments/default.yaml)")
-    if not isinstance(spec, dict):
+    if not isinstance(doc, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of keys, got "
-                          f"{type(spec).__name__}")
-    return spec
+                          f"{type(doc).__name__}")
+    return doc
 
 
 def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = None) -> Experiment:
@@ -228,20 +228,20 @@ def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = No
     `{"seeds": 2, "tasks": 100}`, set as they are), and expands and validates it."""
     raw = read_yaml(path)
     _load_plugins(path, raw.get("plugins"))  # first: their methods' option keys are known
-    spec = apply_settings(apply_overrides(raw, overrides), settings)
-    if spec.get("seed_ids") != raw.get("seed_ids") and spec.get("seeds") == raw.get("seeds"):
-        spec.pop("seeds", None)  # a seed range given now sets the seed count: the file's goes
-    return parse(spec, source=path)
+    doc = apply_settings(apply_overrides(raw, overrides), settings)
+    if doc.get("seed_ids") != raw.get("seed_ids") and doc.get("seeds") == raw.get("seeds"):
+        doc.pop("seeds", None)  # a seed range given now sets the seed count: the file's goes
+    return parse(doc, source=path)
 
 
-def apply_settings(spec: dict, settings: Optional[dict]) -> dict:
+def apply_settings(doc: dict, settings: Optional[dict]) -> dict:
     """Top-level keys set to typed values (None values are skipped)."""
-    spec = copy.deepcopy(spec)
+    doc = copy.deepcopy(doc)
     for key, v in (settings or {}).items():
         if v is not None:
             _check_known("settings", [key], allowed_keys())
-            spec[key] = v
-    return spec
+            doc[key] = v
+    return doc
 
 
 def seed_groups_value(v: Any):
@@ -255,8 +255,8 @@ def seed_groups_value(v: Any):
     return v if _is_int(v) and v >= 1 else None
 
 
-def _run_int(source: str, spec: dict, key: str, default):
-    v = spec.get(key, default)
+def _run_int(source: str, doc: dict, key: str, default):
+    v = doc.get(key, default)
     if v is None:
         return None
     if not _is_int(v) or v < 1:
@@ -343,19 +343,19 @@ def point_name(point: dict) -> str:
     return ",".join(f"{k}={fmt(v)}" for k, v in point.items())
 
 
-def parse(spec: dict, source: str = "<config>") -> Experiment:
+def parse(doc: dict, source: str = "<config>") -> Experiment:
     """Maps a mapping (see the module doc) onto `Config`s and run settings: one `RunSpec` per
     method x sweep point. Values are checked by `Config`'s own validator (and the method's)."""
-    plugins = _load_plugins(source, spec.get("plugins"))  # first: their option keys are known
-    _check_known(source, spec, allowed_keys())
-    description = spec.get("description", "")
+    plugins = _load_plugins(source, doc.get("plugins"))  # first: their option keys are known
+    _check_known(source, doc, allowed_keys())
+    description = doc.get("description", "")
     if not isinstance(description, str):
         raise _bad(source, "description", description, "a string")
-    logger = check_loggers(spec.get("logger"), source)
-    base = _config_base(source, spec)
-    methods, method_list = _method_list(source, spec)
-    grid = [{}] if spec.get("sweep") is None else sweep_points(source, spec["sweep"])
-    settings = _run_settings(source, spec)
+    logger = check_loggers(doc.get("logger"), source)
+    base = _config_base(source, doc)
+    methods, method_list = _method_list(source, doc)
+    grid = [{}] if doc.get("sweep") is None else sweep_points(source, doc["sweep"])
+    settings = _run_settings(source, doc)
 
     runs = []
     for m in methods:
@@ -376,21 +376,21 @@ def parse(spec: dict, source: str = "<config>") -> Experiment:
                     raise _bad(where, key, settings[key], f"a multiple of parallel_tasks={b}")
             runs.append(RunSpec(config=config, name=name, description=description,
                                 plugins=plugins, logger=logger, **settings))
-    return Experiment(source=source, spec=spec, runs=tuple(runs),
-                      grouped=method_list or spec.get("sweep") is not None)
+    return Experiment(source=source, doc=doc, runs=tuple(runs),
+                      grouped=method_list or doc.get("sweep") is not None)
 
 
-def _config_base(source: str, spec: dict) -> dict:
+def _config_base(source: str, doc: dict) -> dict:
     """The flat config keys every run of the file shares: the preset's, `episodes:`'s, the
     file's own config keys and the env_kwargs shorthands (not `method`, nor a sweep's)."""
     base: dict = {}
-    preset = spec.get("preset", "default")
+    preset = doc.get("preset", "default")
     if preset not in PRESETS:
         raise _bad(source, "preset", preset, f"one of {PRESETS}")
     if preset == "paper":
         base.update(config_mod.PAPER)
 
-    episodes = spec.get("episodes")
+    episodes = doc.get("episodes")
     if episodes is not None:
         if not isinstance(episodes, dict):
             raise _bad(source, "episodes", episodes,
@@ -398,13 +398,13 @@ def _config_base(source: str, spec: dict) -> dict:
         _check_known(source, episodes, EPISODE_KEYS, where="episodes.")
         for short, full in EPISODE_KEYS.items():
             if short in episodes:
-                if full in spec:
+                if full in doc:
                     raise _err(source, f"episodes.{short} and {full} both given; keep one")
                 base[full] = episodes[short]
 
     for k in config_keys():
-        if k in spec and k != "method":
-            base[k] = spec[k]
+        if k in doc and k != "method":
+            base[k] = doc[k]
     if "env_kwargs" in base:
         if base["env_kwargs"] is None:
             base["env_kwargs"] = {}
@@ -413,17 +413,17 @@ def _config_base(source: str, spec: dict) -> dict:
                        "a mapping of task arguments, e.g. {s: 0.1}")
 
     for key in ENV_KWARG_KEYS:
-        if key in spec:
-            if key in (spec.get("env_kwargs") or {}):
+        if key in doc:
+            if key in (doc.get("env_kwargs") or {}):
                 raise _err(source, f"{key} and env_kwargs.{key} both given; keep one")
             base.setdefault("env_kwargs", {})
-            base["env_kwargs"] = dict(base["env_kwargs"] or {}, **{key: spec[key]})
+            base["env_kwargs"] = dict(base["env_kwargs"] or {}, **{key: doc[key]})
     return base
 
 
-def _method_list(source: str, spec: dict) -> tuple[list, bool]:
+def _method_list(source: str, doc: dict) -> tuple[list, bool]:
     """(the methods to run, whether `method` was a list: each then runs into DIR/<method>)."""
-    methods = spec.get("method", config_mod.DEFAULT_METHOD)
+    methods = doc.get("method", config_mod.DEFAULT_METHOD)
     if not isinstance(methods, list):
         return [methods], False
     if not methods or len(set(map(str, methods))) != len(methods):
@@ -431,27 +431,27 @@ def _method_list(source: str, spec: dict) -> tuple[list, bool]:
     return methods, True
 
 
-def _run_settings(source: str, spec: dict) -> dict:
+def _run_settings(source: str, doc: dict) -> dict:
     """The `RunSpec` fields besides the config that every run of the file shares (seeds, seed
     range, tasks, chunking, checkpoints, seed groups, on_diverge), checked and resolved."""
-    seeds = _run_int(source, spec, "seeds", RUN_DEFAULTS["seeds"])
+    seeds = _run_int(source, doc, "seeds", RUN_DEFAULTS["seeds"])
     seed_start = 0
-    if spec.get("seed_ids") is not None:
-        rng = seed_range_value(spec["seed_ids"])
+    if doc.get("seed_ids") is not None:
+        rng = seed_range_value(doc["seed_ids"])
         if rng is None:
-            raise _bad(source, "seed_ids", spec["seed_ids"],
+            raise _bad(source, "seed_ids", doc["seed_ids"],
                        "A:B with integers 0 <= A < B (seeds A..B-1), e.g. 0:5")
-        if "seeds" in spec and spec["seeds"] != rng[1] - rng[0]:
-            raise _err(source, f"seeds={spec['seeds']} and seed_ids={spec['seed_ids']} "
+        if "seeds" in doc and doc["seeds"] != rng[1] - rng[0]:
+            raise _err(source, f"seeds={doc['seeds']} and seed_ids={doc['seed_ids']} "
                                f"({rng[1] - rng[0]} seeds) disagree; give one of them")
         seed_start, seeds = rng[0], rng[1] - rng[0]
-    tasks = _run_int(source, spec, "tasks", RUN_DEFAULTS["tasks"])
-    chunk = _run_int(source, spec, "chunk", None) or min(tasks, DEFAULT_CHUNK)
-    ckpt = _run_int(source, spec, "checkpoint_every", None) or chunk
-    keep = _run_int(source, spec, "keep", RUN_DEFAULTS["keep"])
-    groups = seed_groups_value(spec.get("seed_groups", RUN_DEFAULTS["seed_groups"]))
+    tasks = _run_int(source, doc, "tasks", RUN_DEFAULTS["tasks"])
+    chunk = _run_int(source, doc, "chunk", None) or min(tasks, DEFAULT_CHUNK)
+    ckpt = _run_int(source, doc, "checkpoint_every", None) or chunk
+    keep = _run_int(source, doc, "keep", RUN_DEFAULTS["keep"])
+    groups = seed_groups_value(doc.get("seed_groups", RUN_DEFAULTS["seed_groups"]))
     if groups is None:
-        raise _bad(source, "seed_groups", spec["seed_groups"], "an integer >= 1 or auto")
+        raise _bad(source, "seed_groups", doc["seed_groups"], "an integer >= 1 or auto")
     if groups == "auto":
         from pblrl_jax import devices
 
@@ -460,7 +460,7 @@ def _run_settings(source: str, spec: dict) -> dict:
         raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
     if ckpt % chunk:
         raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
-    on_diverge = spec.get("on_diverge", RUN_DEFAULTS["on_diverge"])
+    on_diverge = doc.get("on_diverge", RUN_DEFAULTS["on_diverge"])
     if on_diverge not in ON_DIVERGE:
         raise _bad(source, "on_diverge", on_diverge, " or ".join(ON_DIVERGE))
     return dict(seeds=seeds, tasks=tasks, chunk=chunk, checkpoint_every=ckpt, keep=keep,

@@ -105,13 +105,13 @@ def test_plan_sizes_and_config():
     lunar = bench.make_plan(["lunarlander-goal"]).families[0]
     assert (lunar.env_batch, lunar.tasks, lunar.task_seconds) == (256, 10, (10, 0.5))
     # The task arguments belong to the config's own env; every family keeps N.
-    assert cart.spec["env_kwargs"] == {"s": 0.5} and "env_kwargs" not in swim.spec
-    assert cart.spec["N"] == swim.spec["N"] == 20
+    assert cart.doc["env_kwargs"] == {"s": 0.5} and "env_kwargs" not in swim.doc
+    assert cart.doc["N"] == swim.doc["N"] == 20
     # An experiment file: its config, not its seeds and tasks; one method, no sweep.
     d = bench.make_plan(None, config_path=os.path.join(EXPERIMENTS, "default.yaml")).families[0]
-    assert (d.env, d.seeds, d.tasks, d.spec["N"]) == ("cartpole-goal", (1, 10, 100), 20, 10)
+    assert (d.env, d.seeds, d.tasks, d.doc["N"]) == ("cartpole-goal", (1, 10, 100), 20, 10)
     fig2a = os.path.join(EXPERIMENTS, "fig2a.yaml")
-    assert bench.make_plan(None, config_path=fig2a, method="maml").families[0].spec[
+    assert bench.make_plan(None, config_path=fig2a, method="maml").families[0].doc[
         "method"] == "maml"
     with pytest.raises(ConfigError, match="is a list: pblrl bench measures one config"):
         bench.make_plan(None, config_path=fig2a)
@@ -119,7 +119,7 @@ def test_plan_sizes_and_config():
         bench.make_plan(None, config_path=os.path.join(EXPERIMENTS, "fig6a.yaml"))
     q = bench.make_plan(None, quick=True, tasks=3, method="single_task").families[0]
     assert (q.env, q.seeds, q.tasks, q.chunk, q.env_batch) == ("cartpole-goal", (1,), 3, 1, 64)
-    assert q.spec["method"] == "single_task"
+    assert q.doc["method"] == "single_task"
 
 
 def test_plan_keeps_parallel_tasks_blocks_whole():
@@ -158,9 +158,9 @@ def test_help(capsys):
 
 def test_worker_errors_come_back_as_one_line():
     """A config error inside a worker subprocess comes back as the same ConfigError (exit 2)."""
-    payload = {"spec": {"N": 0}, "source": "spec", "seeds": 1, "tasks": 1, "chunk": 1,
+    payload = {"doc": {"N": 0}, "source": "bench-test", "seeds": 1, "tasks": 1, "chunk": 1,
                "seed_groups": 1, "cache_dir": "off"}
-    with pytest.raises(ConfigError, match=r"^spec: config N=0 is invalid"):
+    with pytest.raises(ConfigError, match=r"^bench-test: config N=0 is invalid"):
         bench.spawn(payload)
 
 

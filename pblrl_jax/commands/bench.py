@@ -79,7 +79,7 @@ class FamilyPlan:
     """What to measure for one family."""
 
     env: str
-    spec: dict  # the experiment mapping of this family's config (env set, run keys dropped)
+    doc: dict  # the experiment mapping of this family's config (env set, run keys dropped)
     env_batch: int
     env_steps: int
     reps: int
@@ -134,44 +134,44 @@ def groups_for(seed_groups, n_seeds: int) -> object:
     return 1
 
 
-def base_spec(config_path: Optional[str], overrides: Sequence[str] = (),
+def base_doc(config_path: Optional[str], overrides: Sequence[str] = (),
               method: Optional[str] = None) -> dict:
     """The experiment mapping every family's config starts from: the YAML (or nothing), `--set`
     applied, `--method` set; the run keys dropped (the bench's own flags set those)."""
     from pblrl_jax import yaml_config
 
-    spec = yaml_config.read_yaml(config_path) if config_path else {}
-    spec = yaml_config.apply_overrides(spec, overrides)
+    doc = yaml_config.read_yaml(config_path) if config_path else {}
+    doc = yaml_config.apply_overrides(doc, overrides)
     if method is not None:
-        spec["method"] = method
-    return {k: v for k, v in spec.items() if k not in RUN_KEYS}
+        doc["method"] = method
+    return {k: v for k, v in doc.items() if k not in RUN_KEYS}
 
 
-def family_spec(spec: dict, env: str) -> dict:
-    """`spec` for family `env`. Task arguments belong to the spec's own env (default
+def family_doc(doc: dict, env: str) -> dict:
+    """`doc` for family `env`. Task arguments belong to the doc's own env (default
     cartpole-goal): for another family they are dropped, as they would not apply."""
     from pblrl_jax.config import Config
     from pblrl_jax.yaml_config import ENV_KWARG_KEYS
 
-    out = dict(spec, env=env)
-    if spec.get("env", Config.env) != env:
+    out = dict(doc, env=env)
+    if doc.get("env", Config.env) != env:
         for k in ("env_kwargs",) + ENV_KWARG_KEYS:
             out.pop(k, None)
     return out
 
 
-def spec_config(spec: dict, source: str):
+def run_spec_of(doc: dict, source: str):
     """The one `RunSpec` an experiment mapping describes (plug-ins imported); a method list or a
     sweep is refused."""
     from pblrl_jax import yaml_config
 
-    if isinstance(spec.get("method"), list):
-        raise ConfigError(f"{source}: method={spec['method']!r} is a list: pblrl bench measures "
+    if isinstance(doc.get("method"), list):
+        raise ConfigError(f"{source}: method={doc['method']!r} is a list: pblrl bench measures "
                           "one config (pick one with --method M)")
-    if spec.get("sweep") is not None:
+    if doc.get("sweep") is not None:
         raise ConfigError(f"{source}: a sweep is several configs: pblrl bench measures one "
                           "(--set sweep=null drops it)")
-    return yaml_config.parse(spec, source=source).runs[0]
+    return yaml_config.parse(doc, source=source).runs[0]
 
 
 def _positive(flag: str, v) -> None:
@@ -207,9 +207,9 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
         _positive("--seeds", s)
     groups = parse_seed_groups(seed_groups)
     source = config_path or SOURCE
-    spec = base_spec(config_path, overrides, method)
-    spec_config(spec, source)  # checks the values and imports the plug-ins (their families)
-    names = split_names(envs) or [spec.get("env", DEFAULT_ENVS[0])]
+    doc = base_doc(config_path, overrides, method)
+    run_spec_of(doc, source)  # checks the values and imports the plug-ins (their families)
+    names = split_names(envs) or [doc.get("env", DEFAULT_ENVS[0])]
     allowed = registry.names()
     for name in names:
         if name not in allowed:
@@ -217,8 +217,8 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
     given = {"seeds": seeds, "tasks": tasks, "env_batch": env_batch, "env_steps": env_steps}
     fams = []
     for name in names:
-        fs = family_spec(spec, name)
-        config = spec_config(fs, f"{source} [env={name}]").config
+        fs = family_doc(doc, name)
+        config = run_spec_of(fs, f"{source} [env={name}]").config
         unit, hints = config.parallel_tasks, _family(config).bench
         sz = sizes(hints.sizes, quick, given)
         # parallel_tasks B runs tasks in blocks of B: a family's default task count and chunk
@@ -228,7 +228,7 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
                 raise ConfigError(f"{flag}={v} is invalid for {name}: the config's "
                                   f"parallel_tasks={unit} needs a multiple of {unit}")
         n_tasks = -(-sz["tasks"] // unit) * unit
-        fams.append(FamilyPlan(env=name, spec=fs, env_batch=sz["env_batch"],
+        fams.append(FamilyPlan(env=name, doc=fs, env_batch=sz["env_batch"],
                                env_steps=sz["env_steps"], reps=sz["reps"],
                                gym_steps=sz["gym_steps"], seeds=tuple(sz["seeds"]),
                                tasks=n_tasks,
@@ -394,7 +394,7 @@ def reference_env_step(fp: FamilyPlan) -> dict:
 
 
 def worker(payload: dict) -> dict:
-    """Runs payload's config ({spec, source, seeds, tasks, chunk, seed_groups, cache_dir}) for
+    """Runs payload's config ({doc, source, seeds, tasks, chunk, seed_groups, cache_dir}) for
     `tasks` tasks in this process; returns its figures, times as seconds since `_T0` (this
     process's start) and the first task's end as an absolute `time.time()`."""
     import jax
@@ -405,7 +405,7 @@ def worker(payload: dict) -> dict:
 
     t_imported = time.time()
     cache = compilation_cache.setup(payload.get("cache_dir"))
-    spec = spec_config(payload["spec"], payload["source"])
+    spec = run_spec_of(payload["doc"], payload["source"])
     cfg, n, tasks = spec.config, payload["seeds"], payload["tasks"]
     trainer = run.make_trainer(spec)
     state = jax.block_until_ready(trainer.init(jnp.arange(n)))
@@ -467,7 +467,7 @@ def spawn(payload: dict) -> dict:
         last = err[-1] if err else "(no output)"
         if p.returncode == 2 and last.startswith("error: "):
             raise ConfigError(last[len("error: "):])
-        raise WorkerFailed(f"bench worker ({payload['spec'].get('env')}, {payload['seeds']} "
+        raise WorkerFailed(f"bench worker ({payload['doc'].get('env')}, {payload['seeds']} "
                            f"seeds) failed with exit status {p.returncode}: {last}")
     out = json.loads(lines[-1])
     out["interpreter_s"] = out["started_at"] - launched
@@ -482,7 +482,7 @@ def loop_runs(fp: FamilyPlan, plan: Plan, cache_dir: Optional[str],
     out = []
     for n in fp.seeds:
         say(f"{fp.env}: loop, {n} seed(s) x {fp.tasks} tasks (chunk {fp.chunk})")
-        out.append(spawn({"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": fp.tasks,
+        out.append(spawn({"doc": fp.doc, "source": plan.source, "seeds": n, "tasks": fp.tasks,
                           "chunk": fp.chunk, "seed_groups": groups_for(plan.seed_groups, n),
                           "cache_dir": cache_dir}))
     return out
@@ -494,7 +494,7 @@ def compile_runs(fp: FamilyPlan, plan: Plan, cache_dir: str,
     twice, sharing the persistent
     compilation cache `cache_dir` (empty before the cold run)."""
     n = min(fp.seeds)
-    payload = {"spec": fp.spec, "source": plan.source, "seeds": n, "tasks": fp.unit,
+    payload = {"doc": fp.doc, "source": plan.source, "seeds": n, "tasks": fp.unit,
                "chunk": fp.unit, "seed_groups": groups_for(plan.seed_groups, n),
                "cache_dir": cache_dir}
     say(f"{fp.env}: compile, cold ({n} seed(s), one chunk of {fp.unit} task(s), empty cache)")
@@ -555,7 +555,7 @@ def bench(plan: Plan, say: Callable[[str], None] = lambda msg: None) -> dict:
     say(f"machine peak: f32 matmul {n_peak} x {n_peak}")
     result["peak"] = {"before": peak_flops(n_peak)}
     for fp in plan.families:
-        config = spec_config(fp.spec, plan.source).config
+        config = run_spec_of(fp.doc, plan.source).config
         say(f"{fp.env}: bare env step, {fp.env_batch} envs x {fp.env_steps} steps")
         ours = ours_env_step(fp, config)
         say(f"{fp.env}: reference env step")

@@ -195,7 +195,7 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
         plans = {n: plan_run([os.path.join(d, n) for d in dirs]) for n in names}
         rundir.prepare_out(out, overwrite)
         with rundir.RunLock(out):
-            rundir.write_experiment(out, merged_experiment(exps[0].spec, plans[names[0]].spec),
+            rundir.write_experiment(out, merged_experiment(exps[0].doc, plans[names[0]].spec),
                                     header="Merged by `pblrl merge` from " + ", ".join(
                                         os.path.abspath(d) for d in dirs)
                                     + ".\n`pblrl resume` continues its runs.")

@@ -92,21 +92,21 @@ def render_dir(run_dir: str, out: str, seed: int = 0, task="new", theta: str = "
         raise ConfigError(f"--key={key!r} is invalid: allowed an integer >= 0")
 
     spec, trainer, state, done = load_checkpoint(run_dir, step)
-    c = trainer.config
+    cfg = trainer.config
     if seed >= spec.seeds:
         raise ConfigError(f"--seed={seed} is invalid: the run has seeds 0..{spec.seeds - 1}")
     fam, policy = trainer.family, trainer.context.policy
     mine = jax.tree.map(lambda x: x[seed], state)
-    root = jax.random.fold_in(jax.random.fold_in(seed_key(c.seed, seed), RENDER_STREAM), key)
+    root = jax.random.fold_in(jax.random.fold_in(seed_key(cfg.seed, seed), RENDER_STREAM), key)
     k_task, k_theta, k_episode = jax.random.split(root, 3)
-    th = policy_theta(mine.method, theta, k_theta, c.method)
+    th = policy_theta(mine.method, theta, k_theta, cfg.method)
     k = task_keys(mine.key, task)[0] if task != "new" else k_task
     params = fam.sample_params(k)
     task_value = float(fam.task_param(params))
     where = "new task" if task == "new" else f"task {task}"
     title = (f"{fam.name} seed {seed} {where} ({task_value:.3g})"
              + (" sampled theta" if theta == "sample" else ""))
-    ep = render.episode(k_episode, th, fam, params, policy, horizon or c.horizon, title)
+    ep = render.episode(k_episode, th, fam, params, policy, horizon or cfg.horizon, title)
     drawn = drawing.draw(ep)
     idx = render.pick_frames(ep.n, frames)
     pictures = drawn.frames[idx]

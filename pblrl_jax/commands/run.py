@@ -160,14 +160,14 @@ def _value_text(v) -> str:
 def describe(spec: RunSpec) -> str:
     from pblrl_jax.methods import uses_window
 
-    c = spec.config
-    kw = ", ".join(f"{k}={_value_text(v)}" for k, v in c.env_kwargs)
-    n = f" N={c.N}" if uses_window(c.method) else ""
+    cfg = spec.config
+    kw = ", ".join(f"{k}={_value_text(v)}" for k, v in cfg.env_kwargs)
+    n = f" N={cfg.N}" if uses_window(cfg.method) else ""
     a, b = spec.seed_range
     seeds = f"{spec.seeds} seeds" + (f" (ids {a}..{b - 1})" if a else "")
-    return (f"{c.env}({kw}) method={c.method}{n}, {seeds} x {spec.tasks} "
-            f"tasks, {c.cost_episodes}+{c.finetune_episodes} episodes/task, horizon "
-            f"{c.horizon}")
+    return (f"{cfg.env}({kw}) method={cfg.method}{n}, {seeds} x {spec.tasks} "
+            f"tasks, {cfg.cost_episodes}+{cfg.finetune_episodes} episodes/task, horizon "
+            f"{cfg.horizon}")
 
 
 def make_trainer(spec: RunSpec):
@@ -898,7 +898,7 @@ def start(config_path: str, out: Optional[str] = None, overrides=(),
         footprint.check(runs, out)
         rundir.prepare_out(out, overwrite)
         if exp.grouped:
-            rundir.write_experiment(out, exp.spec, header=(
+            rundir.write_experiment(out, exp.doc, header=(
                 f"Experiment from {config_path}" + (f" with --set {' '.join(overrides)}"
                                                     if overrides else "")
                 + f".\nRuns: {', '.join(s.name for s in exp.runs)}; `pblrl resume` continues "
@@ -936,7 +936,7 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
         raise ConfigError(f"{path} holds another experiment ({what(list(stored))} there, "
                           f"{what(names)} in this command): give another --out, or "
                           "--overwrite to replace it")
-    auto = str(exp.spec.get("seed_groups", runformat.RUN_DEFAULTS["seed_groups"])) == "auto"
+    auto = str(exp.doc.get("seed_groups", runformat.RUN_DEFAULTS["seed_groups"])) == "auto"
     noted = []
     for spec in exp.runs:
         old = stored[spec.name if exp.grouped else ""]
@@ -960,9 +960,9 @@ def warn_no_meta_update(specs, quiet: bool) -> None:
     from pblrl_jax.methods import uses_window
 
     for spec in specs:
-        c = spec.config
-        if uses_window(c.method) and spec.tasks < c.N:
-            say(quiet, f"pblrl: warning: {spec.name or 'the run'}: tasks={spec.tasks} < N={c.N}: "
+        cfg = spec.config
+        if uses_window(cfg.method) and spec.tasks < cfg.N:
+            say(quiet, f"pblrl: warning: {spec.name or 'the run'}: tasks={spec.tasks} < N={cfg.N}: "
                        "no meta update will happen (nothing is learned across tasks)")
 
 
@@ -1039,7 +1039,7 @@ def resume(path: str, quiet: bool = False, step: Optional[int] = None,
     if not rundir.is_run_dir(path) and not rundir.never_started(path):
         raise RunDirError(f"{path} is not a pblrl run directory (no {rundir.CONFIG_FILE} and "
                           f"{rundir.PROGRESS_FILE}, no {rundir.EXPERIMENT_FILE})")
-    exp = Experiment(source=path, spec={}, runs=(rundir.read_spec(path),), grouped=False)
+    exp = Experiment(source=path, doc={}, runs=(rundir.read_spec(path),), grouped=False)
     return _run_all(path, watched(exp), quiet=quiet, plot=plot, resume=True, step=step,
                     repair=repair)
 

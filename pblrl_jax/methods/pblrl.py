@@ -318,20 +318,19 @@ class TaskWork:
 def task_work(ctx: MethodContext, state: PBLRLState, key, env_params, task_index, cfg) -> TaskWork:
     """Sample theta ~ P, roll it out for the cost and its gradient, fine-tune a copy. Reads only
     `state.dist`, which is fixed within a window."""
-    c = cfg
     fam, policy = ctx.family, ctx.policy
     k_eps, k_cost, k_ft = jax.random.split(key, 3)
 
     eps = jax.random.normal(k_eps, state.dist.mu.shape)
     theta = reparameterize(state.dist, eps)
-    traj = rollout(k_cost, theta, fam.env, env_params, policy, c.cost_episodes, c.horizon)
+    traj = rollout(k_cost, theta, fam.env, env_params, policy, cfg.cost_episodes, cfg.horizon)
     cost = jnp.mean(trajectory_costs(traj, fam))
     w = cost_weights(traj, fam)
     g_theta = surrogate_grad(theta, traj, w, policy)
     # Chain rule through theta = mu + exp(log_var / 2) * eps.
     g = DiagGaussian(mu=g_theta, log_var=g_theta * eps * state.dist.std * 0.5)
 
-    _, ft_returns, ft_steps = finetune(ctx, c, k_ft, theta, env_params, c.finetune_episodes)
+    _, ft_returns, ft_steps = finetune(ctx, cfg, k_ft, theta, env_params, cfg.finetune_episodes)
     return TaskWork(theta=theta, g_theta=g_theta, grad=g, cost=cost, cost_returns=traj.returns,
                     finetune_returns=ft_returns, steps=jnp.sum(traj.lengths) + ft_steps)
 
