@@ -52,7 +52,9 @@ def unclipped_costs(traj, fam):
 
 def test_swimmer_costs_in_unit_interval_under_full_strokes():
     horizon = 60
-    fam = envs.make("swimmer-vel", max_steps=horizon)
+    # MuJoCo C steps the same model as MJX (tests/envs/test_swimmer.py) at a fraction of the
+    # compile; the costs' range is a property of the reward, not of the backend.
+    fam = envs.make("swimmer-vel", max_steps=horizon, backend="mujoco")
     t = jnp.arange(horizon) * 0.04
     strokes = [jnp.stack([jnp.sin(w * t), jnp.cos(w * t)], -1) for w in (2.0, 3.0, 4.0)]
     rand = jax.random.uniform(jax.random.PRNGKey(0), (3, horizon, 2), minval=-1.0, maxval=1.0)

@@ -6,11 +6,14 @@ import pytest
 from pblrl_jax import experiment
 from pblrl_jax.config import Config
 
-ENVS = [("lunarlander-goal", {}), ("swimmer-vel", {"integrator": "euler"})]
+# Swimmer on MuJoCo C for every method (its compile is the cheapest) and on MJX for PB-LRL: the
+# two backends step the same model (tests/envs/test_swimmer.py compares them).
+ENVS = [("lunarlander-goal", {}), ("swimmer-vel", {"integrator": "euler", "backend": "mujoco"})]
+CASES = ([(m, env, kw) for env, kw in ENVS for m in ("pblrl", "single_task", "maml")]
+         + [("pblrl", "swimmer-vel", {"integrator": "euler"})])
 
 
-@pytest.mark.parametrize("env,kw", ENVS)
-@pytest.mark.parametrize("method", ["pblrl", "single_task", "maml"])
+@pytest.mark.parametrize("method,env,kw", CASES)
 def test_method_runs_on_env(env, kw, method):
     c = Config(env=env, env_kwargs=kw, method=method, horizon=30, cost_episodes=2,
                finetune_episodes=2, episodes_per_update=1, N=2)

@@ -228,7 +228,7 @@ def test_meta_steps_take_guarded_steps_vmapped_over_seeds_and_a_grid():
     configs = [c.replace(**p) for p in points]
     out = sweep.run_configs(configs, n_seeds=2, n_tasks=12)
     for g, cg in enumerate(configs):
-        own = experiment.run(cg, n_seeds=2, n_tasks=12, chunk_size=12).metrics
+        own = m if cg == c else experiment.run(cg, n_seeds=2, n_tasks=12, chunk_size=12).metrics
         for k in ("window_cost", "meta_ess", "meta_steps_taken", "cost"):
             np.testing.assert_allclose(out.metrics[k][g], own[k], rtol=1e-4, atol=1e-6,
                                        err_msg=k)
