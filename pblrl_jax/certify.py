@@ -30,6 +30,7 @@ together need delta / K each (`pblrl certify --all --union`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
@@ -192,12 +193,11 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
                                min(batch, n_tasks), samples_per_task, initial_cost, groups,
                                seconds)
     if spans is not None:
-        t0 = time.perf_counter()
-        span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
-                                 heldout_cost=[x["posterior_heldout_cost"] for x in out],
-                                 initial_cost=initial_cost, episodes=span_episodes,
-                                 seed_groups=seed_groups)
-        _add_seconds(seconds, "span", t0)
+        with _timed(seconds, "span"):
+            span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
+                                     heldout_cost=[x["posterior_heldout_cost"] for x in out],
+                                     initial_cost=initial_cost, episodes=span_episodes,
+                                     seed_groups=seed_groups)
         lo, hi = trainer.family.return_bounds
         for x, sp in zip(out, span):
             x.update(sp)
@@ -206,7 +206,12 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     return out
 
 
-def _add_seconds(seconds: dict, part: str, t0: float) -> None:
+@contextlib.contextmanager
+def _timed(seconds: dict, part: str):
+    """Adds the wall seconds of the block to `seconds[part]` (the outputs are numpy arrays by
+    the block's end, so the device work is inside)."""
+    t0 = time.perf_counter()
+    yield
     seconds[part] = seconds.get(part, 0.0) + time.perf_counter() - t0
 
 
@@ -242,15 +247,13 @@ def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: f
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n
     run_heldout, run_posterior = _programs(trainer, n, n_tasks, batch, L)
-    t0 = time.perf_counter()
-    h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
-                                             lw.dist, ms.dist))
-    _add_seconds(seconds, "heldout", t0)
-    t0 = time.perf_counter()
-    post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
-                     jnp.asarray(starts, jnp.int32), ms.dist)
-    post_costs, post_clipped, task_params = map(np.asarray, post)
-    _add_seconds(seconds, "posterior", t0)
+    with _timed(seconds, "heldout"):
+        h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
+                                                 lw.dist, ms.dist))
+    with _timed(seconds, "posterior"):
+        post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
+                         jnp.asarray(starts, jnp.int32), ms.dist)
+        post_costs, post_clipped, task_params = map(np.asarray, post)
     kl_k = np.asarray(jax.vmap(kl)(lw.dist, lw.prior))
     kl_post = np.asarray(jax.vmap(kl)(ms.dist, lw.prior))
     # Adaptive N: the certified window is chosen by the data; its statements (those that take

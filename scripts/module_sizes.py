@@ -39,17 +39,17 @@ def longest(src: str) -> tuple[str, int]:
     return best
 
 
-def is_shell(mod: str) -> bool:
-    """The shell, commands and cli layers of tests/test_architecture.py (today's drawing, for
-    any commit)."""
+def layers():
+    """tests/test_architecture.py's layer drawing (today's, for any commit)."""
     sys.path.insert(0, f"{ROOT}/tests")
     import test_architecture as arch
-    return arch._layer(mod) >= arch.LAYERS["shell"]
+    return arch
 
 
 def main(argv) -> None:
     commit = argv[0] if argv else None
     srcs = files(commit)
+    arch = layers()
     totals = {"core": 0, "shell": 0}
     print(f"{'module':40} {'lines':>6}  longest function")
     for path in sorted(srcs):
@@ -57,7 +57,8 @@ def main(argv) -> None:
         lines = src.count("\n")
         name, n = longest(src)
         mod = path[:-3].replace("/", ".")
-        layer = "shell" if is_shell(mod.removesuffix(".__init__")) else "core"
+        shell = arch._layer(mod.removesuffix(".__init__")) >= arch.LAYERS["shell"]
+        layer = "shell" if shell else "core"
         totals[layer] += lines
         print(f"{path:40} {lines:6d}  {name} ({n})")
     print(f"core {totals['core']} lines, shell {totals['shell']} lines "

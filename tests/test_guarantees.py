@@ -40,6 +40,9 @@ def test_certify_writes_every_field(tiny, capsys):
         cert = json.load(f)
     assert cert["seeds"] == printed
     assert cert["tasks_done"] == 6 and cert["heldout_tasks"] == 20 and len(cert["seeds"]) == 2
+    parts = cert["part_seconds"]
+    assert set(parts) == {"heldout", "posterior", "span"} and min(parts.values()) > 0
+    assert sum(parts.values()) <= cert["seconds"]
     for s in cert["seeds"]:
         assert set(s) == set(FIELDS) | set(SPAN_FIELDS) | {"tasks_done"}
         # Spans of N, 2N (5N > 6 tasks); span N's prior is the last window's, as posterior_bound's

@@ -147,14 +147,15 @@ def test_policy_theta_of_each_method():
 CLI_FAMILIES = [
     # LunarLander's loop compile is the dearest (~45 s): its renderer is checked by
     # test_each_family_renders_a_gif in CI, this path with -m slow.
-    pytest.param("lunarlander-goal", {}, marks=pytest.mark.slow),
-    ("swimmer-vel", {"backend": "mujoco"}),  # the C backend: the loop's cheapest compile
-    ("gymnax/Pendulum-v1", {"task": {"g": {"uniform": [9.0, 11.0]}}}),
+    pytest.param("lunarlander-goal", {}, marks=pytest.mark.slow, id="lunarlander-goal"),
+    # the C backend: the loop's cheapest compile
+    pytest.param("swimmer-vel", {"backend": "mujoco"}, id="swimmer-vel"),
+    pytest.param("gymnax/Pendulum-v1", {"task": {"g": {"uniform": [9.0, 11.0]}}},
+                 id="gymnax/Pendulum-v1"),
 ]
 
 
-@pytest.mark.parametrize("name, kw", CLI_FAMILIES,
-                         ids=[f.values[0] if hasattr(f, "values") else f[0] for f in CLI_FAMILIES])
+@pytest.mark.parametrize("name, kw", CLI_FAMILIES)
 def test_pblrl_render_from_a_run_of_each_family(env, name, kw, tmp_path, capsys):
     cfg = dict(TINY, env=name, env_kwargs=kw, N=1, seeds=1, tasks=2, horizon=5,
                episodes={"cost": 1, "finetune": 1, "per_update": 1})
