@@ -45,6 +45,10 @@ def main() -> None:
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--out", default=None, help="markdown table file (and a .json beside it)")
+    ap.add_argument("--seed-groups", default="auto", type=_groups,
+                    help="seed groups per run, as `pblrl run --seed-groups` (default %(default)s: "
+                         "groups of ~5 seeds, one per core at least; 1: one call, the Python "
+                         "API's default)")
     a = ap.parse_args()
 
     rows = []
@@ -56,13 +60,15 @@ def main() -> None:
         for method in a.methods:
             c = Config(env=env, env_kwargs=kw, N=n, method=method)
             t0 = time.perf_counter()
-            res = experiment.run(c, n_seeds=a.seeds, n_tasks=a.tasks, chunk_size=min(500, a.tasks))
+            res = experiment.run(c, n_seeds=a.seeds, n_tasks=a.tasks, chunk_size=min(500, a.tasks),
+                                 seed_groups=a.seed_groups)
             wall = time.perf_counter() - t0
             r = experiment.task_returns(res.metrics)
             w = min(200, a.tasks)
             all_s, last_s = r.mean(1), r[:, -w:].mean(1)
             row = dict(setting=name, env=env, env_kwargs=kw, N=n, method=method,
-                       seeds=a.seeds, tasks=a.tasks,
+                       seeds=a.seeds, tasks=a.tasks, kernels=c.kernels,
+                       seed_groups=a.seed_groups,
                        all_mean=float(all_s.mean()), all_std=float(all_s.std()),
                        last_mean=float(last_s.mean()), last_std=float(last_s.std()), wall_s=wall,
                        return_all=all_s.tolist(), return_last200=last_s.tolist())
@@ -70,6 +76,19 @@ def main() -> None:
             print(_row(row), flush=True)
             if a.out:  # rewritten after every row, so an interrupted sweep keeps what it made
                 _write(a, header, rows)
+
+
+def _groups(v: str):
+    """`--seed-groups`: "auto" or a positive integer."""
+    if v == "auto":
+        return v
+    try:
+        g = int(v)
+    except ValueError:
+        g = 0
+    if g < 1:
+        raise argparse.ArgumentTypeError(f"--seed-groups {v!r}; allowed: auto or an integer >= 1")
+    return g
 
 
 def _cell(v) -> str:
@@ -105,7 +124,8 @@ def improvement_table(rows) -> str:
 def _write(a, header, rows) -> None:
     os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
     with open(a.out, "w") as f:
-        f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config\n\n")
+        f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config "
+                f"(kernels {Config().kernels}), seed groups {a.seed_groups}\n\n")
         f.write(header + "\n")
         for row in rows:
             f.write(_row(row) + "\n")
