@@ -9,8 +9,8 @@ compiling, from progress.json). Writes
   "return_last200": [...], "seconds": s, "finished": bool}}, T the tasks done so far;
 - `--md`: the table, mean +- std over seeds and a 95% percentile-bootstrap interval of the mean
   (`intervals.interval`: 10,000 resamples of the seeds, numpy, seed 0);
-- `--plot`: `pblrl plot` of all the runs together (mean and the 95% bootstrap interval of the
-  mean over seeds at each task).
+- `--plot`: `pblrl plot` of all the runs together, each labelled by its NAME (mean and the 95%
+  bootstrap interval of the mean over seeds at each task).
 
     python experiments/figure_results.py pblrl=runs/fig5/pblrl single_task=runs/fig5/single_task \\
         maml=runs/fig5/maml --json docs/results_fig5.json --md docs/results_fig5.md \\
@@ -124,7 +124,8 @@ def main() -> None:
             f.write(text)
     print(text)
     if a.plot:
-        plotting.plot_dirs([d for _, d in pairs], out=a.plot, title=a.title)
+        plotting.plot_dirs([d for _, d in pairs], out=a.plot, title=a.title,
+                           names=[n for n, _ in pairs])
 
 
 if __name__ == "__main__":

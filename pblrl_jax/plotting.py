@@ -48,16 +48,19 @@ def ema(x: np.ndarray, weight: float) -> np.ndarray:
     return out
 
 
-def _labels(dirs: list[str]) -> list[tuple[str, str]]:
-    """[(label, run_dir)] for the runs found under each of `dirs`."""
+def _labels(dirs: list[str], names: Optional[list[str]] = None) -> list[tuple[str, str]]:
+    """[(label, run_dir)] for the runs found under each of `dirs`; a directory is named by
+    `names[i]` where given, else by its base name."""
     from pblrl_jax.rundir import find_runs
 
+    if names is not None and len(names) != len(dirs):
+        raise ValueError(f"names={names!r}: give one name per directory ({len(dirs)})")
     out = []
-    for d in dirs:
+    for i, d in enumerate(dirs):
         runs = find_runs(d)
         if not runs:
             raise FileNotFoundError(f"{d}: no pblrl run directories found")
-        base = os.path.basename(os.path.normpath(d))
+        base = os.path.basename(os.path.normpath(d)) if names is None else names[i]
         for r in runs:
             rel = os.path.relpath(r, d)
             if rel == ".":
@@ -102,9 +105,11 @@ def default_ema(n_tasks: int) -> float:
 
 
 def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[float] = None,
-              band: str = "ci95", title: Optional[str] = None, dpi: int = 120) -> list[str]:
+              band: str = "ci95", title: Optional[str] = None, dpi: int = 120,
+              names: Optional[list[str]] = None) -> list[str]:
     """Plots the runs at or below each of `dirs`; returns the paths written.
 
+    `names`: a label per directory (default its base name; a run below it is NAME/REL).
     `out` defaults to DIR/plots/returns.png for one DIR; `ema_weight` to `default_ema` of the
     longest run."""
     import matplotlib
@@ -121,7 +126,7 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
         if len(dirs) != 1:
             raise ValueError("several directories: give --out FILE.png")
         out = rundir.RunPaths(dirs[0]).returns_plot
-    runs, run_dirs = _load_runs(dirs)
+    runs, run_dirs = _load_runs(dirs, names)
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     if ema_weight is None:
         ema_weight = default_ema(max(m["steps"].shape[1] for _, m, _ in runs))
@@ -145,7 +150,7 @@ def plot_dirs(dirs: list[str], out: Optional[str] = None, ema_weight: Optional[f
     return written
 
 
-def _load_runs(dirs: list[str]) -> tuple[list, list]:
+def _load_runs(dirs: list[str], names: Optional[list[str]] = None) -> tuple[list, list]:
     """([(label, metrics, config mapping)], [run dir]) of the runs at or below `dirs` that
     have at least one finished chunk; a run whose config.yaml was edited is warned about."""
     import sys
@@ -153,7 +158,7 @@ def _load_runs(dirs: list[str]) -> tuple[list, list]:
     from pblrl_jax import rundir
 
     runs, run_dirs = [], []
-    for label, r in _labels(dirs):
+    for label, r in _labels(dirs, names):
         m, covered = rundir.load_metrics(r)
         if covered == 0:
             continue

@@ -1,6 +1,8 @@
 """Plot helpers: the default band is the 95% bootstrap interval of the mean over seeds; labels
 name N only where the method reads it; the bound panels say what their axis holds."""
 
+import os
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -49,3 +51,19 @@ def test_bound_panels_say_the_square_root_form_can_exceed_one():
     assert "above 1" in plotting.BOUND_UNITS["bound_sqrt"]
     assert plotting.BOUND_UNITS["bound_klinv"] == "cost in [0, 1]"
     assert set(plotting.BOUND_UNITS) == {k for k, _ in plotting.BOUND_KEYS}
+
+
+def test_each_directory_can_be_named(tmp_path):
+    from pblrl_jax import rundir
+
+    for d in ("a/run", "b/group/x", "b/group/y"):
+        os.makedirs(tmp_path / d)
+        for f in (rundir.CONFIG_FILE, rundir.PROGRESS_FILE):
+            (tmp_path / d / f).write_text("{}")
+    dirs = [str(tmp_path / "a/run"), str(tmp_path / "b/group")]
+    assert [lab for lab, _ in plotting._labels(dirs)] == ["run", "group/x", "group/y"]
+    named = plotting._labels(dirs, ["tuned", "sweep"])
+    assert [lab for lab, _ in named] == ["tuned", "sweep/x", "sweep/y"]
+    assert [r for _, r in named] == [r for _, r in plotting._labels(dirs)]
+    with pytest.raises(ValueError, match="one name per directory"):
+        plotting._labels(dirs, ["only-one"])
