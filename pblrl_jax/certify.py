@@ -44,6 +44,7 @@ from pblrl_jax import bounds, devices
 from pblrl_jax.costs import clipped_fraction, trajectory_costs
 from pblrl_jax.distributions import kl, sample
 from pblrl_jax.loop import Trainer, seed_key, task_keys
+from pblrl_jax.methods.pblrl import PRIOR_HISTORY
 from pblrl_jax.rollout import rollout
 
 HELDOUT_STREAM = 0x7FFF_FFFF
@@ -149,7 +150,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
             initial_cost=None, spans="auto", span_samples: int = SPAN_SAMPLES,
             span_episodes: int = SPAN_EPISODES, seed_groups="auto",
-            seconds: dict | None = None) -> list[dict]:
+            seconds: dict | None = None, *, _group: bool = False) -> list[dict]:
     """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
     for a PB-LRL `LoopState` [S].
 
@@ -172,12 +173,14 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
         near one core.
       seconds: (optional) a dict that receives the wall seconds of each evaluation, compile
         included, added up over adaptive N's groups: "heldout", "posterior", "span".
+      _group: a call for one of adaptive N's groups of seeds (the whole state's declared spans
+        were checked against all seeds' reach already).
     """
     seconds = {} if seconds is None else seconds
     delta = _check(trainer, n_tasks, delta, samples_per_task)
     groups = group_count(seed_groups, state.task_index.shape[0])
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
-        _check_span_args(trainer, state, spans, span_samples, span_episodes)
+        _check_span_args(trainer, state, spans, span_samples, span_episodes, reach=not _group)
     n_seeds = state.task_index.shape[0]
     seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
     n_win = np.asarray(state.method.last_window.n)
@@ -186,7 +189,8 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     if len(set(n_win.tolist())) != 1:
         def part(sub_state, sub_ids, sub_init):
             return certify(trainer, sub_state, n_tasks, delta, sub_ids, batch, samples_per_task,
-                           sub_init, spans, span_samples, span_episodes, seed_groups, seconds)
+                           sub_init, spans, span_samples, span_episodes, seed_groups, seconds,
+                           _group=True)
 
         return _by_window_length(state, n_win, seed_ids, initial_cost, part)
     out = _window_certificates(trainer, state, int(n_win[0]), n_tasks, delta, seed_ids,
@@ -215,11 +219,26 @@ def _timed(seconds: dict, part: str):
     seconds[part] = seconds.get(part, 0.0) + time.perf_counter() - t0
 
 
-def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes) -> None:
+def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes,
+                     reach: bool = True) -> None:
+    """Refuses bad span settings before any rollout: samples and episodes >= 1, the declared
+    lengths (`span_candidates`), and (`reach`) a declared length that no seed's known priors
+    reach (`span_reach`; "auto" keeps such a length as an unavailable candidate)."""
     for flag, v in (("--span-samples", span_samples), ("--span-episodes", span_episodes)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{flag}={v!r} must be an integer >= 1")
-    span_candidates(trainer.config, int(np.asarray(state.task_index).max()), spans)
+    t_end = int(np.asarray(state.task_index).max())
+    cands = span_candidates(trainer.config, t_end, spans)
+    if not reach or spans == "auto":
+        return
+    longest = span_reach(state.method, t_end)
+    if max(cands) > longest:
+        far = [n for n in cands if n > longest]
+        raise ValueError(
+            f"--span={','.join(map(str, cands))} is invalid: span {far[0]} needs the prior in "
+            f"force at task {t_end - far[0]}, but the oldest prior this run keeps is from task "
+            f"{t_end - longest} (a run keeps the priors of its last {PRIOR_HISTORY} window "
+            f"starts); allowed span lengths here: at most {longest}")
 
 
 def _by_window_length(state, n_win, seed_ids, initial_cost, part) -> list[dict]:
@@ -470,6 +489,16 @@ def prior_entries(method_state, i: int, tasks_trained: int) -> list:
     return [by_start[k] for k in sorted(by_start)]
 
 
+def span_reach(method_state, tasks_trained: int) -> int:
+    """The longest span some seed can certify: `tasks_trained` minus the earliest of the seeds'
+    oldest known prior starts (`prior_entries`); a longer span starts before every seed's known
+    priors. A function of the run's window starts (for a fixed N, of N and the ring's size),
+    never of a certificate's sample."""
+    oldest = min(prior_entries(method_state, i, tasks_trained)[0][0]
+                 for i in range(int(np.asarray(method_state.window.count).shape[0])))
+    return tasks_trained - oldest
+
+
 def prior_in_force(entries, j: int):
     """(start, mu, log_var) of the prior in force at task j, or None where j is older than the
     oldest known start."""
@@ -531,7 +560,10 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
         raise ValueError(f"seeds have trained different task counts {sorted(set(trained))}")
     t_end = int(trained[0])
     cands = span_candidates(trainer.config, t_end, spans)
-    n_big, J = max(cands), len(cands)
+    J = len(cands)
+    # Only the tasks some seed's span can use are evaluated: a task's costs do not depend on
+    # how many tasks before it are evaluated (its thetas come from its own index).
+    n_big = max([n for n in cands if n <= span_reach(ms, t_end)] or [min(cands)])
     fam = trainer.family
     lo, hi = fam.return_bounds
     fam_batch, one_seed = fam.span_batch
@@ -547,7 +579,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
         rows = []
         for n in cands:
             p0 = prior_in_force(entries, t_end - n)
-            if p0 is None:
+            if p0 is None or n > n_big:
                 rows.append(dict(tasks=n, start=t_end - n, available=False, bound=None))
                 continue
             c_l = float(costs[i, n_big - n:].mean())

@@ -249,7 +249,14 @@ def test_span_union_counts_candidates_it_cannot_reach(run):
     for a, b in zip(again, certs):
         assert [r["available"] for r in a["span_candidates"]] == [True, False]
         assert a["span_delta"] == b["span_delta"] == pytest.approx(a["delta"] / 2)
+        # Only span N's 3 tasks were evaluated there (no seed reaches 2N), and they cost what
+        # they cost inside the full ring's 6-task evaluation.
         assert a["span_candidates"][0] == b["span_candidates"][0]
+    # Declared by hand, a length that no seed can reach is refused before any rollout.
+    with pytest.raises(ValueError, match=r"--span=3,6 is invalid: span 6 needs the prior in "
+                                         r"force at task 1, but the oldest prior this run keeps "
+                                         r"is from task 3 .*at most 4"):
+        certify(tr, state, n_tasks=50, spans=[3, 6])
 
 
 def test_span_candidates_are_declared_and_checked(run):
