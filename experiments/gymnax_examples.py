@@ -4,7 +4,9 @@ Runs experiments/gymnax_{pendulum,acrobot,spaceinvaders}.yaml (all three methods
 files' small budget unless --seeds / --tasks say otherwise) with `pblrl run` into
 OUT/<example>/<method> (checkpointed; a finished run is read, not rerun), and writes
 OUT/gymnax_examples.md / .json: per example and method, the mean per-task training return
-over all tasks and over the last 20% (mean +- std over seeds), and the run's wall seconds.
+over all tasks and over the last 20% (mean +- std over seeds [95% bootstrap interval of the
+mean]; IQM [its interval], `pblrl_jax.intervals`), the run's wall seconds, and per example the
+probability of improvement of PB-LRL over each baseline. The .json keeps the per-seed values.
 
     python experiments/gymnax_examples.py --out runs/gymnax
     python experiments/gymnax_examples.py --out /tmp/gx --seeds 1 --tasks 10   # a quick look
@@ -15,6 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+
+import numpy as np
 
 from pblrl_command import pblrl, write_table
 
@@ -33,6 +37,7 @@ def main() -> None:
     a = ap.parse_args()
 
     from pblrl_jax import rundir
+    from pblrl_jax.intervals import interval, probability_of_improvement
     from pblrl_jax.metrics import task_returns
 
     rows = []
@@ -57,19 +62,38 @@ def main() -> None:
             tail = max(1, done // 5)
             s = json.load(open(os.path.join(run, "summary.json")))
             cfg_map = rundir.read_config_mapping(run)
+            per_all, per_tail = r.mean(1), r[:, -tail:].mean(1)
             rows.append(dict(
                 example=ex, env=cfg_map["env"], method=method, seeds=r.shape[0], tasks=done,
-                return_all=[float(r.mean(1).mean()), float(r.mean(1).std())],
-                return_last_20pct=[float(r[:, -tail:].mean(1).mean()),
-                                   float(r[:, -tail:].mean(1).std())],
+                return_all=[float(per_all.mean()), float(per_all.std())],
+                return_last_20pct=[float(per_tail.mean()), float(per_tail.std())],
+                return_all_per_seed=per_all.tolist(), return_last_20pct_per_seed=per_tail.tolist(),
                 wall_s=s["wall_s"], compile_s=s["compile_s"]))
+
+    def cell(v):
+        iv = interval(v)
+        (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
+        return (f"{iv['mean']:.1f} +- {float(np.std(v)):.1f} [{lo:.1f}, {hi:.1f}]; "
+                f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
+
     lines = ["| example | env | method | seeds x tasks | return, all tasks | return, last 20% "
              "| wall s (compile) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['example']} | {r['env']} | {r['method']} | {r['seeds']} x "
-                     f"{r['tasks']} | {r['return_all'][0]:.1f} +- {r['return_all'][1]:.1f} | "
-                     f"{r['return_last_20pct'][0]:.1f} +- {r['return_last_20pct'][1]:.1f} | "
+                     f"{r['tasks']} | {cell(r['return_all_per_seed'])} | "
+                     f"{cell(r['return_last_20pct_per_seed'])} | "
                      f"{r['wall_s']:.0f} ({r['compile_s']:.0f}) |")
+    lines += ["", "Probability of improvement of PB-LRL (P(X_PB-LRL > X_other) + P(=)/2 over seed "
+              "pairs [95% bootstrap interval]; 0.5 = no difference):", "",
+              "| example | over | all tasks | last 20% |", "|---|---|---|---|"]
+    for ex in a.examples:
+        here = {r["method"]: r for r in rows if r["example"] == ex}
+        for m in ("single_task", "maml"):
+            cells = []
+            for key in ("return_all_per_seed", "return_last_20pct_per_seed"):
+                p = probability_of_improvement(here["pblrl"][key], here[m][key])
+                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            lines.append(f"| {ex} | {m} | " + " | ".join(cells) + " |")
     write_table(a.out, "gymnax_examples", "\n".join(lines), rows)
 
 
