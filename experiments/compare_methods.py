@@ -18,11 +18,10 @@ import json
 import os
 import time
 
-import numpy as np
-
 from pblrl_jax import experiment
 from pblrl_jax.config import Config
-from pblrl_jax.intervals import interval, probability_of_improvement
+from figure_results import cell, poi_cell
+from pblrl_jax.yaml_config import seed_groups_value
 
 SETTINGS = {
     # The authors' published PB-LRL reference protocol (their logs: PB-LRL 41.8 +- 12.0,
@@ -79,23 +78,15 @@ def main() -> None:
 
 
 def _groups(v: str):
-    """`--seed-groups`: "auto" or a positive integer."""
-    if v == "auto":
-        return v
-    try:
-        g = int(v)
-    except ValueError:
-        g = 0
-    if g < 1:
+    """`--seed-groups`: "auto" or an integer >= 1 (`yaml_config.seed_groups_value`)."""
+    g = seed_groups_value(v)
+    if g is None:
         raise argparse.ArgumentTypeError(f"--seed-groups {v!r}; allowed: auto or an integer >= 1")
     return g
 
 
 def _cell(v) -> str:
-    iv = interval(v)
-    (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
-    return (f"{np.mean(v):.1f} +- {np.std(v):.1f} [{lo:.1f}, {hi:.1f}]; "
-            f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
+    return cell(v, 1)
 
 
 def _row(row) -> str:
@@ -113,10 +104,7 @@ def improvement_table(rows) -> str:
         for m, r in here.items():
             if m == "pblrl":
                 continue
-            cells = []
-            for key in ("return_all", "return_last200"):
-                p = probability_of_improvement(here["pblrl"][key], r[key])
-                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            cells = [poi_cell(here["pblrl"][key], r[key]) for key in ("return_all", "return_last200")]
             lines.append(f"| {setting} | {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines) if len(lines) > 2 else ""
 

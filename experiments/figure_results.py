@@ -59,6 +59,13 @@ def cell(values, digits: int = 2) -> str:
             f"IQM {f(iv['iqm'])} [{f(qlo)}, {f(qhi)}]")
 
 
+def poi_cell(a, b) -> str:
+    """A table cell "p [95% interval]": the probability of improvement of per-seed values `a`
+    over `b` (`intervals.probability_of_improvement`)."""
+    p = probability_of_improvement(a, b)
+    return f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]"
+
+
 def table(results: dict, title: str, reference: str | None = None) -> str:
     """The markdown table: per run, `cell` over seeds; then the probability that `reference`
     (default: the first run) improves on each other run, P(X_ref > X_other) over seed pairs
@@ -83,10 +90,8 @@ def table(results: dict, title: str, reference: str | None = None) -> str:
                       "+ P(=)/2 over seed pairs [95% bootstrap interval]; 0.5 = no difference):",
                   "", "| over | return, all tasks | first 200 | last 200 |", "|---|---|---|---|"]
         for n in others:
-            cells = []
-            for key in ("return_all", "return_first200", "return_last200"):
-                p = probability_of_improvement(results[ref][key], results[n][key])
-                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            cells = [poi_cell(results[ref][key], results[n][key])
+                     for key in ("return_all", "return_first200", "return_last200")]
             lines.append(f"| {n} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -18,8 +18,7 @@ import argparse
 import json
 import os
 
-import numpy as np
-
+from figure_results import cell, poi_cell
 from pblrl_command import pblrl, write_table
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -37,7 +36,6 @@ def main() -> None:
     a = ap.parse_args()
 
     from pblrl_jax import rundir
-    from pblrl_jax.intervals import interval, probability_of_improvement
     from pblrl_jax.metrics import task_returns
 
     rows = []
@@ -70,18 +68,12 @@ def main() -> None:
                 return_all_per_seed=per_all.tolist(), return_last_20pct_per_seed=per_tail.tolist(),
                 wall_s=s["wall_s"], compile_s=s["compile_s"]))
 
-    def cell(v):
-        iv = interval(v)
-        (lo, hi), (qlo, qhi) = iv["mean_ci95"], iv["iqm_ci95"]
-        return (f"{iv['mean']:.1f} +- {float(np.std(v)):.1f} [{lo:.1f}, {hi:.1f}]; "
-                f"IQM {iv['iqm']:.1f} [{qlo:.1f}, {qhi:.1f}]")
-
     lines = ["| example | env | method | seeds x tasks | return, all tasks | return, last 20% "
              "| wall s (compile) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['example']} | {r['env']} | {r['method']} | {r['seeds']} x "
-                     f"{r['tasks']} | {cell(r['return_all_per_seed'])} | "
-                     f"{cell(r['return_last_20pct_per_seed'])} | "
+                     f"{r['tasks']} | {cell(r['return_all_per_seed'], 1)} | "
+                     f"{cell(r['return_last_20pct_per_seed'], 1)} | "
                      f"{r['wall_s']:.0f} ({r['compile_s']:.0f}) |")
     lines += ["", "Probability of improvement of PB-LRL (P(X_PB-LRL > X_other) + P(=)/2 over seed "
               "pairs [95% bootstrap interval]; 0.5 = no difference):", "",
@@ -89,10 +81,8 @@ def main() -> None:
     for ex in a.examples:
         here = {r["method"]: r for r in rows if r["example"] == ex}
         for m in ("single_task", "maml"):
-            cells = []
-            for key in ("return_all_per_seed", "return_last_20pct_per_seed"):
-                p = probability_of_improvement(here["pblrl"][key], here[m][key])
-                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            cells = [poi_cell(here["pblrl"][key], here[m][key])
+                     for key in ("return_all_per_seed", "return_last_20pct_per_seed")]
             lines.append(f"| {ex} | {m} | " + " | ".join(cells) + " |")
     write_table(a.out, "gymnax_examples", "\n".join(lines), rows)
 

@@ -38,8 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pblrl_command import pblrl, write_table
-from figure_results import cell
-from pblrl_jax.intervals import probability_of_improvement
+from figure_results import cell, poi_cell
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIG = os.path.join(HERE, "tuning.yaml")
@@ -184,10 +183,8 @@ def table(rows: list) -> str:
                       " + P(=)/2 over the seed pairs [95% bootstrap interval]:", "",
                   "| setting | over | return, all tasks | last 200 |", "|---|---|---|---|"]
         for r in others:
-            cells = []
-            for key in ("return_all_seeds", "return_last_200_seeds"):
-                p = probability_of_improvement(ref[r["setting"]][key], r[key])
-                cells.append(f"{p['p']:.2f} [{p['ci95'][0]:.2f}, {p['ci95'][1]:.2f}]")
+            cells = [poi_cell(ref[r["setting"]][key], r[key])
+                     for key in ("return_all_seeds", "return_last_200_seeds")]
             lines.append(f"| {r['setting']} | {r['method']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
