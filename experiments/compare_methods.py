@@ -104,7 +104,8 @@ def improvement_table(rows) -> str:
         for m, r in here.items():
             if m == "pblrl":
                 continue
-            cells = [poi_cell(here["pblrl"][key], r[key]) for key in ("return_all", "return_last200")]
+            cells = [poi_cell(here["pblrl"][key], r[key])
+                     for key in ("return_all", "return_last200")]
             lines.append(f"| {setting} | {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines) if len(lines) > 2 else ""
 

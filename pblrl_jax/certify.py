@@ -150,7 +150,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
             seed_ids=None, batch: int = 100, samples_per_task: int = 10,
             initial_cost=None, spans="auto", span_samples: int = SPAN_SAMPLES,
             span_episodes: int = SPAN_EPISODES, seed_groups="auto",
-            seconds: dict | None = None, *, _group: bool = False) -> list[dict]:
+            seconds: dict | None = None) -> list[dict]:
     """One certificate dict per seed (keys `FIELDS`, and `SPAN_FIELDS` unless `spans` is None)
     for a PB-LRL `LoopState` [S].
 
@@ -173,27 +173,35 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
         near one core.
       seconds: (optional) a dict that receives the wall seconds of each evaluation, compile
         included, added up over adaptive N's groups: "heldout", "posterior", "span".
-      _group: a call for one of adaptive N's groups of seeds (the whole state's declared spans
-        were checked against all seeds' reach already).
     """
     seconds = {} if seconds is None else seconds
     delta = _check(trainer, n_tasks, delta, samples_per_task)
-    groups = group_count(seed_groups, state.task_index.shape[0])
+    group_count(seed_groups, state.task_index.shape[0])  # checked before any rollout too
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
-        _check_span_args(trainer, state, spans, span_samples, span_episodes, reach=not _group)
+        _check_span_args(trainer, state, spans, span_samples, span_episodes)
     n_seeds = state.task_index.shape[0]
     seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
     n_win = np.asarray(state.method.last_window.n)
     if float(np.min(n_win)) < 1:
         raise ValueError("no meta update has happened yet: nothing to certify")
-    if len(set(n_win.tolist())) != 1:
-        def part(sub_state, sub_ids, sub_init):
-            return certify(trainer, sub_state, n_tasks, delta, sub_ids, batch, samples_per_task,
-                           sub_init, spans, span_samples, span_episodes, seed_groups, seconds,
-                           _group=True)
 
+    def part(sub_state, sub_ids, sub_init):
+        return _certify_checked(trainer, sub_state, n_tasks, delta, sub_ids, batch,
+                                samples_per_task, sub_init, spans, span_samples, span_episodes,
+                                seed_groups, seconds)
+
+    if len(set(n_win.tolist())) != 1:
         return _by_window_length(state, n_win, seed_ids, initial_cost, part)
-    out = _window_certificates(trainer, state, int(n_win[0]), n_tasks, delta, seed_ids,
+    return part(state, seed_ids, initial_cost)
+
+
+def _certify_checked(trainer: Trainer, state, n_tasks, delta, seed_ids, batch, samples_per_task,
+                     initial_cost, spans, span_samples, span_episodes, seed_groups,
+                     seconds) -> list[dict]:
+    """`certify` of seeds whose last windows have one length, its arguments checked."""
+    groups = group_count(seed_groups, state.task_index.shape[0])
+    n = int(np.asarray(state.method.last_window.n)[0])
+    out = _window_certificates(trainer, state, n, n_tasks, delta, seed_ids,
                                min(batch, n_tasks), samples_per_task, initial_cost, groups,
                                seconds)
     if spans is not None:
@@ -219,19 +227,18 @@ def _timed(seconds: dict, part: str):
     seconds[part] = seconds.get(part, 0.0) + time.perf_counter() - t0
 
 
-def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes,
-                     reach: bool = True) -> None:
+def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes) -> None:
     """Refuses bad span settings before any rollout: samples and episodes >= 1, the declared
-    lengths (`span_candidates`), and (`reach`) a declared length that no seed's known priors
-    reach (`span_reach`; "auto" keeps such a length as an unavailable candidate)."""
+    lengths (`span_candidates`), and a declared length that no seed's known priors reach
+    (`span_reach`; "auto" keeps such a length as an unavailable candidate)."""
     for flag, v in (("--span-samples", span_samples), ("--span-episodes", span_episodes)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{flag}={v!r} must be an integer >= 1")
     t_end = int(np.asarray(state.task_index).max())
     cands = span_candidates(trainer.config, t_end, spans)
-    if not reach or spans == "auto":
+    if spans == "auto":
         return
-    longest = span_reach(state.method, t_end)
+    longest = span_reach(all_prior_entries(state.method, t_end), t_end)
     if max(cands) > longest:
         far = [n for n in cands if n > longest]
         raise ValueError(
@@ -489,14 +496,18 @@ def prior_entries(method_state, i: int, tasks_trained: int) -> list:
     return [by_start[k] for k in sorted(by_start)]
 
 
-def span_reach(method_state, tasks_trained: int) -> int:
-    """The longest span some seed can certify: `tasks_trained` minus the earliest of the seeds'
-    oldest known prior starts (`prior_entries`); a longer span starts before every seed's known
-    priors. A function of the run's window starts (for a fixed N, of N and the ring's size),
-    never of a certificate's sample."""
-    oldest = min(prior_entries(method_state, i, tasks_trained)[0][0]
-                 for i in range(int(np.asarray(method_state.window.count).shape[0])))
-    return tasks_trained - oldest
+def all_prior_entries(method_state, tasks_trained: int) -> list[list]:
+    """`prior_entries` of every seed of `method_state` [S]."""
+    return [prior_entries(method_state, i, tasks_trained)
+            for i in range(int(np.asarray(method_state.window.count).shape[0]))]
+
+
+def span_reach(entries: list[list], tasks_trained: int) -> int:
+    """The longest span some seed can certify, from every seed's `prior_entries`:
+    `tasks_trained` minus the earliest of their oldest known starts (a longer span starts
+    before every seed's known priors). A function of the run's window starts (for a fixed N,
+    of N and the ring's size), never of a certificate's sample."""
+    return tasks_trained - min(e[0][0] for e in entries)
 
 
 def prior_in_force(entries, j: int):
@@ -561,9 +572,11 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
     t_end = int(trained[0])
     cands = span_candidates(trainer.config, t_end, spans)
     J = len(cands)
+    entries = all_prior_entries(ms, t_end)
     # Only the tasks some seed's span can use are evaluated: a task's costs do not depend on
     # how many tasks before it are evaluated (its thetas come from its own index).
-    n_big = max([n for n in cands if n <= span_reach(ms, t_end)] or [min(cands)])
+    reach = span_reach(entries, t_end)
+    n_big = max([n for n in cands if n <= reach] or [min(cands)])
     fam = trainer.family
     lo, hi = fam.return_bounds
     fam_batch, one_seed = fam.span_batch
@@ -574,12 +587,11 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
         jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
     out = []
     for i in range(n_seeds):
-        entries = prior_entries(ms, i, t_end)
         mu, lv = (np.asarray(x[i], np.float64) for x in (ms.dist.mu, ms.dist.log_var))
         rows = []
         for n in cands:
-            p0 = prior_in_force(entries, t_end - n)
-            if p0 is None or n > n_big:
+            p0 = prior_in_force(entries[i], t_end - n)
+            if p0 is None:
                 rows.append(dict(tasks=n, start=t_end - n, available=False, bound=None))
                 continue
             c_l = float(costs[i, n_big - n:].mean())
@@ -590,10 +602,10 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
                              clipped_step_fraction=float(clipped[i, n_big - n:].mean())))
         ok = [r for r in rows if r["available"]]
         if not ok:  # fixed N: span N always reaches the last window's prior
+            oldest = entries[i][0][0]
             raise ValueError(f"seed {int(seed_ids[i])}: no span length reaches a known prior "
-                             f"(oldest known from task {entries[0][0]}; candidates {list(cands)})"
-                             f": give --span lengths of at most {t_end - entries[0][0]}, or "
-                             "--span off")
+                             f"(oldest known from task {oldest}; candidates {list(cands)}): "
+                             f"give --span lengths of at most {t_end - oldest}, or --span off")
         best = min(ok, key=lambda r: r["bound"])
         init = None if initial_cost is None else float(np.asarray(initial_cost)[i])
         vac = bool(best["bound"] >= VACUOUS or (init is not None and best["bound"] >= init))
