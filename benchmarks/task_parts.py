@@ -48,30 +48,30 @@ def main() -> None:
     theta = jax.vmap(lambda k, d: sample(k, d)[0])(keys[1], ms.dist)
 
     def roll(n_episodes):
-        return jax.vmap(lambda k, th, p: rollout(k, th, fam.env, p, policy, n_episodes,
-                                                 c.horizon))
+        return jax.jit(jax.vmap(lambda k, th, p: rollout(k, th, fam.env, p, policy, n_episodes,
+                                                         c.horizon)))
 
-    cost_traj = jax.jit(roll(c.cost_episodes))(keys[2], theta, params)
-    ft_traj = jax.jit(roll(c.episodes_per_update))(keys[3], theta, params)
+    cost_roll, ft_roll = roll(c.cost_episodes), roll(c.episodes_per_update)
+    cost_traj = cost_roll(keys[2], theta, params)  # also the rollouts' compile
+    ft_traj = ft_roll(keys[3], theta, params)
     cost_w = jax.vmap(lambda t: cost_weights(t, fam))(cost_traj)
     ft_w = jax.vmap(lambda t: vpg.advantages(t, c.gamma, c.baseline))(ft_traj)
-    grad = jax.vmap(lambda th, t, w: vpg.surrogate_grad(th, t, w, policy))
+    grad = jax.jit(jax.vmap(lambda th, t, w: vpg.surrogate_grad(th, t, w, policy)))
     parts = {
-        "task_work": (jax.vmap(lambda s, k, p: pblrl.task_work(ctx, s, k, p, 0, c)),
+        "task_work": (jax.jit(jax.vmap(lambda s, k, p: pblrl.task_work(ctx, s, k, p, 0, c))),
                       (ms, keys[2], params)),
-        "cost_rollout": (roll(c.cost_episodes), (keys[2], theta, params)),
-        "finetune_rollout": (roll(c.episodes_per_update), (keys[3], theta, params)),
+        "cost_rollout": (cost_roll, (keys[2], theta, params)),
+        "finetune_rollout": (ft_roll, (keys[3], theta, params)),
         "cost_gradient": (grad, (theta, cost_traj, cost_w)),
         "finetune_gradient": (grad, (theta, ft_traj, ft_w)),
     }
-    fns = {k: jax.jit(f) for k, (f, _) in parts.items()}
-    for k, f in fns.items():
-        jax.block_until_ready(f(*parts[k][1]))
+    for f, args in parts.values():  # compiled
+        jax.block_until_ready(f(*args))
     ts = {k: [] for k in parts}
     for _ in range(a.repeats):
-        for k, f in fns.items():
+        for k, (f, args) in parts.items():
             t0 = time.perf_counter()
-            jax.block_until_ready(f(*parts[k][1]))
+            jax.block_until_ready(f(*args))
             ts[k].append(time.perf_counter() - t0)
     lengths = np.asarray(jnp.sum(cost_traj.mask, axis=1))  # [g, episodes]
     print(json.dumps({
