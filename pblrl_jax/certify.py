@@ -44,7 +44,6 @@ from pblrl_jax import bounds, devices
 from pblrl_jax.costs import clipped_fraction, trajectory_costs
 from pblrl_jax.distributions import kl, sample
 from pblrl_jax.loop import Trainer, seed_key, task_keys
-from pblrl_jax.methods.pblrl import PRIOR_HISTORY
 from pblrl_jax.rollout import rollout
 
 HELDOUT_STREAM = 0x7FFF_FFFF
@@ -241,11 +240,14 @@ def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes
     longest = span_reach(all_prior_entries(state.method, t_end), t_end)
     if max(cands) > longest:
         far = [n for n in cands if n > longest]
+        h = state.method.history
+        ring = "" if h is None else (
+            f" (this run keeps the priors of its last {h.start.shape[-1]} window starts: "
+            "`prior_history`, which a resume may raise for the windows to come)")
         raise ValueError(
             f"--span={','.join(map(str, cands))} is invalid: span {far[0]} needs the prior in "
             f"force at task {t_end - far[0]}, but the oldest prior this run keeps is from task "
-            f"{t_end - longest} (a run keeps the priors of its last {PRIOR_HISTORY} window "
-            f"starts); allowed span lengths here: at most {longest}")
+            f"{t_end - longest}{ring}; allowed span lengths here: at most {longest}")
 
 
 def _by_window_length(state, n_win, seed_ids, initial_cost, part) -> list[dict]:

@@ -256,7 +256,8 @@ class Checkpointer:
         leaves_t, struct_t = named_leaves(target)
         struct_c = meta.get("structure", {})
         legacy = struct_c != struct_t and _without_optional(struct_t) == struct_c
-        if struct_c != struct_t and not legacy:
+        resized = struct_c != struct_t and not legacy and _ring_resized(struct_c, struct_t)
+        if struct_c != struct_t and not legacy and not resized:
             diffs = [f"{p}: {s}/{d}" for p, s, d in zip(
                 struct_c.get("paths", []), struct_c.get("shapes", []), struct_c.get("dtypes", []))
                 if [p, s, d] not in [list(x) for x in zip(struct_t["paths"], struct_t["shapes"],
@@ -268,8 +269,8 @@ class Checkpointer:
                 f"version?")
         rows = meta.get("digest") == ROWS
         # Whole-bytes digests need each leaf whole: on several processes each reads it all.
-        whole = devices.replicated() if devices.multi_process() and (legacy or not rows) \
-            else None
+        whole = devices.replicated() if devices.multi_process() and (
+            legacy or resized or not rows) else None
         by_path = dict(zip(struct_t["paths"], leaves_t.values()))
         abstract = {f"leaf_{i:05d}": jax.ShapeDtypeStruct(
             tuple(shape), np.dtype(dtype), sharding=whole or _sharding_of(by_path[path]))
@@ -302,6 +303,8 @@ class Checkpointer:
                 f"SHA-256 recorded when it was saved" + self._others(step, self.steps()))
         if legacy:
             leaves = _fill_optional(struct_c, struct_t, leaves, leaves_t)
+        if resized:
+            leaves = _resize_ring(struct_t, leaves)
         treedef = jax.tree_util.tree_structure(target)
         state = jax.tree_util.tree_unflatten(treedef, [
             leaves[k] if isinstance(leaves[k], jax.Array) else jax.numpy.asarray(leaves[k])
@@ -392,6 +395,34 @@ def _fill_optional(struct_c: dict, struct_t: dict, leaves_c: dict, leaves_t: dic
         fill = _optional_filler(p)
         out[name] = by_path[p] if fill is None else fill(p, leaves_t[name])
     return out
+
+
+_RING = ".method.history."
+
+
+def _ring_resized(struct_c: dict, struct_t: dict) -> bool:
+    """Whether the checkpoint differs from the target only in the length of PB-LRL's prior
+    ring (axis 1 of its leaves: `prior_history` changed, which a resume may do)."""
+    if struct_c.get("paths") != struct_t["paths"] or struct_c.get("dtypes") != struct_t["dtypes"]:
+        return False
+    for p, a, b in zip(struct_t["paths"], struct_c["shapes"], struct_t["shapes"]):
+        if list(a) != list(b) and not (p.startswith(_RING) and not p.endswith(".count")
+                                       and len(a) == len(b) >= 2
+                                       and a[:1] + a[2:] == b[:1] + b[2:]):
+            return False
+    return True
+
+
+def _resize_ring(struct_t: dict, leaves: dict) -> dict:
+    """The checkpoint's leaves with PB-LRL's prior ring resized to the target's length
+    (`methods.pblrl.resize_history`)."""
+    from pblrl_jax.methods import pblrl
+
+    names = {p: f"leaf_{i:05d}" for i, p in enumerate(struct_t["paths"]) if p.startswith(_RING)}
+    r = next(s[1] for p, s in zip(struct_t["paths"], struct_t["shapes"])
+             if p == _RING + "start")
+    ring = pblrl.resize_history({p: leaves[n] for p, n in names.items()}, r)
+    return {**leaves, **{names[p]: v for p, v in ring.items()}}
 
 
 def mute_closed_loop_noise() -> None:

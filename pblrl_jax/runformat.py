@@ -113,8 +113,12 @@ class RunSpec:
         return d
 
     def identity(self) -> dict:
-        """What determines the results (Config + seeds): a resume must match it exactly."""
+        """What determines the results (Config + seeds): a resume must match it exactly. A
+        method's options that change only what a run keeps (`KEPT_OUT_OF_IDENTITY`, e.g.
+        PB-LRL's `prior_history`) are left out."""
         d = config_mapping(self.config)
+        for k in type(self.config.options).KEPT_OUT_OF_IDENTITY:
+            d.pop(k, None)
         d.update({k: getattr(self, k) for k in IDENTITY_RUN_KEYS})
         # Seed groups change results at the level of float rounding: part of the identity, but
         # only when used, so runs made before the option keep theirs.

@@ -36,6 +36,9 @@ class MethodConfig:
     """
 
     FLAT_PREFIX: ClassVar[str] = ""  # a field's flat key is FLAT_PREFIX + its name
+    # Flat keys of options that change what a run keeps, never what it computes: left out of a
+    # run's identity (runformat.RunSpec.identity), so a resume may change them.
+    KEPT_OUT_OF_IDENTITY: ClassVar[tuple] = ()
 
     @classmethod
     def flat_keys(cls) -> dict:

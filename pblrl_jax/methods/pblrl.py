@@ -26,7 +26,7 @@ the arithmetic are exactly the above):
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional
+from typing import ClassVar, Optional
 
 import jax
 import jax.numpy as jnp
@@ -101,6 +101,12 @@ class AdaptiveNConfig:
         return dataclasses.replace(self, n_init=n_init, grow=float(self.grow), z=float(self.z))
 
 
+# Priors kept for span certificates by default (`prior_history`): those in force at the last 21
+# window starts, enough for spans of up to 20 windows (the default span candidates,
+# certify.span_candidates, reach 20 N) with the initial prior still there after 20 meta updates.
+PRIOR_HISTORY = 21
+
+
 @struct.dataclass
 class PBLRLConfig(MethodConfig):
     """PB-LRL's own options, the paper's Section 6 (docs/EXTENSIONS.md), all static and off by
@@ -110,6 +116,12 @@ class PBLRLConfig(MethodConfig):
     meta_steps: int = static(1)  # meta steps per window; > 1: importance-sampled extra steps
     meta_ess_min: float = static(0.5)  # guard: least ESS / n of the weights for an extra step
     meta_buffer: int = static(0)  # tasks stored for meta_steps > 1 (0: N, or adaptive n_max)
+    # Window-start priors kept for span certificates (PriorHistory): R keeps spans of up to
+    # R - 1 windows certifiable. What a run keeps, not what it computes: out of the identity,
+    # so a resume may change it (checkpoint restores the ring resized).
+    prior_history: int = static(PRIOR_HISTORY)
+
+    KEPT_OUT_OF_IDENTITY: ClassVar[tuple] = ("prior_history",)
 
     @property
     def adaptive(self) -> bool:
@@ -143,6 +155,9 @@ class PBLRLConfig(MethodConfig):
             fail("meta_steps", self.meta_steps, "an integer >= 1")
         if not is_num(self.meta_ess_min) or not 0 < self.meta_ess_min <= 1:
             fail("meta_ess_min", self.meta_ess_min, "a number with 0 < meta_ess_min <= 1")
+        if not is_int(self.prior_history) or self.prior_history < 2:
+            fail("prior_history", self.prior_history, "an integer >= 2 (window-start priors kept "
+                 "for span certificates: spans of up to prior_history - 1 windows)")
         if not is_int(self.meta_buffer) or self.meta_buffer < 0:
             fail("meta_buffer", self.meta_buffer, "an integer >= 0 (0: the largest window)")
         buffer = self.meta_buffer
@@ -209,15 +224,10 @@ class TaskBuffer:
     cost: jax.Array  # f32[B]
 
 
-# Priors kept for span certificates: those in force at the last PRIOR_HISTORY window starts,
-# enough for spans of up to 20 windows (the default span candidates, certify.span_candidates,
-# reach 20 N) with the initial prior still there after 20 meta updates.
-PRIOR_HISTORY = 21
-
-
 @struct.dataclass
 class PriorHistory:
-    """A ring of the priors in force at the last R = PRIOR_HISTORY window starts.
+    """A ring of the priors in force at the last R window starts (R = `prior_history`, the
+    ring's length: the shape of `start`).
 
     The prior in force at task j is a function of the tasks before j only (it moves after a
     meta step, at a window's end), so any later tasks are an i.i.d. sample independent of it:
@@ -229,9 +239,8 @@ class PriorHistory:
     count: jax.Array  # i32[] entries written so far (the next goes to slot count mod R)
 
 
-def history_init(prior: DiagGaussian) -> PriorHistory:
-    """A ring holding only `prior`, in force from task 0."""
-    r = PRIOR_HISTORY
+def history_init(prior: DiagGaussian, r: int = PRIOR_HISTORY) -> PriorHistory:
+    """A ring of length `r` holding only `prior`, in force from task 0."""
     rows = jax.tree.map(lambda x: jnp.zeros((r,) + x.shape, x.dtype).at[0].set(x), prior)
     return PriorHistory(prior=rows, start=jnp.full((r,), -1, jnp.int32).at[0].set(0),
                         count=jnp.int32(1))
@@ -246,11 +255,37 @@ def empty_history_leaf(path: str, leaf: np.ndarray) -> np.ndarray:
     return np.zeros(leaf.shape, leaf.dtype)
 
 
+def resize_history(leaves: dict, r: int) -> dict:
+    """Stored ring leaves {path: array} (paths ending in .prior.mu, .prior.log_var, .start,
+    .count; a leading seed axis [S, R_old, ...]) as a ring of length `r`, the same entries in the
+    slots `history_push` would have put them in: the newest min(count, R_old, r) entries are
+    kept, the rest of the slots are empty (start -1). `count` is unchanged, so the next push
+    goes where it would in a run made with length r from the start, if it kept them."""
+    count = next(np.asarray(v) for p, v in leaves.items() if p.endswith(".count"))
+    r_old = next(np.asarray(v) for p, v in leaves.items() if p.endswith(".start")).shape[1]
+    j = np.arange(r)
+    c = count.astype(np.int64)[:, None]  # [S, 1]
+    w = c - 1 - np.mod(c - 1 - j, r)  # newest write index landing in new slot j: [S, r]
+    ok = (w >= 0) & (w >= c - r_old)
+    src = np.where(ok, np.mod(w, r_old), 0)
+    out = {}
+    for p, v in leaves.items():
+        v = np.asarray(v)
+        if p.endswith(".count"):
+            out[p] = v
+            continue
+        moved = np.take_along_axis(v, src.reshape(src.shape + (1,) * (v.ndim - 2)), axis=1)
+        okb = ok.reshape(ok.shape + (1,) * (v.ndim - 2))
+        fill = -1 if p.endswith(".start") else 0
+        out[p] = np.where(okb, moved, np.asarray(fill, v.dtype)).astype(v.dtype)
+    return out
+
+
 def history_push(h: PriorHistory, prior: DiagGaussian, start: jax.Array,
                  pred: jax.Array) -> PriorHistory:
     """`h` with `prior` (in force from task `start`) written where `pred`; only the one row is
     rewritten (no select over the whole ring each task)."""
-    slot = jnp.mod(h.count, PRIOR_HISTORY)
+    slot = jnp.mod(h.count, h.start.shape[-1])
 
     def put(buf, new):
         old = jax.lax.dynamic_index_in_dim(buf, slot, 0, keepdims=False)
@@ -297,7 +332,7 @@ def init(ctx: MethodContext, cfg, key: jax.Array) -> PBLRLState:
         dist=dist, prior=dist, opt_state=opt.init(dist),
         window=Window(grad=_zeros_like_dist(dist), cost_sum=jnp.float32(0.0), count=jnp.float32(0.0)),
         last_window=LastWindow(dist=dist, prior=dist, cost=jnp.float32(0.0), n=jnp.float32(0.0)),
-        adaptive=adaptive, buffer=buffer, history=history_init(dist),
+        adaptive=adaptive, buffer=buffer, history=history_init(dist, opts.prior_history),
     )
 
 
