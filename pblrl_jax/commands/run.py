@@ -215,7 +215,8 @@ def _fresh(run_dir: str, spec: RunSpec, trainer, sync: StartSync) -> _Session:
         f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
         "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
         "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
-        "extend a finished run)."))
+        "extend a finished run), and so may prior_history (PB-LRL's priors kept for\n"
+        "span certificates)."))
     progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks, "seeds": spec.seeds,
                 "identity_hash": spec.identity_hash(), "started_at": time.time(), "sessions": 0,
                 "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
