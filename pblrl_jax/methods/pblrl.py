@@ -276,8 +276,7 @@ def resize_history(leaves: dict, r: int) -> dict:
             continue
         moved = np.take_along_axis(v, src.reshape(src.shape + (1,) * (v.ndim - 2)), axis=1)
         okb = ok.reshape(ok.shape + (1,) * (v.ndim - 2))
-        fill = -1 if p.endswith(".start") else 0
-        out[p] = np.where(okb, moved, np.asarray(fill, v.dtype)).astype(v.dtype)
+        out[p] = np.where(okb, moved, empty_history_leaf(p, moved))
     return out
 
 

@@ -33,8 +33,7 @@ def test_resize_keeps_the_newest_entries_where_pushes_would_have_put_them(r_old,
     writes = list(range(100, 100 + n))
     old, count = _pushes(r_old, writes)
     full, _ = _pushes(r_new, writes)
-    kept = set(writes[-r_old:]) if n else set()
-    want = np.where(np.isin(full, list(kept)), full, -1)
+    want = np.where(np.isin(full, writes[-r_old:]), full, -1)
     # Two seeds (one written n, one n // 2 times) and a d = 3 payload that carries the value.
     old2, count2 = _pushes(r_old, writes[: n // 2])
     full2, _ = _pushes(r_new, writes[: n // 2])
@@ -44,11 +43,11 @@ def test_resize_keeps_the_newest_entries_where_pushes_would_have_put_them(r_old,
               ".method.history.prior.mu": np.repeat(starts[..., None], 3, -1).astype(np.float32),
               ".method.history.count": np.array([count, count2], np.int32)}
     out = resize_history(leaves, r_new)
-    np.testing.assert_array_equal(out[".method.history.start"], np.stack([want, want2]))
+    wants = np.stack([want, want2])
+    np.testing.assert_array_equal(out[".method.history.start"], wants)
     mu = out[".method.history.prior.mu"]
     assert mu.shape == (2, r_new, 3) and mu.dtype == np.float32
-    np.testing.assert_array_equal(mu[..., 0], np.where(np.stack([want, want2]) >= 0,
-                                                       np.stack([want, want2]), 0))
+    np.testing.assert_array_equal(mu[..., 0], np.where(wants >= 0, wants, 0))
     np.testing.assert_array_equal(out[".method.history.count"], [count, count2])
 
 
