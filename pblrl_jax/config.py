@@ -87,10 +87,11 @@ class Config:
     init: str = _static("flax")
     init_std: float = _static(0.1)
     baseline: str = _static("normalize")
-    # How the policy is computed (policy.KERNELS): "fast" (logistic tanh, inverse-CDF sampling)
-    # or "reference" (jnp.tanh, Gumbel-max; every run before the option). Same policy, another
-    # random stream.
-    kernels: str = _static("fast")
+    # How the policy is computed (policy.KERNELS): "closed" ("fast" with the score gradient's
+    # backward pass written by hand), "fast" (logistic tanh, inverse-CDF sampling, autodiff; the
+    # default before "closed") or "reference" (jnp.tanh, Gumbel-max; every run before the
+    # option). Same policy and gradient up to rounding; "reference" another random stream.
+    kernels: str = _static("closed")
     # Tasks per parallel block (1: one task at a time). B > 1 runs each block's tasks vmapped
     # from the state at its start (P is fixed within a window); N must be a multiple of B.
     parallel_tasks: int = _static(1)

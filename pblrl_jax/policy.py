@@ -5,24 +5,32 @@ exposed as pure functions of theta (`jax.flatten_util.ravel_pytree` over a flax 
 Action noise is drawn outside the policy (one batched draw per rollout) and passed in, which
 keeps the per-step body of a rollout free of PRNG work.
 
-Two implementations of the same policy (`KERNELS`, the config's static `kernels` field):
-- "fast" (the default): tanh computed as 2 logistic(2x) - 1, and a categorical action drawn by
-  inverse CDF from one uniform per step. Measured on 2 CPU cores (docs/RESULTS.md, "Cheaper
-  steps"): XLA's CPU `tanh` costs ~2.7 ns per element against ~0.7 ns for the logistic form (the
-  2x32 MLP's two tanh layers were about half of a CartPole rollout step), and Gumbel-max needs a
-  uniform and two logs per action where inverse CDF needs one uniform per step.
+Three implementations of the same policy (`KERNELS`, the config's static `kernels` field):
+- "closed" (the default): "fast"'s forward pass and action draws, and the score gradient
+  sum_r w_r grad log pi(a_r | s_r; theta) written out by hand (`Policy.score_grad`: the MLP's
+  backward pass as three matmuls per layer, no autodiff). Measured on 2 CPU cores
+  (docs/RESULTS.md, "Round 3, session 15"): about half the time of autodiff's gradient of the
+  same sum on a cost rollout's 15 000 rows. It equals autodiff's up to float rounding (~2e-7
+  relative), so it is another arithmetic, not a bit-identical rewrite.
+- "fast": tanh computed as 2 logistic(2x) - 1, and a categorical action drawn by
+  inverse CDF from one uniform per step; the gradient by `jax.grad`. Measured on 2 CPU cores
+  (docs/RESULTS.md, "Cheaper steps"): XLA's CPU `tanh` costs ~2.7 ns per element against ~0.7
+  ns for the logistic form (the 2x32 MLP's two tanh layers were about half of a CartPole
+  rollout step), and Gumbel-max needs a uniform and two logs per action where inverse CDF needs
+  one uniform per step. The default of runs made before "closed" (their config.yaml says
+  `kernels: fast`, so they resume exactly).
 - "reference": `jnp.tanh` and Gumbel-max, what every run before the option used (a run
   directory whose config has no `kernels` key is read as "reference", so it resumes exactly).
-The two give the same distribution over actions and the same function up to float rounding
-(tests/test_policy.py), but not the same random stream: learning agrees within seed noise, not
-bit for bit.
+They give the same distribution over actions and the same function and gradient up to float
+rounding (tests/test_policy.py); "reference" draws another random stream. Learning agrees within
+seed noise, not bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, Sequence
+from typing import Callable, Optional, Sequence
 
 import flax.linen as nn
 import jax
@@ -31,7 +39,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 
-KERNELS = ("fast", "reference")
+KERNELS = ("closed", "fast", "reference")
 
 
 def logistic_tanh(x: jax.Array) -> jax.Array:
@@ -84,6 +92,9 @@ class Policy:
         ("fast") or a Gumbel per action ("reference"); continuous: standard normal per dim).
       act: `(head output, noise) -> action` (inverse CDF or Gumbel-max; mean + std * noise).
       log_prob: `(head output, action) -> f32[...]`.
+      score_grad: `(theta: f32[d], obs: f32[R, o], actions: i32[R] | f32[R, a], weights: f32[R])
+        -> f32[d]`, sum_r weights_r grad_theta log pi(actions_r | obs_r; theta) in closed form
+        ("closed" kernels), or None: take `jax.grad` of `log_prob` (the other kernels).
     """
 
     n_params: int
@@ -97,20 +108,21 @@ class Policy:
     noise: Callable
     act: Callable
     log_prob: Callable
+    score_grad: Optional[Callable] = None
 
 
 def make_policy(
     obs_dim: int, action_kind: str, action_dim: int, hidden: Sequence[int] = (32, 32),
-    kernels: str = "fast",
+    kernels: str = "closed",
 ) -> Policy:
     """Builds the 2x32 tanh MLP policy (or any `hidden`) for one action space, computed with
-    `kernels` ("fast" or "reference", see the module doc)."""
+    `kernels` (`KERNELS`, see the module doc)."""
     if action_kind not in ("discrete", "continuous"):
         raise ValueError(f"action_kind={action_kind!r}; allowed: 'discrete', 'continuous'")
     if kernels not in KERNELS:
         raise ValueError(f"kernels={kernels!r}; allowed: {KERNELS}")
     gaussian = action_kind == "continuous"
-    fast = kernels == "fast"
+    fast = kernels in ("fast", "closed")
     module = MLP(hidden=tuple(hidden), out_dim=action_dim, gaussian=gaussian, fast_tanh=fast)
     dummy = jnp.zeros((obs_dim,), jnp.float32)
     # The parameter structure from shapes alone: an eager `module.init` would compile ~30 small
@@ -183,4 +195,40 @@ def make_policy(
         init_theta=init_theta, head=head, unravel=unravel, apply=apply,
         noise_shape=noise_shape, noise=noise, act=act,
         log_prob=log_prob,
+        score_grad=(functools.partial(_mlp_score_grad, unravel, len(hidden), gaussian)
+                    if kernels == "closed" else None),
     )
+
+
+def _mlp_score_grad(unravel: Callable, n_hidden: int, gaussian: bool, theta: jax.Array,
+                    obs: jax.Array, actions: jax.Array, weights: jax.Array) -> jax.Array:
+    """f32[d]: sum_r weights_r grad_theta log pi(actions_r | obs_r; theta) for the logistic-tanh
+    `MLP` (obs: f32[R, o]; actions: i32[R] or f32[R, a]; weights: f32[R]), by hand.
+
+    The forward pass keeps each layer's output y; the backward pass is, per layer, the
+    gradient's two matmuls (y_in^T delta and delta W^T) and tanh's derivative 1 - y^2. For a
+    categorical head d log pi / d logits = onehot(a) - softmax(logits); for the Gaussian head
+    d / d mean = (a - mean) / std^2 and d / d log_std = z^2 - 1 with z = (a - mean) / std. The
+    result is laid out as theta is (`ravel_pytree` of the same parameter tree).
+    """
+    p = unravel(theta)
+    names = [f"Dense_{i}" for i in range(n_hidden + 1)]
+    ys = [obs]
+    for name in names[:-1]:
+        ys.append(logistic_tanh(ys[-1] @ p[name]["kernel"] + p[name]["bias"]))
+    out = ys[-1] @ p[names[-1]]["kernel"] + p[names[-1]]["bias"]
+    w = weights[:, None]
+    grads = {}
+    if gaussian:
+        inv_std = jnp.exp(-p["log_std"])
+        z = (actions - out) * inv_std
+        delta = w * z * inv_std
+        grads["log_std"] = jnp.sum(w * (z * z - 1.0), axis=0)
+    else:
+        delta = w * (jax.nn.one_hot(actions, out.shape[-1], dtype=out.dtype)
+                     - jax.nn.softmax(out, axis=-1))
+    for i in range(n_hidden, -1, -1):
+        grads[names[i]] = {"kernel": ys[i].T @ delta, "bias": jnp.sum(delta, axis=0)}
+        if i:
+            delta = (delta @ p[names[i]]["kernel"].T) * (1.0 - ys[i] * ys[i])
+    return ravel_pytree(grads)[0]

@@ -105,8 +105,9 @@ def surrogate_grad(
     """f32[d] gradient of `surrogate` in theta, summed over blocks of `block` steps.
 
     Only the blocks up to the longest episode are visited (a `fori_loop` with a traced trip
-    count), so short episodes do not pay for a backward pass over the padded horizon. The result
-    equals `jax.grad(surrogate)` up to float summation order.
+    count), so short episodes do not pay for a backward pass over the padded horizon. Each block's
+    gradient is `policy.score_grad` where the kernels have one ("closed"), else `jax.grad` of the
+    block's surrogate. The result equals `jax.grad(surrogate)` up to float rounding.
     """
     h = traj.mask.shape[0]
     block = max(1, min(block, h))
@@ -120,6 +121,19 @@ def surrogate_grad(
     max_len = jnp.max(traj.lengths)
     used = (max_len + block - 1) // block
     e = traj.mask.shape[1]
+
+    if policy.score_grad is not None:
+        def body(b, g):
+            t0 = b * block
+            o = jax.lax.dynamic_slice_in_dim(obs, t0, block)
+            a = jax.lax.dynamic_slice_in_dim(actions, t0, block)
+            wb = jax.lax.dynamic_slice_in_dim(w, t0, block)
+            rows = block * e
+            return g + policy.score_grad(theta, o.reshape((rows,) + o.shape[2:]),
+                                         a.reshape((rows,) + a.shape[2:]),
+                                         wb.reshape(rows) / e)
+
+        return jax.lax.fori_loop(0, used, body, jnp.zeros_like(theta))
 
     def block_loss(th, b):
         t0 = b * block

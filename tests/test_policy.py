@@ -1,4 +1,4 @@
-"""The policy's two kernels (`policy.KERNELS`): the same function and action distribution."""
+"""The policy's kernels (`policy.KERNELS`): the same function, gradient and action distribution."""
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +32,7 @@ def test_fast_and_reference_heads_agree(kind, dim):
     np.testing.assert_allclose(np.asarray(ga), np.asarray(gb), rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("kernels", ["fast", "reference"])
+@pytest.mark.parametrize("kernels", ["closed", "fast", "reference"])
 @pytest.mark.parametrize("logits", [[0.3, -0.9], [1.0, -2.0, 0.0, 0.5, -30.0]])
 def test_sampled_actions_follow_the_softmax(kernels, logits):
     """Chi-square test of 200,000 draws against softmax(logits), for both samplers; an action of
@@ -52,5 +52,28 @@ def test_sampled_actions_follow_the_softmax(kernels, logits):
 
 
 def test_unknown_kernels_are_named():
-    with pytest.raises(ValueError, match=r"kernels='gpu'; allowed: \('fast', 'reference'\)"):
+    with pytest.raises(ValueError, match=r"kernels='gpu'; allowed: \('closed', 'fast', 'reference'\)"):
         make_policy(4, "discrete", 2, kernels="gpu")
+
+
+@pytest.mark.parametrize("kind,dim", [("discrete", 2), ("discrete", 5), ("continuous", 3)])
+@pytest.mark.parametrize("hidden", [(32, 32), (8,), (16, 8, 4)])
+def test_closed_form_score_gradient_is_autodiffs(kind, dim, hidden):
+    """"closed"'s hand-written backward pass, sum_r w_r grad log pi(a_r | s_r), against
+    `jax.grad` of the same weighted sum of "fast"'s log-probabilities (saturated units, signed
+    weights, one to three hidden layers, both heads); its forward pass is "fast"'s, bit for bit."""
+    closed, fast = (make_policy(6, kind, dim, hidden, kernels=k) for k in ("closed", "fast"))
+    assert fast.score_grad is None
+    k = jax.random.split(jax.random.PRNGKey(11), 4)
+    theta = closed.init_theta(k[0]) * 2.0 + 0.3 * jax.random.normal(k[1], (closed.n_params,))
+    obs = jax.random.normal(k[2], (97, 6)) * 2.0
+    actions = (jax.random.randint(k[3], (97,), 0, dim) if kind == "discrete"
+               else jax.random.normal(k[3], (97, dim)))
+    w = jax.random.normal(k[0], (97,))
+    for a, b in zip(jax.tree.leaves(closed.head(theta, obs)), jax.tree.leaves(fast.head(theta, obs))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    want = jax.grad(lambda t: jnp.sum(fast.log_prob(fast.head(t, obs), actions) * w))(theta)
+    got = jax.jit(closed.score_grad)(theta, obs, actions, w)
+    assert got.shape == (closed.n_params,)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5,
+                               atol=1e-5 * float(jnp.max(jnp.abs(want))))

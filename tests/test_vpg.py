@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from flax import struct
 
 from pblrl_jax.policy import make_policy
@@ -80,9 +81,12 @@ def test_rollout_masks_and_replay():
             assert bool(done) == (t == lengths[e] - 1 and lengths[e] < 50)
 
 
-def test_blockwise_gradient_equals_full_gradient():
+@pytest.mark.parametrize("kernels", ["closed", "fast", "reference"])
+def test_blockwise_gradient_equals_full_gradient(kernels):
+    """Blocks of 7 steps (the last one padded; "closed": its hand-written backward pass) against
+    one `jax.grad` of the surrogate over the whole horizon."""
     fam = envs.make("cartpole-goal", max_steps=40)
-    policy = make_policy(4, "discrete", 2)
+    policy = make_policy(4, "discrete", 2, kernels=kernels)
     theta = policy.init_theta(jax.random.PRNGKey(0))
     traj = rollout(jax.random.PRNGKey(3), theta, fam.env, fam.sample_params(jax.random.PRNGKey(1)),
                    policy, 4, 40)

@@ -54,21 +54,21 @@ def test_resolved_round_trip(tmp_path):
 def test_stored_configs_without_kernels_mean_the_reference_kernels(tmp_path):
     """A run directory written before `kernels` existed has no such key: it is read as the
     kernels it ran with ("reference"), keeps its identity hash, and is written back without the
-    key; a new run's config.yaml records "fast" explicitly; an experiment file a user writes
-    gets today's default."""
+    key; a new run's config.yaml records today's default ("closed") explicitly; an experiment
+    file a user writes gets it."""
     r = yaml_config.parse(_with(kernels="reference"), "t").runs[0]
     assert "kernels" not in r.to_dict()
     path = str(tmp_path / "config.yaml")
     runformat.dump_yaml(r.to_dict(), path)
     old = yaml_config.load_run_spec(path, stored=True)
     assert old.config.kernels == "reference" and old.identity_hash() == r.identity_hash()
-    assert yaml_config.load_run_spec(path).config.kernels == "fast"  # not a stored file
+    assert yaml_config.load_run_spec(path).config.kernels == "closed"  # not a stored file
     new = yaml_config.parse(_with(), "t").runs[0]
-    assert new.config.kernels == "fast" and new.to_dict()["kernels"] == "fast"
+    assert new.config.kernels == "closed" and new.to_dict()["kernels"] == "closed"
     runformat.dump_yaml(new.to_dict(), path)
     assert yaml_config.load_run_spec(path, stored=True).identity_hash() == new.identity_hash()
     with pytest.raises(ConfigError, match="kernels='slow' is invalid: allowed one of "
-                                          r"\['fast', 'reference'\]"):
+                                          r"\['closed', 'fast', 'reference'\]"):
         yaml_config.parse(_with(kernels="slow"), "t")
 
 
