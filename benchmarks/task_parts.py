@@ -9,6 +9,7 @@ updates), the cost rollout (`cost_episodes` episodes), one fine-tuning rollout
 
     python benchmarks/task_parts.py runs/protocol            # CartPole-Goal, the paper protocol
     python benchmarks/task_parts.py runs/fig4/pblrl --group 5 --repeats 20
+    python benchmarks/task_parts.py runs/protocol --kernels fast closed   # paired: one line each
 
 The loop runs the same parts once per task per seed group (the fine-tuning parts
 finetune_episodes / episodes_per_update times), so task_work x tasks is a run's time per group.
@@ -17,6 +18,7 @@ finetune_episodes / episodes_per_update times), so task_work x tasks is a run's 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -28,7 +30,9 @@ from pblrl_jax import vpg
 from pblrl_jax.commands.run import load_checkpoint
 from pblrl_jax.costs import cost_weights
 from pblrl_jax.distributions import sample
+from pblrl_jax.loop import make_train
 from pblrl_jax.methods import pblrl
+from pblrl_jax.policy import KERNELS
 from pblrl_jax.rollout import rollout
 
 
@@ -37,13 +41,45 @@ def main() -> None:
     ap.add_argument("dir", help="a PB-LRL run directory with a checkpoint")
     ap.add_argument("--group", type=int, default=5, help="seeds vmapped (default 5: a seed group)")
     ap.add_argument("--repeats", type=int, default=15, help="calls per part (default 15)")
+    ap.add_argument("--kernels", nargs="+", choices=KERNELS, default=None,
+                    help="time the parts with each of these kernels, interleaved in one process "
+                         "(default: the run's own)")
     a = ap.parse_args()
     spec, trainer, state, done = load_checkpoint(a.dir, None)
-    c, fam, ctx = trainer.config, trainer.family, trainer.context
-    policy = ctx.policy
     g = min(a.group, state.task_index.shape[0])
     ms = jax.tree.map(lambda x: x[:g], state.method)
     keys = jax.random.split(jax.random.key(0), 4 * g).reshape(4, g)
+    parts = {}
+    for kern in a.kernels or [trainer.config.kernels]:
+        c = dataclasses.replace(trainer.config, kernels=kern)
+        tr = trainer if kern == trainer.config.kernels else make_train(c)
+        for name, part in _parts(c, tr.family, tr.context, ms, keys).items():
+            parts[(kern, name)] = part
+    for f, args in parts.values():  # compiled
+        jax.block_until_ready(f(*args))
+    ts = {k: [] for k in parts}
+    for _ in range(a.repeats):
+        for k, (f, args) in parts.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(*args))
+            ts[k].append(time.perf_counter() - t0)
+    kernels = a.kernels or [trainer.config.kernels]
+    cost_traj = parts[(kernels[0], "cost_gradient")][1][1]
+    lengths = np.asarray(jnp.sum(cost_traj.mask, axis=1))  # [g, episodes]
+    for kern in kernels:
+        mine = {name: v for (k, name), v in ts.items() if k == kern}
+        print(json.dumps({
+            "run": a.dir, "tasks_done": int(done), "kernels": kern, "seeds_vmapped": g,
+            "mean_cost_episode_length": float(lengths.mean()),
+            "updates_per_task": trainer.config.finetune_episodes // trainer.config.episodes_per_update,
+            **{f"{k}_ms_min": round(1e3 * min(v), 3) for k, v in mine.items()},
+            **{f"{k}_ms_median": round(1e3 * float(np.median(v)), 3) for k, v in mine.items()},
+        }))
+
+
+def _parts(c, fam, ctx, ms, keys) -> dict:
+    """{part: (jitted function, its arguments)} for one config's kernels."""
+    policy = ctx.policy
     params = jax.vmap(fam.sample_params)(keys[0])
     theta = jax.vmap(lambda k, d: sample(k, d)[0])(keys[1], ms.dist)
 
@@ -57,7 +93,7 @@ def main() -> None:
     cost_w = jax.vmap(lambda t: cost_weights(t, fam))(cost_traj)
     ft_w = jax.vmap(lambda t: vpg.advantages(t, c.gamma, c.baseline))(ft_traj)
     grad = jax.jit(jax.vmap(lambda th, t, w: vpg.surrogate_grad(th, t, w, policy)))
-    parts = {
+    return {
         "task_work": (jax.jit(jax.vmap(lambda s, k, p: pblrl.task_work(ctx, s, k, p, 0, c))),
                       (ms, keys[2], params)),
         "cost_rollout": (cost_roll, (keys[2], theta, params)),
@@ -65,22 +101,6 @@ def main() -> None:
         "cost_gradient": (grad, (theta, cost_traj, cost_w)),
         "finetune_gradient": (grad, (theta, ft_traj, ft_w)),
     }
-    for f, args in parts.values():  # compiled
-        jax.block_until_ready(f(*args))
-    ts = {k: [] for k in parts}
-    for _ in range(a.repeats):
-        for k, (f, args) in parts.items():
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(*args))
-            ts[k].append(time.perf_counter() - t0)
-    lengths = np.asarray(jnp.sum(cost_traj.mask, axis=1))  # [g, episodes]
-    print(json.dumps({
-        "run": a.dir, "tasks_done": int(done), "seeds_vmapped": g,
-        "mean_cost_episode_length": float(lengths.mean()),
-        "updates_per_task": c.finetune_episodes // c.episodes_per_update,
-        **{f"{k}_ms_min": round(1e3 * min(v), 3) for k, v in ts.items()},
-        **{f"{k}_ms_median": round(1e3 * float(np.median(v)), 3) for k, v in ts.items()},
-    }))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import time
 
 from pblrl_jax import experiment
 from pblrl_jax.config import Config
+from pblrl_jax.policy import KERNELS
 from figure_results import cell, poi_cell
 from pblrl_jax.yaml_config import seed_groups_value
 
@@ -44,6 +45,10 @@ def main() -> None:
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=list(SETTINGS))
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--out", default=None, help="markdown table file (and a .json beside it)")
+    ap.add_argument("--kernels", default="fast", choices=list(KERNELS),
+                    help="policy kernels (default fast: what docs/results_methods.md was made with; "
+                         "closed, the library's default since, is faster with learning that "
+                         "matches within seed noise)")
     ap.add_argument("--seed-groups", default="auto", type=_groups,
                     help="seed groups per run, as `pblrl run --seed-groups` (default %(default)s: "
                          "groups of ~5 seeds, one per core at least; 1: one call, the Python "
@@ -57,7 +62,7 @@ def main() -> None:
     for name in a.settings:
         env, kw, n = SETTINGS[name]
         for method in a.methods:
-            c = Config(env=env, env_kwargs=kw, N=n, method=method)
+            c = Config(env=env, env_kwargs=kw, N=n, method=method, kernels=a.kernels)
             t0 = time.perf_counter()
             res = experiment.run(c, n_seeds=a.seeds, n_tasks=a.tasks, chunk_size=min(500, a.tasks),
                                  seed_groups=a.seed_groups)
@@ -114,7 +119,7 @@ def _write(a, header, rows) -> None:
     os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
     with open(a.out, "w") as f:
         f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config "
-                f"(kernels {Config().kernels}), seed groups {a.seed_groups}\n\n")
+                f"(kernels {a.kernels}), seed groups {a.seed_groups}\n\n")
         f.write(header + "\n")
         for row in rows:
             f.write(_row(row) + "\n")

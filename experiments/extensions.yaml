@@ -13,3 +13,7 @@ seeds: 10
 tasks: 2000
 chunk: 100
 checkpoint_every: 500
+# The kernels docs/RESULTS.md's figures from this file were made with, pinned so that a rerun
+# reproduces them; without this line the default, closed, is faster (its learning matches within
+# seed noise: docs/RESULTS.md, "Round 3, session 15").
+kernels: fast
