@@ -16,7 +16,10 @@ BATCH = 2
 FAMILIES = [
     ("cartpole-goal", {}),
     ("lunarlander-goal", {}),
-    ("swimmer-vel", {}),
+    # MJX's vmapped steps take minutes to compile on CPU: kept out of CI (-m slow); the wrappers
+    # see the same env class with the C backend, and the loop's MJX run is in CI
+    # (tests/methods/test_methods_envs.py).
+    pytest.param(("swimmer-vel", {}), marks=pytest.mark.slow),
     ("swimmer-vel", {"backend": "mujoco"}),  # MuJoCo C through a host callback
     ("gymnax/Pendulum-v1", {"task": {"g": {"uniform": [9.0, 11.0]}}}),
     ("gymnax/Breakout-MinAtar", {"reward_range": [0.0, 1.0]}),  # [10, 10, 4] obs, flattened

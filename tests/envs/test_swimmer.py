@@ -90,7 +90,11 @@ def test_euler_matches_mujoco_euler_100_steps():
 
 
 def test_reward_formula_reset_and_vmap_over_tasks():
-    fam = _family()
+    """On the MuJoCo C backend: reset and reward are the env's own code whatever steps the
+    physics (only `physics_step` differs), and MJX's vmapped step costs minutes to compile on
+    CPU (its vmap is covered by tests/envs/test_gymnax_api.py's slow case and the loop's MJX run
+    in tests/methods/test_methods_envs.py)."""
+    fam = _family(backend="mujoco")
     n = 4
     params = jax.vmap(fam.sample_params)(jax.random.split(jax.random.PRNGKey(1), n))
     assert params.v_goal.shape == (n,)
@@ -111,8 +115,8 @@ def test_reward_formula_reset_and_vmap_over_tasks():
     want = -1.5 * np.abs(v - np.asarray(params.v_goal)) - 1e-4 * np.sum(a**2, 1)
     np.testing.assert_allclose(np.asarray(rew), want, rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(state2.time), np.ones(n))
-    # The batched step equals the unbatched one (same compiled physics, task by task).
-    one = _jit_step()
+    # The batched step equals the unbatched one (the same physics, task by task).
+    one = _jit_step(backend="mujoco")
     for i in range(n):
         s_i = jax.tree.map(lambda x: x[i], state)
         p_i = jax.tree.map(lambda x: x[i], params)
@@ -149,7 +153,9 @@ def test_rollout_with_gaussian_policy():
     from pblrl_jax.rollout import rollout
 
     horizon = 50  # not a multiple of the block (20): the loop pads, the plain scan does not
-    fam = envs.make("swimmer-vel", max_steps=horizon, integrator="euler")
+    # MuJoCo C: the rollouts' structure does not depend on the backend, and MJX's two rollout
+    # compiles take minutes (test_mujoco_backend_rollout_equals_mjx_rollout runs MJX's).
+    fam = envs.make("swimmer-vel", max_steps=horizon, integrator="euler", backend="mujoco")
     pol = make_policy(8, "continuous", 2)
     theta = pol.init_theta(jax.random.PRNGKey(0))
     params = fam.sample_params(jax.random.PRNGKey(1))
