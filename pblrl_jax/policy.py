@@ -9,8 +9,8 @@ Three implementations of the same policy (`KERNELS`, the config's static `kernel
 - "closed" (the default): "fast"'s forward pass and action draws, and the score gradient
   sum_r w_r grad log pi(a_r | s_r; theta) written out by hand (`Policy.score_grad`: the MLP's
   backward pass as three matmuls per layer, no autodiff). Measured on 2 CPU cores
-  (docs/RESULTS.md, "Round 3, session 15"): about half the time of autodiff's gradient of the
-  same sum on a cost rollout's 15 000 rows. It equals autodiff's up to float rounding (~2e-7
+  (docs/RESULTS.md, "Round 3, session 15"): 0.5-0.6x the time of autodiff's gradient of the
+  same sum on a cost rollout's 15 000 rows, and the paper protocol in 0.76x the wall time. It equals autodiff's up to float rounding (~2e-7
   relative), so it is another arithmetic, not a bit-identical rewrite.
 - "fast": tanh computed as 2 logistic(2x) - 1, and a categorical action drawn by
   inverse CDF from one uniform per step; the gradient by `jax.grad`. Measured on 2 CPU cores
