@@ -49,8 +49,9 @@ def main() -> None:
     g = min(a.group, state.task_index.shape[0])
     ms = jax.tree.map(lambda x: x[:g], state.method)
     keys = jax.random.split(jax.random.key(0), 4 * g).reshape(4, g)
+    kernels = a.kernels or [trainer.config.kernels]
     parts = {}
-    for kern in a.kernels or [trainer.config.kernels]:
+    for kern in kernels:
         c = dataclasses.replace(trainer.config, kernels=kern)
         tr = trainer if kern == trainer.config.kernels else make_train(c)
         for name, part in _parts(c, tr.family, tr.context, ms, keys).items():
@@ -63,7 +64,6 @@ def main() -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(f(*args))
             ts[k].append(time.perf_counter() - t0)
-    kernels = a.kernels or [trainer.config.kernels]
     cost_traj = parts[(kernels[0], "cost_gradient")][1][1]
     lengths = np.asarray(jnp.sum(cost_traj.mask, axis=1))  # [g, episodes]
     for kern in kernels:

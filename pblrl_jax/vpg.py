@@ -122,31 +122,27 @@ def surrogate_grad(
     used = (max_len + block - 1) // block
     e = traj.mask.shape[1]
 
-    if policy.score_grad is not None:
-        def body(b, g):
-            t0 = b * block
-            o = jax.lax.dynamic_slice_in_dim(obs, t0, block)
-            a = jax.lax.dynamic_slice_in_dim(actions, t0, block)
-            wb = jax.lax.dynamic_slice_in_dim(w, t0, block)
-            rows = block * e
-            return g + policy.score_grad(theta, o.reshape((rows,) + o.shape[2:]),
-                                         a.reshape((rows,) + a.shape[2:]),
-                                         wb.reshape(rows) / e)
-
-        return jax.lax.fori_loop(0, used, body, jnp.zeros_like(theta))
-
-    def block_loss(th, b):
+    def sliced(b):
         t0 = b * block
-        o = jax.lax.dynamic_slice_in_dim(obs, t0, block)
-        a = jax.lax.dynamic_slice_in_dim(actions, t0, block)
-        wb = jax.lax.dynamic_slice_in_dim(w, t0, block)
-        logp = policy.log_prob(policy.head(th, o), a)
-        return jnp.sum(logp * jax.lax.stop_gradient(wb)) / e
+        return tuple(jax.lax.dynamic_slice_in_dim(x, t0, block) for x in (obs, actions, w))
 
-    def body(b, g):
-        return g + jax.grad(block_loss)(theta, b)
+    if policy.score_grad is not None:
+        def block_grad(b):
+            o, a, wb = sliced(b)
+            rows = block * e
+            return policy.score_grad(theta, o.reshape((rows,) + o.shape[2:]),
+                                     a.reshape((rows,) + a.shape[2:]), wb.reshape(rows) / e)
+    else:
+        def block_grad(b):
+            o, a, wb = sliced(b)
 
-    return jax.lax.fori_loop(0, used, body, jnp.zeros_like(theta))
+            def block_loss(th):
+                logp = policy.log_prob(policy.head(th, o), a)
+                return jnp.sum(logp * jax.lax.stop_gradient(wb)) / e
+
+            return jax.grad(block_loss)(theta)
+
+    return jax.lax.fori_loop(0, used, lambda b, g: g + block_grad(b), jnp.zeros_like(theta))
 
 
 def make_optimizer(name: str) -> optax.GradientTransformation:
