@@ -17,7 +17,6 @@ mean [95% bootstrap interval] over the seeds both have.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
@@ -93,7 +92,6 @@ def _range(rows, key, digits: int = 3) -> str:
 def summary(name: str, rows: list[dict], target: float, first: list[dict] | None) -> dict:
     out = {"name": name, "seeds": [r["seed"] for r in rows], "lam": rows[0]["lam"],
            "N": rows[0]["N"], "tasks": rows[0]["tasks"],
-           "span_bound": [r["span_bound"] for r in rows], "ratio": [r["ratio"] for r in rows],
            "at_most_target": sum(r["ratio"] <= target for r in rows),
            "non_vacuous": sum(not r["vacuous"] for r in rows),
            "return_all": interval([r["return_all"] for r in rows]),
@@ -177,8 +175,7 @@ def main() -> None:
     else:
         print(text)
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(summaries, f, indent=1)
+        rundir.write_json(a.json, summaries)  # NaN as null, written atomically
 
 
 if __name__ == "__main__":
