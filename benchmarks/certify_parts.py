@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pblrl_jax import certify as C
+from pblrl_jax.analysis import certify as C
 from pblrl_jax.commands.run import load_checkpoint
 
 

@@ -49,10 +49,10 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from pblrl_jax import devices
-    from pblrl_jax.config import traced
-    from pblrl_jax.loop import make_train
-    from pblrl_jax.yaml_config import load
+    from pblrl_jax.runs import devices
+    from pblrl_jax.core.config import traced
+    from pblrl_jax.core.loop import make_train
+    from pblrl_jax.runs.experiment_file import load
 
     jax.config.update("jax_compilation_cache_dir", None)  # always a cold compile
     exp = load(a.config, a.set)

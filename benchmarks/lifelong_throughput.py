@@ -30,10 +30,10 @@ def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 
     import jax
     import numpy as np
 
-    from pblrl_jax import experiment
-    from pblrl_jax.config import Config
+    from pblrl_jax.runs import experiment
+    from pblrl_jax.core.config import Config
 
-    from pblrl_jax.yaml_config import parse_value
+    from pblrl_jax.runs.experiment_file import parse_value
 
     sets = dict(kv.split("=", 1) for kv in config.split(",") if kv)
     c = Config(env=env, **{k: parse_value(v) for k, v in sets.items()})

@@ -1,7 +1,7 @@
 """The idle fraction of the masked batch: of the lane-steps a rollout's while_loop executes, the
 share spent on episodes that have already ended.
 
-A masked rollout (`pblrl_jax.rollout`, envs that terminate) steps all of its lanes (episodes x
+A masked rollout (`pblrl_jax.core.rollout`, envs that terminate) steps all of its lanes (episodes x
 the seeds of one seed group, vmapped) until the last one ends, in blocks of 20 steps, so every
 lane executes ceil(max length / 20) * 20 steps. This script restores a run's checkpoint, draws
 thetas from each seed's current distribution P on fresh tasks, and runs the loop's two kinds
@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from pblrl_jax.commands.run import load_checkpoint
-from pblrl_jax.distributions import sample
-from pblrl_jax.rollout import rollout
+from pblrl_jax.core.distributions import sample
+from pblrl_jax.core.rollout import rollout
 
 BLOCK = 20  # the masked rollout's steps per while_loop iteration (`rollout`'s default)
 

@@ -21,10 +21,10 @@ import time
 def _child(mode: str, seeds: int, tasks: int, ns: list[int]) -> dict:
     import jax
 
-    from pblrl_jax import experiment
-    from pblrl_jax.config import Config
-    from pblrl_jax.loop import make_train
-    from pblrl_jax.sweep import run_sweep
+    from pblrl_jax.runs import experiment
+    from pblrl_jax.core.config import Config
+    from pblrl_jax.core.loop import make_train
+    from pblrl_jax.runs.sweep import run_sweep
 
     c = Config(env="cartpole-goal", env_kwargs={"s": 0.1})
     t0 = time.perf_counter()

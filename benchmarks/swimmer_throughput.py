@@ -12,7 +12,7 @@ Prints one JSON line per measurement (steps are env steps of dt = 0.04 s, 4 phys
 - raw_mujoco (env backend "mujoco"): the C backend's host stepper (`env.stepper`, one
   `mujoco.rollout` call of B states x 4 substeps) called H times from Python, no JAX.
 - env_step: `env.step_env` in a `lax.scan` of H steps, vmapped over B (B tasks).
-- rollout: `pblrl_jax.rollout.rollout` with B episodes of the Gaussian policy of
+- rollout: `pblrl_jax.core.rollout.rollout` with B episodes of the Gaussian policy of
   `make_policy(8, "continuous", 2)`, horizon H (policy forward, noise, buffers included), as the
   loop calls it (`never_terminates=True` for Swimmer-Vel: one plain scan).
 - rollout_masked (with --masked): the same with `never_terminates=False`, the masked
@@ -74,8 +74,8 @@ def bench(integrator: str, batch: int, horizon: int, repeats: int,
 
     import envs
     from envs import swimmer
-    from pblrl_jax.policy import make_policy
-    from pblrl_jax.rollout import rollout
+    from pblrl_jax.core.policy import make_policy
+    from pblrl_jax.core.rollout import rollout
 
     fam = envs.make("swimmer-vel", max_steps=horizon, integrator=integrator, backend=backend)
     env = fam.env
@@ -188,8 +188,8 @@ def bench_loop(integrator: str, seeds: int, tasks: int, chunk: int, horizon: int
     import jax
 
     import envs
-    from pblrl_jax import experiment
-    from pblrl_jax.config import Config
+    from pblrl_jax.runs import experiment
+    from pblrl_jax.core.config import Config
 
     c = Config(env="swimmer-vel", env_kwargs={"integrator": integrator, "backend": backend},
                horizon=horizon, N=n, parallel_tasks=parallel_tasks)

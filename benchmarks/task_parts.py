@@ -26,14 +26,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pblrl_jax import vpg
+from pblrl_jax.core import vpg
 from pblrl_jax.commands.run import load_checkpoint
-from pblrl_jax.costs import cost_weights
-from pblrl_jax.distributions import sample
-from pblrl_jax.loop import make_train
-from pblrl_jax.methods import pblrl
-from pblrl_jax.policy import KERNELS
-from pblrl_jax.rollout import rollout
+from pblrl_jax.core.costs import cost_weights
+from pblrl_jax.core.distributions import sample
+from pblrl_jax.core.loop import make_train
+from pblrl_jax.core.methods import pblrl
+from pblrl_jax.core.policy import KERNELS
+from pblrl_jax.core.rollout import rollout
 
 
 def main() -> None:

@@ -51,7 +51,7 @@ class CartPoleGoal(gx_cartpole.CartPole):
     on the new state.
     """
 
-    # Static traits read by `pblrl_jax.rollout.rollout`: step_env ignores its key.
+    # Static traits read by `pblrl_jax.core.rollout.rollout`: step_env ignores its key.
     stochastic_step = False
     never_terminates = False
 

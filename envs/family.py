@@ -46,11 +46,11 @@ class TaskFamily:
         `step_env` (no auto-reset); gymnax's `reset` / `step` (auto-reset), `action_space`,
         `observation_space` and `default_params` make it usable by gymnax's wrappers and
         gymnax-based trainers. It declares the static traits `stochastic_step` and
-        `never_terminates` (read by `pblrl_jax.rollout.rollout`).
+        `never_terminates` (read by `pblrl_jax.core.rollout.rollout`).
       sample_params: `key -> EnvParams`, one task drawn from the task distribution.
       task_param: `EnvParams -> f32[]`, the scalar that identifies a task (for metrics).
       return_bounds: (lo, hi) of one episode's (cost) return at the configured horizon; the cost
-        of an episode is (hi - G) / (hi - lo), in [0, 1] by construction (`pblrl_jax.costs`).
+        of an episode is (hi - G) / (hi - lo), in [0, 1] by construction (`pblrl_jax.core.costs`).
         Exact bounds derived from the reward where no `reward_range` is declared; else derived
         from the ranges (`clipped_return_bounds`).
       max_steps: the horizon the bounds were declared for.

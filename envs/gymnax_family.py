@@ -16,7 +16,7 @@ the draw to the nearest integer. The recorded task parameter (`task_param`) is t
 sampled field in sorted order.
 
 Costs: the cost of an episode is exact in [0, 1] by construction, as for every family: each
-step's reward is clipped into the per-step `reward_range` (pblrl_jax.costs), and the return
+step's reward is clipped into the per-step `reward_range` (pblrl_jax.core.costs), and the return
 bounds follow from it. Where `reward_range` is not given it is taken from the environment where
 it is known (`KNOWN_RANGES`: then nothing is ever clipped), and is required otherwise.
 Observations are flattened to a vector (MinAtar's 10 x 10 x C images become 100 C inputs).
@@ -85,7 +85,7 @@ def _flat(obs: jax.Array) -> jax.Array:
 
 class FlatObsEnv(environment.Environment):
     """A gymnax env with flat float32 observations: the full gymnax API (its `reset` / `step`
-    with auto-reset, spaces, `default_params`), plus the static traits `pblrl_jax.rollout` reads.
+    with auto-reset, spaces, `default_params`), plus the static traits `pblrl_jax.core.rollout` reads.
 
     The loop calls `reset_env` / `step_env` only. `reset` / `step` are the wrapped env's own
     (some override gymnax's, e.g. DeepSea keeps its episode tallies across auto-resets) with

@@ -404,7 +404,7 @@ def heuristic(obs):
 class LunarLander(environment.Environment):
     """gymnasium LunarLander-v3 (discrete, no wind) in JAX; reward per `EnvParams.reward_mode`."""
 
-    # Static traits read by `pblrl_jax.rollout.rollout`: the key draws engine dispersion, and
+    # Static traits read by `pblrl_jax.core.rollout.rollout`: the key draws engine dispersion, and
     # episodes end on landing, crash or leaving the screen.
     stochastic_step = True
     never_terminates = False

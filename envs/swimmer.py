@@ -275,7 +275,7 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
         module doc). Static: it picks `physics_step`; everything else is shared.
     """
 
-    # Static traits read by `pblrl_jax.rollout.rollout`: step_env ignores its key, and
+    # Static traits read by `pblrl_jax.core.rollout.rollout`: step_env ignores its key, and
     # `terminated` is always False, so rollouts run the horizon as one plain scan.
     stochastic_step = False
     never_terminates = True

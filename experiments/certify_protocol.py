@@ -19,10 +19,10 @@ import json
 import os
 import time
 
-from pblrl_jax import experiment, yaml_config
-from pblrl_jax.certify import certify, initial_cost
-from pblrl_jax.config import Config
-from pblrl_jax.loop import make_train
+from pblrl_jax.runs import experiment, experiment_file as yaml_config
+from pblrl_jax.analysis.certify import certify, initial_cost
+from pblrl_jax.core.config import Config
+from pblrl_jax.core.loop import make_train
 
 
 def table(certs: list, head: str) -> str:

@@ -3,7 +3,7 @@
 For each setting and method: S seeds x T tasks through the same jitted loop; prints and writes a
 markdown table of the mean per-task training return (mean over all of a task's episodes) over
 all tasks and over the last 200 tasks: mean +- std across seeds with the 95% bootstrap interval
-of the mean, the IQM with its interval (`pblrl_jax.intervals`), wall time; then per setting the
+of the mean, the IQM with its interval (`pblrl_jax.core.intervals`), wall time; then per setting the
 probability of improvement of PB-LRL over each baseline. The .json beside the table keeps the
 per-seed values.
 
@@ -18,11 +18,11 @@ import json
 import os
 import time
 
-from pblrl_jax import experiment
-from pblrl_jax.config import Config
-from pblrl_jax.policy import KERNELS
+from pblrl_jax.runs import experiment
+from pblrl_jax.core.config import Config
+from pblrl_jax.core.policy import KERNELS
 from figure_results import cell, poi_cell
-from pblrl_jax.yaml_config import seed_groups_value
+from pblrl_jax.runs.experiment_file import seed_groups_value
 
 SETTINGS = {
     # The authors' published PB-LRL reference protocol (their logs: PB-LRL 41.8 +- 12.0,
@@ -118,7 +118,7 @@ def improvement_table(rows) -> str:
 def _write(a, header, rows) -> None:
     os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
     with open(a.out, "w") as f:
-        f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.config.Config "
+        f.write(f"{a.seeds} seeds x {a.tasks} tasks, defaults of pblrl_jax.core.config.Config "
                 f"(kernels {a.kernels}), seed groups {a.seed_groups}\n\n")
         f.write(header + "\n")
         for row in rows:

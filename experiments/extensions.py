@@ -59,8 +59,8 @@ def run_row(cfg: str, sets: list, out: str, seeds: int, tasks: int, groups: int)
 
 
 def summarise(out: str, heldout: int, samples: int) -> dict:
-    from pblrl_jax import rundir
-    from pblrl_jax.metrics import task_returns
+    from pblrl_jax.runs import rundir
+    from pblrl_jax.core.metrics import task_returns
 
     m, done = rundir.load_metrics(out)
     r = task_returns(m)

@@ -28,9 +28,11 @@ import os
 
 import numpy as np
 
-from pblrl_jax import plotting, rundir
-from pblrl_jax.intervals import interval, probability_of_improvement
-from pblrl_jax.metrics import task_returns
+from pblrl_jax.viz import plotting
+
+from pblrl_jax.runs import rundir
+from pblrl_jax.core.intervals import interval, probability_of_improvement
+from pblrl_jax.core.metrics import task_returns
 
 
 def run_result(run_dir: str) -> dict:

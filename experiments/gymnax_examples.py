@@ -5,7 +5,7 @@ files' small budget unless --seeds / --tasks say otherwise) with `pblrl run` int
 OUT/<example>/<method> (checkpointed; a finished run is read, not rerun), and writes
 OUT/gymnax_examples.md / .json: per example and method, the mean per-task training return
 over all tasks and over the last 20% (mean +- std over seeds [95% bootstrap interval of the
-mean]; IQM [its interval], `pblrl_jax.intervals`), the run's wall seconds, and per example the
+mean]; IQM [its interval], `pblrl_jax.core.intervals`), the run's wall seconds, and per example the
 probability of improvement of PB-LRL over each baseline. The .json keeps the per-seed values.
 
     python experiments/gymnax_examples.py --out runs/gymnax
@@ -35,8 +35,8 @@ def main() -> None:
     ap.add_argument("--seed-groups", type=int, default=1)
     a = ap.parse_args()
 
-    from pblrl_jax import rundir
-    from pblrl_jax.metrics import task_returns
+    from pblrl_jax.runs import rundir
+    from pblrl_jax.core.metrics import task_returns
 
     rows = []
     for ex in a.examples:

@@ -1,4 +1,4 @@
-# The paper's stated hyper-parameters (pblrl_jax.config.PAPER): SGD with alpha = beta = 1e-4,
+# The paper's stated hyper-parameters (pblrl_jax.core.config.PAPER): SGD with alpha = beta = 1e-4,
 # lambda = 0.5, standard-normal default policy and prior, Algorithm 1's sum of the window's
 # gradients, one VPG step per fine-tuning episode; CartPole-Goal s = 0.1, N = 50.
 # With normalised costs these values barely move P in 40 meta updates (docs/DESIGN_CHOICES.md).

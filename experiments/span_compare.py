@@ -21,9 +21,9 @@ import os
 
 import numpy as np
 
-from pblrl_jax import rundir
-from pblrl_jax.intervals import interval
-from pblrl_jax.metrics import task_returns
+from pblrl_jax.runs import rundir
+from pblrl_jax.core.intervals import interval
+from pblrl_jax.core.metrics import task_returns
 
 
 def parse_seeds(spec: str | None) -> tuple[int, int] | None:

@@ -18,7 +18,9 @@ import os
 
 import numpy as np
 
-from pblrl_jax import plotting, rundir
+from pblrl_jax.viz import plotting
+
+from pblrl_jax.runs import rundir
 
 
 def table(run_dir: str, title: str) -> str:

@@ -14,7 +14,7 @@ Protocol (docs/RESULTS.md, "Tuned with equal budgets"):
      are disjoint from the reporting seeds' (root 0), for the full task budget.
   3. The best point by mean return over all tasks is run with `pblrl run` on 10 fresh seeds
      (root 0, ids 0..9) and reported: return over all tasks and the last 200, mean +- std with
-     the 95% bootstrap interval of the mean and the IQM with its interval (`pblrl_jax.intervals`),
+     the 95% bootstrap interval of the mean and the IQM with its interval (`pblrl_jax.core.intervals`),
      and per setting PB-LRL's probability of improvement over each other method.
 Settings: CartPole-Goal s = 0.1 (N = 25, Fig 2a) and s = 0.5 (N = 50, Fig 2b). Every step
 writes its own directory under OUT and is skipped when finished, so an interrupted table
@@ -77,8 +77,8 @@ def design_args(grid) -> list:
 
 
 def returns(run_dir: str) -> np.ndarray:
-    from pblrl_jax import rundir
-    from pblrl_jax.metrics import task_returns
+    from pblrl_jax.runs import rundir
+    from pblrl_jax.core.metrics import task_returns
 
     m, _ = rundir.load_metrics(run_dir)
     return task_returns(m)

@@ -56,7 +56,7 @@ examples:
 
 def _seed_groups(text: str):
     """--seed-groups: "auto" or an integer >= 1 (checked against the seeds by the config)."""
-    from pblrl_jax.yaml_config import seed_groups_value
+    from pblrl_jax.runs.experiment_file import seed_groups_value
 
     v = seed_groups_value(text)
     if v is None:
@@ -241,7 +241,7 @@ def _render_parser(sub, fmt) -> None:
 
 def _sweep_parser(sub, fmt) -> None:
     """`pblrl sweep`'s flags."""
-    from pblrl_jax.config import TRACED
+    from pblrl_jax.core.config import TRACED
 
     w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
                        description="Run every point of a grid of traced hyper-parameters times "
@@ -310,7 +310,7 @@ def _compare_parser(sub, fmt) -> None:
                                       "done), as mean and interquartile mean (IQM) with 95% "
                                       "percentile-bootstrap intervals over seeds, and the "
                                       "probability that a seed of A beats a seed of B with its "
-                                      "interval (rliable's conventions, pblrl_jax/intervals.py).",
+                                      "interval (rliable's conventions, pblrl_jax/core/intervals.py).",
                           formatter_class=fmt)
     cmp_.add_argument("dir_a", metavar="DIR_A", help="run directory A")
     cmp_.add_argument("dir_b", metavar="DIR_B", help="run directory B")
@@ -389,7 +389,7 @@ examples:
   pblrl export runs/default --csv default.csv
   pblrl export runs/fig6a --parquet fig6a.parquet     # a sweep: the `run` column is N=25, ...
   pblrl export runs/default | head                      # CSV on stdout
-In Python: pblrl_jax.export.metrics_frame("runs/fig6a") returns the same table as a DataFrame.
+In Python: pblrl_jax.viz.export.metrics_frame("runs/fig6a") returns the same table as a DataFrame.
 """
 
 
@@ -458,19 +458,19 @@ def _initialize(a) -> None:
     given = (a.coordinator, a.num_processes, a.process_id)
     if not a.distributed:
         if any(v is not None for v in given):
-            from pblrl_jax.errors import ConfigError
+            from pblrl_jax.runs.errors import ConfigError
 
             raise ConfigError("--coordinator, --num-processes and --process-id need "
                               "--distributed")
         return
-    from pblrl_jax import devices
+    from pblrl_jax.runs import devices
 
     kw = {k: v for k, v in zip(("coordinator_address", "num_processes", "process_id"), given)
           if v is not None}
     try:
         devices.initialize_distributed(**kw)
     except Exception as e:  # a wrong address, an id out of range, no cluster found
-        from pblrl_jax.errors import ConfigError
+        from pblrl_jax.runs.errors import ConfigError
 
         raise ConfigError(f"--distributed: jax.distributed.initialize failed: "
                           f"{' '.join(str(e).split())[:300]}") from None
@@ -486,7 +486,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _settings(a) -> dict:
     """The typed run flags, passed to the config as they are (no string round trip)."""
-    from pblrl_jax.runformat import RUN_DEFAULTS
+    from pblrl_jax.runs.runformat import RUN_DEFAULTS
 
     out = {k: getattr(a, k, None) for k in (*RUN_DEFAULTS, "logger")}
     if out.get("chunk") is not None and out.get("checkpoint_every") is None:
@@ -495,7 +495,7 @@ def _settings(a) -> dict:
 
 
 def _run(a) -> int:
-    from pblrl_jax import compilation_cache
+    from pblrl_jax.runs import compilation_cache
 
     _initialize(a)
     from pblrl_jax.commands import run
@@ -509,7 +509,7 @@ def _run(a) -> int:
 
 
 def _resume(a) -> int:
-    from pblrl_jax import compilation_cache
+    from pblrl_jax.runs import compilation_cache
 
     _initialize(a)
     from pblrl_jax.commands import run
@@ -522,7 +522,7 @@ def _resume(a) -> int:
 
 
 def _report(outs, quiet: bool) -> None:
-    from pblrl_jax import devices
+    from pblrl_jax.runs import devices
 
     if quiet or not devices.is_primary():
         return
@@ -533,7 +533,7 @@ def _report(outs, quiet: bool) -> None:
 
 
 def _plot(a) -> int:
-    from pblrl_jax import plotting
+    from pblrl_jax.viz import plotting
 
     try:
         paths = plotting.plot_dirs(a.dirs, a.out, ema_weight=a.ema, band=a.band,
@@ -557,7 +557,7 @@ def _merge(a) -> int:
 def _info(a) -> int:
     from pblrl_jax.commands import info
 
-    from pblrl_jax.errors import RunDirError
+    from pblrl_jax.runs.errors import RunDirError
 
     text, damage = info.report(a.dir, as_json=a.json)
     print(text, flush=True)
@@ -567,9 +567,9 @@ def _info(a) -> int:
 
 
 def _compare(a) -> int:
-    from pblrl_jax import rundir
+    from pblrl_jax.runs import rundir
     from pblrl_jax.commands import info
-    from pblrl_jax.errors import ConfigError
+    from pblrl_jax.runs.errors import ConfigError
 
     if a.last < 1:
         raise ConfigError(f"--last={a.last} is invalid: allowed an integer >= 1")
@@ -579,12 +579,12 @@ def _compare(a) -> int:
 
 
 def _certify(a) -> int:
-    from pblrl_jax import compilation_cache, rundir
+    from pblrl_jax.runs import compilation_cache, rundir
     from pblrl_jax.commands import certify
 
     compilation_cache.setup(a.cache_dir)
     if a.union and not a.all:
-        from pblrl_jax.errors import ConfigError
+        from pblrl_jax.runs.errors import ConfigError
 
         raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
     spans = certify.parse_spans(a.span)
@@ -609,7 +609,7 @@ def _render(a) -> int:
     # user chose (osmesa, glfw); without a working one Swimmer falls back to a 2-D drawing.
     if sys.platform.startswith("linux"):  # "egl" is not a valid value elsewhere
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from pblrl_jax import compilation_cache, rundir
+    from pblrl_jax.runs import compilation_cache, rundir
     from pblrl_jax.commands import render
 
     compilation_cache.setup(a.cache_dir)
@@ -620,7 +620,7 @@ def _render(a) -> int:
 
 
 def _export(a) -> int:
-    from pblrl_jax import export
+    from pblrl_jax.viz import export
 
     fmt, out = ("parquet", a.parquet) if a.parquet else ("csv", a.csv or "-")
     rows = export.write(a.dir, out, fmt)
@@ -630,7 +630,7 @@ def _export(a) -> int:
 
 
 def _bench(a) -> int:
-    from pblrl_jax import rundir
+    from pblrl_jax.runs import rundir
     from pblrl_jax.commands import bench
 
     def say(msg: str) -> None:
@@ -649,10 +649,10 @@ def _bench(a) -> int:
 
 def _sweep(a) -> int:
     _initialize(a)  # before anything starts a JAX backend
-    from pblrl_jax import compilation_cache
+    from pblrl_jax.runs import compilation_cache
     from pblrl_jax.commands import sweep
-    from pblrl_jax.errors import ConfigError
-    from pblrl_jax.sweep import parse_grid
+    from pblrl_jax.runs.errors import ConfigError
+    from pblrl_jax.runs.sweep import parse_grid
 
     compilation_cache.setup(a.cache_dir)
     try:
@@ -665,7 +665,7 @@ def _sweep(a) -> int:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    from pblrl_jax.errors import PblrlError
+    from pblrl_jax.runs.errors import PblrlError
 
     a = _parser().parse_args(argv)
     try:
@@ -704,7 +704,7 @@ def _peer_failed(e: Exception) -> None:
     """In a multi-process run, a collective that fails means another process died or failed:
     one line, and exit at once (before JAX's distributed client aborts this process with a
     stack trace of its own). Elsewhere: nothing (the error is raised as it is)."""
-    from pblrl_jax import devices
+    from pblrl_jax.runs import devices
 
     try:
         multi = devices.multi_process()
@@ -730,7 +730,7 @@ def _quiet_teardown() -> None:
     """After an error, orbax/tensorstore callbacks may still hit a closed asyncio loop and print
     tracebacks at exit: drop exactly those, so our one line is the last thing printed."""
     try:
-        from pblrl_jax.checkpoint import mute_closed_loop_noise
+        from pblrl_jax.runs.checkpoint import mute_closed_loop_noise
 
         mute_closed_loop_noise()
     except Exception:  # pragma: no cover

@@ -46,8 +46,8 @@ def digest(arrays: dict) -> str:
 
 
 def api_cases() -> None:
-    from pblrl_jax import experiment
-    from pblrl_jax.config import Config
+    from pblrl_jax.runs import experiment
+    from pblrl_jax.core.config import Config
 
     for name, kw in CASES.items():
         res = experiment.run(Config(**kw), n_seeds=2, n_tasks=4, chunk_size=2)

@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from pblrl_jax import compilation_cache
+from pblrl_jax.runs import compilation_cache
 
 # The CLI test modules' tiny run (2 seeds x 8 tasks, N = 2, 20-step episodes): compiles in
 # seconds; modules that need more seeds take `dict(TINY, seeds=4)`.
@@ -17,7 +17,7 @@ TINY = {
 # Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
 SLOW_CLI = """
 import sys, time
-import pblrl_jax.rundir as r
+import pblrl_jax.runs.rundir as r
 _write = r.write_chunk
 def slow(*a):
     out = _write(*a)

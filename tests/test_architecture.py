@@ -20,10 +20,10 @@ LAYERS = {
     "commands": 3,
     "cli": 4,
 }
-SHELL = {"pblrl_jax.driver", "pblrl_jax.rundir", "pblrl_jax.checkpoint", "pblrl_jax.yaml_config",
-         "pblrl_jax.experiment", "pblrl_jax.sweep", "pblrl_jax.plotting",
-         "pblrl_jax.compilation_cache", "pblrl_jax.export", "pblrl_jax.footprint",
-         "pblrl_jax.plugins", "pblrl_jax.tracking", "pblrl_jax.runformat"}
+SHELL = {"pblrl_jax.runs.driver", "pblrl_jax.runs.rundir", "pblrl_jax.runs.checkpoint", "pblrl_jax.runs.experiment_file",
+         "pblrl_jax.runs.experiment", "pblrl_jax.runs.sweep", "pblrl_jax.viz.plotting",
+         "pblrl_jax.runs.compilation_cache", "pblrl_jax.viz.export", "pblrl_jax.runs.footprint",
+         "pblrl_jax.runs.plugins", "pblrl_jax.runs.tracking", "pblrl_jax.runs.runformat"}
 
 
 def _modules() -> dict:

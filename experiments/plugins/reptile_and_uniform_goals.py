@@ -14,10 +14,10 @@ from flax import struct
 from envs.cartpole import CartPoleGoal
 from envs.family import TaskFamily, check_number
 from envs.registry import register_family
-from pblrl_jax.checks import fail, is_num
-from pblrl_jax.methods import register_method
-from pblrl_jax.methods.common import finetune, init_distribution
-from pblrl_jax.methods.method import MethodConfig
+from pblrl_jax.core.checks import fail, is_num
+from pblrl_jax.core.methods import register_method
+from pblrl_jax.core.methods.common import finetune, init_distribution
+from pblrl_jax.core.methods.method import MethodConfig
 
 
 # --- a task family: x_goal ~ U(-width, width) -------------------------------------------------

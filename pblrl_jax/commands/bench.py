@@ -48,8 +48,8 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 from typing import Callable, Optional, Sequence  # noqa: E402
 
-from pblrl_jax.errors import ConfigError, PblrlError  # noqa: E402
-from pblrl_jax.runformat import RUN_DEFAULTS  # noqa: E402
+from pblrl_jax.runs.errors import ConfigError, PblrlError  # noqa: E402
+from pblrl_jax.runs.runformat import RUN_DEFAULTS  # noqa: E402
 
 DEFAULT_ENVS = ("cartpole-goal",)
 TARGET_WARM_START_S = 5.0  # for the default config (Config(), cartpole-goal)
@@ -118,7 +118,7 @@ def split_names(values: Optional[Sequence[str]]) -> list:
 
 def parse_seed_groups(text) -> object:
     """"auto" (also for None: as `pblrl run`) or an integer >= 1."""
-    from pblrl_jax.yaml_config import seed_groups_value
+    from pblrl_jax.runs.experiment_file import seed_groups_value
 
     g = "auto" if text is None else seed_groups_value(text)
     if g is None:
@@ -138,7 +138,7 @@ def base_doc(config_path: Optional[str], overrides: Sequence[str] = (),
               method: Optional[str] = None) -> dict:
     """The experiment mapping every family's config starts from: the YAML (or nothing), `--set`
     applied, `--method` set; the run keys dropped (the bench's own flags set those)."""
-    from pblrl_jax import yaml_config
+    from pblrl_jax.runs import experiment_file as yaml_config
 
     doc = yaml_config.read_yaml(config_path) if config_path else {}
     doc = yaml_config.apply_overrides(doc, overrides)
@@ -150,8 +150,8 @@ def base_doc(config_path: Optional[str], overrides: Sequence[str] = (),
 def family_doc(doc: dict, env: str) -> dict:
     """`doc` for family `env`. Task arguments belong to the doc's own env (default
     cartpole-goal): for another family they are dropped, as they would not apply."""
-    from pblrl_jax.config import Config
-    from pblrl_jax.yaml_config import ENV_KWARG_KEYS
+    from pblrl_jax.core.config import Config
+    from pblrl_jax.runs.experiment_file import ENV_KWARG_KEYS
 
     out = dict(doc, env=env)
     if doc.get("env", Config.env) != env:
@@ -163,7 +163,7 @@ def family_doc(doc: dict, env: str) -> dict:
 def run_spec_of(doc: dict, source: str):
     """The one `RunSpec` an experiment mapping describes (plug-ins imported); a method list or a
     sweep is refused."""
-    from pblrl_jax import yaml_config
+    from pblrl_jax.runs import experiment_file as yaml_config
 
     if isinstance(doc.get("method"), list):
         raise ConfigError(f"{source}: method={doc['method']!r} is a list: pblrl bench measures "
@@ -400,7 +400,7 @@ def worker(payload: dict) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from pblrl_jax import compilation_cache, driver, experiment
+    from pblrl_jax.runs import compilation_cache, driver, experiment
     from pblrl_jax.commands import run
 
     t_imported = time.time()
@@ -512,7 +512,7 @@ def compile_runs(fp: FamilyPlan, plan: Plan, cache_dir: str,
 
 def is_default_config(config) -> bool:
     """Whether `config` is `Config()` (the config the warm-start target is set for)."""
-    from pblrl_jax.config import Config
+    from pblrl_jax.core.config import Config
 
     return config.to_dict() == Config().to_dict()
 

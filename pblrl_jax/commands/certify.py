@@ -14,10 +14,12 @@ import os
 import time
 from typing import Optional
 
-from pblrl_jax import methods, rundir
-from pblrl_jax.certify import VACUOUS, initial_cost
+from pblrl_jax.core import methods
+
+from pblrl_jax.runs import rundir
+from pblrl_jax.analysis.certify import VACUOUS, initial_cost
 from pblrl_jax.commands.run import load_checkpoint
-from pblrl_jax.errors import CheckpointError, ConfigError
+from pblrl_jax.runs.errors import CheckpointError, ConfigError
 
 TERMS = {
     "posterior_bound": "C_D(P_{k+1}) <= kl^-1(S, (KL(P_{k+1} || P0_k) + ln(2 sqrt(N)/delta)) / N) "
@@ -82,7 +84,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     """Certify one checkpoint of `run_dir` and write its certificate files. `span_samples` and
     `span_episodes` default to `certify.SPAN_SAMPLES` / `SPAN_EPISODES`; `seed_groups` as
     `certify.certify`'s."""
-    from pblrl_jax.certify import SPAN_EPISODES, SPAN_SAMPLES, certify
+    from pblrl_jax.analysis.certify import SPAN_EPISODES, SPAN_SAMPLES, certify
 
     span_samples = SPAN_SAMPLES if span_samples is None else span_samples
     span_episodes = SPAN_EPISODES if span_episodes is None else span_episodes

@@ -6,8 +6,8 @@ import json
 import os
 import socket
 
-from pblrl_jax import rundir
-from pblrl_jax.errors import ConfigError, DamagedMetrics, RunDirError
+from pblrl_jax.runs import rundir
+from pblrl_jax.runs.errors import ConfigError, DamagedMetrics, RunDirError
 
 
 def _pid_alive(pid) -> bool:
@@ -50,8 +50,8 @@ def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
     `last` tasks with their intervals (`intervals.interval`), and the probability that a seed
     of A beats a seed of B (`intervals.probability_of_improvement`), read from the metrics on
     disk (finished or not: the tasks both runs have done)."""
-    from pblrl_jax import intervals
-    from pblrl_jax.metrics import task_returns
+    from pblrl_jax.core import intervals
+    from pblrl_jax.core.metrics import task_returns
 
     rets = []
     for d in (dir_a, dir_b):
@@ -73,7 +73,7 @@ def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
 
 
 def format_compare(d: dict) -> str:
-    from pblrl_jax.intervals import format_interval
+    from pblrl_jax.core.intervals import format_interval
 
     a, b = d["runs"]
     lines = [f"A: {a}", f"B: {b}",

@@ -24,9 +24,9 @@ from typing import Optional
 
 import numpy as np
 
-from pblrl_jax import rundir, runformat
-from pblrl_jax.errors import RunDirError
-from pblrl_jax.runformat import RunSpec
+from pblrl_jax.runs import rundir, runformat
+from pblrl_jax.runs.errors import RunDirError
+from pblrl_jax.runs.runformat import RunSpec
 
 # Identity keys a merge may see differ between parts: they describe the seed range.
 RANGE_KEYS = ("seeds", "seed_ids", "seed_groups")
@@ -270,7 +270,7 @@ def _write_checkpoints(out: str, parts: list[Part], spec: RunSpec, trainer, step
     """One checkpoint per common step: the parts' states (each restored and checked against
     its own config) joined along the seed axis, with the merged run's identity and the merged
     metrics files up to that step."""
-    from pblrl_jax.checkpoint import Checkpointer
+    from pblrl_jax.runs.checkpoint import Checkpointer
     from pblrl_jax.commands.run import restore
 
     ckpt = Checkpointer(rundir.RunPaths(out).checkpoints, keep=max(spec.keep, len(steps)))

@@ -15,7 +15,7 @@ from typing import Optional
 import jax
 import numpy as np
 
-from pblrl_jax.errors import ConfigError
+from pblrl_jax.runs.errors import ConfigError
 
 RENDER_STREAM = 0x7FFF_FFFC  # beside certify's HELDOUT / POSTERIOR / SPAN streams
 THETAS = ("mean", "sample")
@@ -43,7 +43,7 @@ def _positive(name: str, v: Optional[int]) -> None:
 def policy_theta(method_state, how: str, key: jax.Array, method: str) -> jax.Array:
     """f32[d]: the seed's learned policy: its distribution's mean ("mean") or a draw from it
     ("sample"); MAML's point phi (mean only). ConfigError for a state with neither."""
-    from pblrl_jax.distributions import DiagGaussian, sample
+    from pblrl_jax.core.distributions import DiagGaussian, sample
 
     dist = getattr(method_state, "dist", None)
     if isinstance(dist, DiagGaussian):
@@ -72,10 +72,10 @@ def render_dir(run_dir: str, out: str, seed: int = 0, task="new", theta: str = "
       step: the checkpoint (tasks done; default the latest).
       key: varies the fresh task, the sampled theta and the episode's noise.
     """
-    from pblrl_jax import frames as drawing
-    from pblrl_jax import render
+    from pblrl_jax.viz import frames as drawing
+    from pblrl_jax.viz import render
     from pblrl_jax.commands.run import load_checkpoint
-    from pblrl_jax.loop import seed_key, task_keys
+    from pblrl_jax.core.loop import seed_key, task_keys
 
     # Every argument is checked before the (slow) restore.
     render.check_out(out)

@@ -18,11 +18,11 @@ import threading
 import time
 from typing import Optional
 
-from pblrl_jax import devices, driver, footprint, rundir, runformat, yaml_config
-from pblrl_jax.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
+from pblrl_jax.runs import devices, driver, footprint, rundir, runformat, experiment_file as yaml_config
+from pblrl_jax.runs.errors import (CheckpointError, ConfigError, Diverged, Interrupted, PblrlError,
                               RunDirError, is_disk_full)
-from pblrl_jax.runformat import RunSpec
-from pblrl_jax.yaml_config import Experiment
+from pblrl_jax.runs.runformat import RunSpec
+from pblrl_jax.runs.experiment_file import Experiment
 
 
 def say(quiet: bool, msg: str) -> None:
@@ -158,7 +158,7 @@ def _value_text(v) -> str:
 
 
 def describe(spec: RunSpec) -> str:
-    from pblrl_jax.methods import uses_window
+    from pblrl_jax.core.methods import uses_window
 
     cfg = spec.config
     kw = ", ".join(f"{k}={_value_text(v)}" for k, v in cfg.env_kwargs)
@@ -173,8 +173,8 @@ def describe(spec: RunSpec) -> str:
 def make_trainer(spec: RunSpec):
     """The run's Trainer; a plug-in method's step is first checked against its declared shapes
     (`loop.check_step`, ~1 s of tracing, so not for the built-in methods: their tests do)."""
-    from pblrl_jax import methods
-    from pblrl_jax.loop import check_step, make_train
+    from pblrl_jax.core import methods
+    from pblrl_jax.core.loop import check_step, make_train
 
     try:
         trainer = make_train(spec.config)
@@ -248,7 +248,7 @@ def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None,
     (`devices.shard_leading`'s placement)."""
     import jax.numpy as jnp
 
-    from pblrl_jax.checkpoint import Checkpointer
+    from pblrl_jax.runs.checkpoint import Checkpointer
 
     template = trainer.init(jnp.asarray(spec.seed_ids))
     if sharded:
@@ -271,7 +271,7 @@ def _peek(run_dir: str, spec: RunSpec, step: Optional[int]) -> tuple[dict, int]:
     """(meta, step) of the checkpoint to resume from (`step`, default the latest), its config
     checked against `spec`, without reading its arrays: process 0's checks before the other
     processes are told to restore it."""
-    from pblrl_jax.checkpoint import Checkpointer
+    from pblrl_jax.runs.checkpoint import Checkpointer
 
     ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False)
     try:
@@ -293,7 +293,7 @@ def _shared_start(run_dir: str, spec: RunSpec, trainer, step: Optional[int],
     its own shards. One process: the same, locally."""
     import jax.numpy as jnp
 
-    from pblrl_jax.checkpoint import Checkpointer
+    from pblrl_jax.runs.checkpoint import Checkpointer
 
     meta = None
     if step is None:
@@ -309,7 +309,7 @@ def _shared_start(run_dir: str, spec: RunSpec, trainer, step: Optional[int],
 
 def _resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bool,
              label: str, sync: StartSync) -> _Session:
-    from pblrl_jax.checkpoint import Checkpointer
+    from pblrl_jax.runs.checkpoint import Checkpointer
 
     progress = rundir.read_progress(run_dir)
     meta, step = _peek(run_dir, spec, step)
@@ -619,7 +619,7 @@ class _PrimaryRun:
             s.progress["sessions"] = int(s.progress.get("sessions", 0)) + 1
             self.write_progress("running")
             if spec.logger:
-                from pblrl_jax.tracking import Tracker
+                from pblrl_jax.runs.tracking import Tracker
 
                 self.tracker = Tracker(spec.logger, rundir.RunPaths(self.run_dir).tracking,
                                        s.done, name=os.path.basename(os.path.abspath(self.run_dir)),
@@ -690,13 +690,13 @@ class _PrimaryRun:
 
 def _on_disk(run_dir: str) -> list[int]:
     """The checkpoints complete on disk (never the runner's memory of the saves it started)."""
-    from pblrl_jax.checkpoint import committed_steps
+    from pblrl_jax.runs.checkpoint import committed_steps
 
     return committed_steps(rundir.RunPaths(run_dir).checkpoints)
 
 
 def _fail_checkpoint(run_dir: str, step: int, e: BaseException) -> CheckpointError:
-    from pblrl_jax.checkpoint import short_error
+    from pblrl_jax.runs.checkpoint import short_error
 
     steps = [k for k in _on_disk(run_dir) if k != step]
     intact = (f"the latest checkpoint on disk is at task {steps[-1]}" if steps
@@ -731,8 +731,8 @@ def _disk_full(run_dir: str, spec: RunSpec, e: BaseException, write_progress=Non
     checkpoint is removed (orbax's temporary, freeing its space), the checkpoints complete on
     disk are listed, and progress.json records "failed: disk full" if it can still be
     written."""
-    from pblrl_jax.checkpoint import remove_partial
-    from pblrl_jax.errors import DiskFull
+    from pblrl_jax.runs.checkpoint import remove_partial
+    from pblrl_jax.runs.errors import DiskFull
 
     remove_partial(rundir.RunPaths(run_dir).checkpoints)
     steps = _on_disk(run_dir)
@@ -818,7 +818,7 @@ def _summary_extra(spec: RunSpec, diverged: Optional[dict] = None) -> dict:
 def _plot(quiet: bool, label: str, run_or_group: str) -> None:
     """DIR/plots/returns.png (and _bounds) of a run or a group."""
     try:
-        from pblrl_jax import plotting
+        from pblrl_jax.viz import plotting
 
         written = plotting.plot_dirs([run_or_group])
     except Exception as e:  # plots are a convenience: never fail a finished run on them
@@ -836,7 +836,7 @@ def _chunk_stats(m: dict, dt: float, healthy=None) -> dict:
     its env steps over all of them (they were all taken)."""
     import numpy as np
 
-    from pblrl_jax.metrics import task_returns
+    from pblrl_jax.core.metrics import task_returns
 
     steps = int(np.sum(m["steps"])) if "steps" in m else 0
     if healthy is not None:
@@ -852,7 +852,7 @@ def _chunk_stats(m: dict, dt: float, healthy=None) -> dict:
 def _last_meta(m: dict, offset: int, healthy=None) -> Optional[dict]:
     import numpy as np
 
-    from pblrl_jax.metrics import META_KEYS, last_meta_index
+    from pblrl_jax.core.metrics import META_KEYS, last_meta_index
 
     if healthy is not None:
         m = {k: v[healthy] for k, v in m.items()}
@@ -958,7 +958,7 @@ def check_same_experiment(path: str, exp: Experiment, quiet: bool = False) -> No
 
 
 def warn_no_meta_update(specs, quiet: bool) -> None:
-    from pblrl_jax.methods import uses_window
+    from pblrl_jax.core.methods import uses_window
 
     for spec in specs:
         cfg = spec.config
@@ -1017,7 +1017,7 @@ def resume(path: str, quiet: bool = False, step: Optional[int] = None,
     """`pblrl resume`: continues a run (or every unfinished run of a group) from its checkpoint;
     `repair`: first recomputes damaged, missing or doubled metrics chunks (`repair_step`);
     `logger` (names, `tracking.LOGGERS`) replaces the stored config's for this session."""
-    from pblrl_jax.tracking import check_loggers
+    from pblrl_jax.runs.tracking import check_loggers
 
     if not os.path.isdir(path):
         raise RunDirError(f"{path}: no such run directory")

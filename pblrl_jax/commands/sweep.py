@@ -18,17 +18,17 @@ from __future__ import annotations
 import os
 from typing import Optional
 
-from pblrl_jax import devices, rundir, yaml_config
+from pblrl_jax.runs import devices, rundir, experiment_file as yaml_config
 from pblrl_jax.commands.run import make_trainer, primary_does, say, warn_no_meta_update
-from pblrl_jax.config import TRACED, untraced
-from pblrl_jax.errors import ConfigError
+from pblrl_jax.core.config import TRACED, untraced
+from pblrl_jax.runs.errors import ConfigError
 
 
 def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overrides=(),
                  settings: Optional[dict] = None, overwrite: bool = False, quiet: bool = False,
                  plot: bool = True) -> dict:
     """Runs the grid of `config_path` (its sweep block and the typed `grid` axes) in one call."""
-    from pblrl_jax.sweep import run_configs
+    from pblrl_jax.runs.sweep import run_configs
 
     raw = yaml_config.apply_settings(
         yaml_config.apply_overrides(yaml_config.read_yaml(config_path), overrides), settings)
@@ -66,7 +66,7 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     except KeyboardInterrupt:  # not checkpointed: say so, rather than a checkpoint's message
         import signal
 
-        from pblrl_jax.errors import Interrupted
+        from pblrl_jax.runs.errors import Interrupted
 
         raise Interrupted(f"{out}: sweep stopped by SIGINT before it completed; a sweep is "
                           "one call, not checkpointed, so nothing was written: run it again "
@@ -103,7 +103,7 @@ def _write(out: str, config_path: str, raw: dict, specs, keys: list, res, info: 
                            "sweep_compile_s": res.compile_s, "sweep_points": len(specs)},
             extra_progress={"sweep": True})
     if plot:
-        from pblrl_jax import plotting
+        from pblrl_jax.viz import plotting
 
         plotting.plot_dirs([out])
     rundir.write_json(os.path.join(out, rundir.SWEEP_FILE), info)

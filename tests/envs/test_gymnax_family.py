@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import envs
-from pblrl_jax.config import Config
-from pblrl_jax import runformat, yaml_config
+from pblrl_jax.core.config import Config
+from pblrl_jax.runs import runformat, experiment_file as yaml_config
 
 TASK = {"g": {"normal": [10.0, 1.0], "min": 9.0}, "m": {"uniform": [0.5, 1.5]},
         "max_torque": {"choice": [1.0, 2.0, 3.0]}}

@@ -149,8 +149,8 @@ def test_registry_entry():
 
 def test_rollout_with_gaussian_policy():
     """The plain-scan rollout (never_terminates) equals the masked while_loop one bit for bit."""
-    from pblrl_jax.policy import make_policy
-    from pblrl_jax.rollout import rollout
+    from pblrl_jax.core.policy import make_policy
+    from pblrl_jax.core.rollout import rollout
 
     horizon = 50  # not a multiple of the block (20): the loop pads, the plain scan does not
     # MuJoCo C: the rollouts' structure does not depend on the backend, and MJX's two rollout
@@ -317,11 +317,11 @@ def test_mujoco_stepper_no_warm_start_carried_and_threads():
 
 
 def test_mujoco_backend_rollout_equals_mjx_rollout():
-    """`pblrl_jax.rollout.rollout` (2 episodes, horizon 20, Gaussian policy) on both backends.
+    """`pblrl_jax.core.rollout.rollout` (2 episodes, horizon 20, Gaussian policy) on both backends.
     Euler: MJX compiles it in about half RK4's time; the RK4 physics are compared step by step
     above."""
-    from pblrl_jax.policy import make_policy
-    from pblrl_jax.rollout import rollout
+    from pblrl_jax.core.policy import make_policy
+    from pblrl_jax.core.rollout import rollout
 
     horizon = 20
     pol = make_policy(8, "continuous", 2)
@@ -356,7 +356,7 @@ def test_mujoco_backend_registry_entry():
         envs.make("swimmer-vel", backend="c")
     with pytest.raises(ValueError, match=r"backend='gpu'; allowed: \['mjx', 'mujoco'\]"):
         swimmer.SwimmerVel("rk4", "gpu")
-    from pblrl_jax.config import Config, validate
+    from pblrl_jax.core.config import Config, validate
 
     c = Config(env="swimmer-vel", env_kwargs={"backend": "mujoco"})
     validate(c)

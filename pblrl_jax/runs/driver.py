@@ -1,0 +1,170 @@
+"""The one chunk driver: runs a `Trainer`'s jitted chunk over T tasks, K tasks per call.
+
+Every caller goes through `run_chunks`: the Python API (`experiment.run`), one-call sweeps
+(`sweep.run_sweep`, with `grid=True`) and `pblrl run / resume` (which checkpoints from the
+`on_chunk` hook and stops on a signal through `should_stop`). Each distinct chunk length is
+compiled ahead of time (`lower(...).compile()`), so compile time is measured apart from run
+time. Results do not depend on the chunk size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from pblrl_jax.runs import devices
+from pblrl_jax.core.config import Config, traced
+from pblrl_jax.core.loop import Trainer
+
+
+@dataclasses.dataclass
+class DriveResult:
+    state: object  # the LoopState after the last chunk run
+    tasks_done: int  # tasks run by this call (== n_tasks unless should_stop stopped it)
+    metrics: Optional[dict]  # concatenated along the task axis (None unless collect=True)
+    compile_s: float
+    run_s: float
+
+
+def default_seed_groups(n_seeds: int) -> int:
+    """`seed_groups="auto"`: `devices.default_seed_groups`."""
+    return devices.default_seed_groups(n_seeds)
+
+
+def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
+    """Chunk lengths covering n_tasks: [K, K, ..., rest]."""
+    plan, t = [], 0
+    while t < n_tasks:
+        plan.append(min(chunk_size, n_tasks - t))
+        t += plan[-1]
+    return plan
+
+
+def run_chunks(
+    trainer: Trainer,
+    state,
+    cfg: Config,
+    n_tasks: int,
+    chunk_size: int,
+    *,
+    grid: bool = False,
+    collect: bool = True,
+    on_compile: Optional[Callable[[int, float], None]] = None,
+    on_chunk: Optional[Callable[[object, int, dict, float], None]] = None,
+    should_stop: Optional[Callable[[], bool]] = None,
+    seed_groups=1,
+) -> DriveResult:
+    """Runs `n_tasks` more tasks from `state` in chunks of `chunk_size`.
+
+    Args:
+      trainer: `make_train(...)`; `cfg` must have its static fields.
+      state: LoopState with leading axis S (or [G, S] with `grid`).
+      cfg: the Config to run with: Python numbers, or f32[G] leaves with `grid` (`config.stack`).
+      n_tasks, chunk_size: integers >= 1.
+      grid: run `trainer.run_chunk_grid` (a grid of configs x seeds) instead of `run_chunk`.
+      collect: keep and concatenate every chunk's metrics (the API); False when a hook stores
+        them (the CLI writes each chunk to disk).
+      on_compile: called as on_compile(chunk_length, seconds) after each compilation.
+      on_chunk: called as on_chunk(state, tasks_done_by_this_call, chunk_metrics, seconds).
+      should_stop: checked before each chunk; True stops the loop (the state so far returned).
+      seed_groups: split the seeds into this many equal groups, each chunk's groups run side by
+        side from threads, at most one per core ("auto": `default_seed_groups`). More groups
+        than cores still pays: each group's while-loops stop when its own episodes end, so
+        smaller groups pad less (docs/RESULTS.md, "Scaling in seeds"). 1 (the default) is one call, the
+        reference. Seeds are independent, but XLA vectorises float functions differently at
+        different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
+        `bound_sqrt`; tests/test_driver.py), not bit for bit.
+
+    Several processes (`jax.distributed`): the seeds are sharded over every process's devices,
+    and each chunk's metrics are gathered whole onto every process (`devices.to_host`, a
+    collective), so every process must make the same calls; `on_chunk` gets the state as it
+    is, sharded over the processes (a checkpoint saves each process's own shards:
+    `checkpoint.Checkpointer`).
+    """
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}={v!r} must be an integer >= 1")
+    b = trainer.config.parallel_tasks
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if v % b:
+            raise ValueError(f"{name}={v} must be a multiple of parallel_tasks={b}")
+    trainer.check_config(cfg)
+    cfg = traced(cfg)
+    fn = trainer.run_chunk_grid if grid else trainer.run_chunk
+    if grid:  # the grid axis where it divides over the devices, else the seed axis
+        g = jax.tree.leaves(state)[0].shape[0]
+        state = devices.shard_leading(state, axis=0 if g % len(jax.devices()) == 0 else 1)
+    else:
+        state = devices.shard_leading(state)
+    seed_axis = 1 if grid else 0
+    n_seeds = jax.tree.leaves(state)[0].shape[seed_axis]
+    groups = default_seed_groups(n_seeds) if seed_groups == "auto" else seed_groups
+    if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1 or n_seeds % groups:
+        raise ValueError(f"seed_groups={groups!r} must be an integer >= 1 that divides the "
+                         f"{n_seeds} seeds")
+    size = n_seeds // groups
+    multi = devices.multi_process()
+    if multi and groups != 1:  # each group's gather is a collective: one order on every process
+        raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
+                         "processes run the seeds as one group (seed_groups 1)")
+
+    def split(tree):
+        if groups == 1:
+            return [tree]
+        return [jax.tree.map(lambda x: jax.lax.slice_in_dim(x, i * size, (i + 1) * size,
+                                                            axis=seed_axis), tree)
+                for i in range(groups)]
+
+    def join(trees, concatenate):
+        if groups == 1:
+            return trees[0]
+        return jax.tree.map(lambda *xs: concatenate(xs, axis=seed_axis), *trees)
+
+    pool = ThreadPoolExecutor(min(groups, devices.cores())) if groups > 1 else None
+    plan = chunk_plan(n_tasks, chunk_size)
+    compiled, compile_s = {}, 0.0
+    for k in sorted(set(plan), reverse=True):
+        t0 = time.perf_counter()
+        compiled[k] = fn.lower(split(state)[0], cfg, k).compile()
+        dt = time.perf_counter() - t0
+        compile_s += dt
+        if on_compile is not None:
+            on_compile(k, dt)
+    chunks, done, run_s = [], 0, 0.0
+    task_axis = 2 if grid else 1
+    parts = split(state)
+    try:
+        for k in plan:
+            if should_stop is not None and should_stop():
+                break
+            t0 = time.perf_counter()
+
+            def one(part, k=k):
+                st, mm = compiled[k](part, cfg)
+                return st, devices.to_host(mm)
+
+            outs = list(pool.map(one, parts)) if pool else [one(parts[0])]
+            parts = [o[0] for o in outs]
+            m = join([o[1] for o in outs], np.concatenate)
+            dt = time.perf_counter() - t0
+            run_s += dt
+            done += k
+            if collect:
+                chunks.append(m)
+            if on_chunk is not None:
+                on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    state = join(parts, jax.numpy.concatenate)
+    metrics = None
+    if collect and chunks:
+        metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis)
+                   for key in chunks[0]}
+    return DriveResult(state=state, tasks_done=done, metrics=metrics, compile_s=compile_s,
+                       run_s=run_s)
