@@ -1,6 +1,7 @@
-"""The package's layers: every module imports on its own, the import graph (lazy imports
-included) has no cycle, and dependencies point one way: cli -> commands -> run directory,
-driver, checkpoint, YAML -> core -> envs."""
+"""The package's layers, read from the paths alone: a module's layer is its first folder under
+`pblrl_jax/` (`cli.py` its own, the package's `__init__` and `legacy_names` the public face) or
+`envs/`. Every module imports on its own, the import graph (lazy imports included) has no cycle,
+dependencies point one way, and no command imports another command."""
 
 import ast
 import os
@@ -12,18 +13,10 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGES = ("pblrl_jax", "envs")
 
-# The layers, lowest first; a module may import only from its own layer or lower ones.
-LAYERS = {
-    "envs": 0,
-    "core": 1,  # everything in pblrl_jax not named below
-    "shell": 2,
-    "commands": 3,
-    "cli": 4,
-}
-SHELL = {"pblrl_jax.runs.driver", "pblrl_jax.runs.rundir", "pblrl_jax.runs.checkpoint", "pblrl_jax.runs.experiment_file",
-         "pblrl_jax.runs.experiment", "pblrl_jax.runs.sweep", "pblrl_jax.viz.plotting",
-         "pblrl_jax.runs.compilation_cache", "pblrl_jax.viz.export", "pblrl_jax.runs.footprint",
-         "pblrl_jax.runs.plugins", "pblrl_jax.runs.tracking", "pblrl_jax.runs.runformat"}
+# Lowest first; a module may import only from its own layer or lower ones.
+ORDER = ("envs", "core", "runs", "analysis", "viz", "commands", "cli", "face")
+LAYERS = {name: i for i, name in enumerate(ORDER)}
+FOLDERS = {"core", "runs", "analysis", "viz", "commands"}
 
 
 def _modules() -> dict:
@@ -42,15 +35,22 @@ MODULES = _modules()
 
 
 def _layer(mod: str) -> int:
-    if mod.startswith("envs"):
+    parts = mod.split(".")
+    if parts[0] == "envs":
         return LAYERS["envs"]
-    if mod == "pblrl_jax.cli":
+    if len(parts) > 1 and parts[1] in FOLDERS:
+        return LAYERS[parts[1]]
+    if parts[1:] == ["cli"]:
         return LAYERS["cli"]
-    if mod.startswith("pblrl_jax.commands"):
-        return LAYERS["commands"]
-    if mod in SHELL:
-        return LAYERS["shell"]
-    return LAYERS["core"]
+    if parts[1:] in ([], ["legacy_names"]):
+        return LAYERS["face"]
+    raise AssertionError(f"{mod}: a module of pblrl_jax/ outside a layer folder")
+
+
+@pytest.mark.unit
+def test_every_module_has_a_layer():
+    for m in MODULES:
+        _layer(m)
 
 
 def _imports(path: str) -> set:
@@ -72,6 +72,7 @@ def _imports(path: str) -> set:
 GRAPH = {m: _imports(p) - {m} for m, p in MODULES.items()}
 
 
+@pytest.mark.unit
 def test_no_import_cycle():
     # A package's __init__ importing its own submodules is not a cycle of concepts.
     graph = {m: {d for d in deps if not d.startswith(m + ".")} for m, deps in GRAPH.items()}
@@ -91,9 +92,17 @@ def test_no_import_cycle():
             visit(m, [])
 
 
+@pytest.mark.unit
 def test_dependencies_point_one_way():
     wrong = [(m, d) for m, deps in GRAPH.items() for d in deps if _layer(d) > _layer(m)]
     assert not wrong, f"imports against the layering (module -> dependency): {wrong}"
+
+
+@pytest.mark.unit
+def test_no_command_imports_another():
+    wrong = [(m, d) for m, deps in GRAPH.items() for d in deps
+             if m.startswith("pblrl_jax.commands.") and d.startswith("pblrl_jax.commands.")]
+    assert not wrong, f"a command importing another command (module -> dependency): {wrong}"
 
 
 def test_each_module_imports_alone():
