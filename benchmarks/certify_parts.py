@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pblrl_jax.analysis import certify as C
-from pblrl_jax.commands.run import load_checkpoint
+from pblrl_jax.runs.start import load_checkpoint
 
 
 def main(argv) -> None:

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pblrl_jax.core import vpg
-from pblrl_jax.commands.run import load_checkpoint
+from pblrl_jax.runs.start import load_checkpoint
 from pblrl_jax.core.costs import cost_weights
 from pblrl_jax.core.distributions import sample
 from pblrl_jax.core.loop import make_train

@@ -1,3 +1,4 @@
-"""The front ends of the `pblrl` subcommands: `run` (run and resume), `sweep`, `certify` and
-`info`. Each reads and writes run directories through `pblrl_jax.runs.rundir`, runs the loop through
-`pblrl_jax.runs.driver` and reports user errors as `pblrl_jax.runs.errors.PblrlError`s."""
+"""The `pblrl` subcommands, one module each (`run` also holds `resume`, `info` also `compare`):
+`register(subparsers, formatter)` adds its parser, epilog and `main`; `flags` holds the flags
+several share. A command reads and writes through `runs/`, `analysis/` and `viz/`, never
+through another command."""

@@ -401,13 +401,13 @@ def worker(payload: dict) -> dict:
     import jax.numpy as jnp
 
     from pblrl_jax.runs import compilation_cache, driver, experiment
-    from pblrl_jax.commands import run
+    from pblrl_jax.runs import start
 
     t_imported = time.time()
     cache = compilation_cache.setup(payload.get("cache_dir"))
     spec = run_spec_of(payload["doc"], payload["source"])
     cfg, n, tasks = spec.config, payload["seeds"], payload["tasks"]
-    trainer = run.make_trainer(spec)
+    trainer = start.make_trainer(spec)
     state = jax.block_until_ready(trainer.init(jnp.arange(n)))
     t_built = time.time()
     groups = payload["seed_groups"]
@@ -446,9 +446,8 @@ def worker(payload: dict) -> dict:
 
 
 def _package_root() -> str:
-    import pblrl_jax
-
-    return os.path.dirname(os.path.dirname(os.path.abspath(pblrl_jax.__file__)))
+    """The checkout (or site-packages) folder holding pblrl_jax/ and envs/."""
+    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def spawn(payload: dict) -> dict:
@@ -696,3 +695,74 @@ def _worker_main(argv: Sequence[str]) -> int:
 
 if __name__ == "__main__":
     sys.exit(_worker_main(sys.argv[1:]))
+
+
+BENCH_EPILOG = """\
+examples:
+  pblrl bench                                     # cartpole-goal: 1, 10, 100 seeds x 20 tasks
+  pblrl bench --env cartpole-goal cartpole-mass --seeds 1 10 --json
+  pblrl bench --env lunarlander-goal --seed-groups auto   # slow families: only when asked
+  pblrl bench --config experiments/fig2a.yaml --method maml --tasks 50
+  pblrl bench --quick --json                      # a smoke test (one compile in all)
+
+Each loop run and each compile run is a fresh subprocess (its own peak RSS and CPU%). Timings
+vary with the machine's load (the table's header gives the load average).
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl bench`'s flags."""
+    b = sub.add_parser("bench", help="throughput per task family: env steps, loop, compile",
+                       description="Measure, per task family: bare env steps/s against a "
+                                   "reference (gymnax / gymnasium) where installed; the loop's "
+                                   "env steps/s, tasks/s, peak RSS and CPU% at each seed count "
+                                   "(a subprocess each); compile time cold and warm, and the "
+                                   "warm start to the first task (docs/RUNNER.md).",
+                       epilog=BENCH_EPILOG, formatter_class=fmt)
+    b.add_argument("--env", action="extend", nargs="+", metavar="NAME",
+                   help="task families (repeatable, or comma-separated; default cartpole-goal, "
+                        "or the --config's env)")
+    b.add_argument("--method", metavar="M", help="method (default pblrl, or the --config's)")
+    b.add_argument("--config", metavar="CONFIG",
+                   help="experiment YAML for the config (its seeds/tasks/chunk are ignored)")
+    b.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
+    b.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help="seed counts of the loop runs (default 1 10 100)")
+    b.add_argument("--tasks", type=int, metavar="T", help="tasks per loop run (default 20)")
+    b.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call (default T)")
+    b.add_argument("--seed-groups", metavar="G",
+                   help="seed groups of the loop runs, an integer or auto (default auto, as pblrl "
+                        "run; G applies "
+                        "to seed counts it divides, 1 elsewhere)")
+    b.add_argument("--env-batch", type=int, metavar="B",
+                   help="envs of the bare-step scan (default 1024; fewer for slow families)")
+    b.add_argument("--env-steps", type=int, metavar="N",
+                   help="steps of the bare-step scan (default 300)")
+    b.add_argument("--quick", action="store_true",
+                   help="one seed count (the fewest), 2 tasks in chunks of 1, small batches "
+                        "(for tests)")
+    b.add_argument("--json", action="store_true",
+                   help="print one JSON object with every figure instead of tables")
+    b.add_argument("--quiet", action="store_true", help="no progress messages on stderr")
+    b.add_argument("--cache-dir", metavar="DIR",
+                   help="persistent compilation cache of the loop runs (default as `pblrl run`; "
+                        "'off' disables it); cold/warm compile always use a fresh one")
+    b.set_defaults(main=main)
+
+
+def main(a) -> int:
+    from pblrl_jax.runs import rundir
+
+    def say(msg: str) -> None:
+        if not a.quiet:
+            print(f"pblrl bench: {msg}", file=sys.stderr, flush=True)
+
+    with stdout_to_stderr():  # libraries print on import; stdout holds the report alone
+        plan = make_plan(a.env, method=a.method, config_path=a.config,
+                               overrides=a.overrides, seeds=a.seeds, tasks=a.tasks,
+                               chunk=a.chunk, seed_groups=a.seed_groups, env_batch=a.env_batch,
+                               env_steps=a.env_steps, quick=a.quick, cache_dir=a.cache_dir)
+        result = bench(plan, say=say)
+    print(rundir.to_json(result) if a.json else format_report(result))
+    return 0

@@ -10,6 +10,8 @@ write the certificates into the run directory.
 
 from __future__ import annotations
 
+from pblrl_jax.commands import flags
+
 import os
 import time
 from typing import Optional
@@ -18,7 +20,7 @@ from pblrl_jax.core import methods
 
 from pblrl_jax.runs import rundir
 from pblrl_jax.analysis.certify import VACUOUS, initial_cost
-from pblrl_jax.commands.run import load_checkpoint
+from pblrl_jax.runs.start import load_checkpoint
 from pblrl_jax.runs.errors import CheckpointError, ConfigError
 
 TERMS = {
@@ -220,3 +222,94 @@ def format_certificate(cert: dict) -> str:
                     + (" (" + ", ".join(f"{k} {v:.1f} s" for k, v in parts.items()) + ")"
                        if parts else ""))
     return "\n".join(rows)
+
+
+CERTIFY_EPILOG = """\
+examples:
+  pblrl certify runs/default                      # 1000 held-out tasks per seed
+  pblrl certify runs/fig2a/pblrl --tasks 2000 --delta 0.05
+  pblrl certify runs/default --step 100 --json    # an older checkpoint
+  pblrl certify runs/default --all --tasks 200    # every kept checkpoint, same held-out tasks
+  pblrl certify runs/default --all --union        # ... each at delta / K: all hold together
+  pblrl certify runs/protocol --span 500,1000 --span-samples 100  # spans of your choice
+  pblrl certify runs/protocol --joint             # all seeds in one statement
+
+Writes DIR/certificate.json (the latest call) and DIR/certificates/<tasks done>.json (one per
+certified checkpoint); `pblrl plot DIR` then marks the held-out cost at each certified meta update
+on the bounds figure.
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl certify`'s flags."""
+    c = sub.add_parser("certify", help="certify the distribution a PB-LRL run learned",
+                       description="Restore a run's checkpoint and, per seed, certify the "
+                                   "distribution learned at the last meta update (PAC-Bayes + "
+                                   "sample convergence on the re-created window, in cost and "
+                                   "in return units), check it on fresh held-out tasks, and "
+                                   "report the test-set and training-time bounds of the "
+                                   "distribution that generated the window "
+                                   "(docs/GUARANTEES.md).",
+                       epilog=CERTIFY_EPILOG, formatter_class=fmt)
+    c.add_argument("dir", metavar="DIR", help="a PB-LRL run directory")
+    c.add_argument("--tasks", type=int, default=1000, metavar="M",
+                   help="held-out tasks per seed (default %(default)s)")
+    c.add_argument("--delta", type=float, metavar="D", help="confidence (default: the run's)")
+    which = c.add_mutually_exclusive_group()
+    which.add_argument("--step", type=int, metavar="TASKS",
+                       help="checkpoint to use (default latest)")
+    which.add_argument("--all", action="store_true",
+                       help="certify every kept checkpoint past the first meta update (the "
+                            "bounds figure then shows the held-out cost at each)")
+    c.add_argument("--samples", type=int, default=10, metavar="L",
+                   help="fresh thetas of the learned distribution per window task "
+                        "(default %(default)s)")
+    c.add_argument("--union", action="store_true",
+                   help="with --all: every window at delta / K (K = windows certified), so the "
+                        "K statements hold together with probability 1 - 2 delta")
+    c.add_argument("--span", default="auto", metavar="auto|n1,n2,...|off",
+                   help="span certificates: the last n tasks against the prior in force before "
+                        "them, for each n declared here (default auto: N, 2N, 5N, 10N, 20N that "
+                        "fit the run), the union paid over them; off: one window only")
+    c.add_argument("--span-samples", type=int, default=None, metavar="L",
+                   help="fresh thetas of the learned distribution per span task (default 50)")
+    c.add_argument("--span-episodes", type=int, default=None, metavar="E",
+                   help="zero-shot episodes of each of those thetas (default 1: for a budget "
+                        "of L x E episodes, one per theta gives the most independent samples)")
+    c.add_argument("--seed-groups", type=flags.seed_groups, default="auto", metavar="G",
+                   help="evaluate the seeds in G equal groups from threads, at most one per "
+                        "core (default auto: one per core on a CPU; one jitted call keeps "
+                        "XLA's CPU runtime near one core)")
+    c.add_argument("--joint", action="store_true",
+                   help="all seeds together (each at delta / S, S = seeds): the S statements "
+                        "(x K windows with --all --union) hold together at the stated confidence")
+    c.add_argument("--json", action="store_true",
+                   help="print JSON instead of tables: a list with one object per seed (and per "
+                        "checkpoint with --all)")
+    c.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
+    c.set_defaults(main=main)
+
+
+def main(a) -> int:
+    from pblrl_jax.runs import compilation_cache, rundir
+
+    compilation_cache.setup(a.cache_dir)
+    if a.union and not a.all:
+        from pblrl_jax.runs.errors import ConfigError
+
+        raise ConfigError("--union applies to --all (one checkpoint is one window: K = 1)")
+    spans = parse_spans(a.span)
+    opts = dict(n_tasks=a.tasks, delta=a.delta, samples=a.samples, spans=spans,
+                span_samples=a.span_samples, span_episodes=a.span_episodes, joint=a.joint,
+                seed_groups=a.seed_groups)
+    if a.all:
+        certs = certify_all(a.dir, union=a.union, **opts)
+    else:
+        certs = [certify_dir(a.dir, step=a.step, **opts)]
+    if a.json:
+        print(rundir.to_json([s for c in certs for s in c["seeds"]]))
+    else:
+        print("\n\n".join(format_certificate(c) for c in certs))
+        print(f"written to {os.path.join(a.dir, rundir.CERTIFICATE_FILE)} and "
+              f"{os.path.join(a.dir, rundir.CERTIFICATES_DIR)}/")
+    return 0

@@ -160,3 +160,63 @@ def report(path: str, as_json: bool = False) -> tuple[str, list[str]]:
     if as_json:
         return rundir.to_json(dicts), damage
     return "\n\n".join(format_info(r, d) for r, d in zip(runs, dicts)), damage
+
+
+INFO_EPILOG = """\
+examples:
+  pblrl info runs/default
+  pblrl info runs/fig6a          # every run of a group
+  pblrl info runs/default --json
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl info` and `pblrl compare`."""
+    i = sub.add_parser("info", help="show a run's config, progress and latest metrics",
+                       description="Show config, progress, checkpoints and latest metrics of "
+                                   "each run at or below DIR.",
+                       epilog=INFO_EPILOG, formatter_class=fmt)
+    i.add_argument("dir", metavar="DIR", help="run or group directory")
+    i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    i.set_defaults(main=main)
+    _compare_parser(sub, fmt)
+
+
+def _compare_parser(sub, fmt) -> None:
+    """`pblrl compare`'s flags."""
+    cmp_ = sub.add_parser("compare", help="two runs side by side: intervals over seeds and "
+                                          "the probability of improvement",
+                          description="Per run, the per-seed mean task return over all tasks "
+                                      "and over the last --last tasks (the tasks both runs have "
+                                      "done), as mean and interquartile mean (IQM) with 95% "
+                                      "percentile-bootstrap intervals over seeds, and the "
+                                      "probability that a seed of A beats a seed of B with its "
+                                      "interval (rliable's conventions, pblrl_jax/core/intervals.py).",
+                          formatter_class=fmt)
+    cmp_.add_argument("dir_a", metavar="DIR_A", help="run directory A")
+    cmp_.add_argument("dir_b", metavar="DIR_B", help="run directory B")
+    cmp_.add_argument("--last", type=int, default=200, metavar="K",
+                      help="the late-learning measure's last tasks (default %(default)s)")
+    cmp_.add_argument("--json", action="store_true", help="print JSON instead of text")
+    cmp_.set_defaults(main=compare_main)
+
+
+def main(a) -> int:
+    from pblrl_jax.runs.errors import RunDirError
+
+    text, damage = report(a.dir, as_json=a.json)
+    print(text, flush=True)
+    if damage:  # the report is printed whole; the damage is the error
+        raise RunDirError(damage[0])
+    return 0
+
+
+def compare_main(a) -> int:
+    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs.errors import ConfigError
+
+    if a.last < 1:
+        raise ConfigError(f"--last={a.last} is invalid: allowed an integer >= 1")
+    d = compare(a.dir_a, a.dir_b, a.last)
+    print(rundir.to_json(d) if a.json else format_compare(d))
+    return 0

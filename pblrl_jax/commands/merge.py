@@ -167,7 +167,8 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
     out/<run>; returns {out, seed_ids, tasks_done, checkpoints, parts} (with `runs`, one such
     dict per run, for groups). Raises RunDirError (one line, nothing written) when they do not
     make one run (or one experiment)."""
-    from pblrl_jax.commands.run import _plot, say
+    from pblrl_jax.runs.distributed import say
+    from pblrl_jax.viz import plotting
 
     if len(dirs) < 2:
         raise RunDirError("merge needs at least two run directories")
@@ -202,7 +203,7 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
             runs = [write_run(os.path.join(out, n), plans[n]) for n in names]
         result = dict(runs[0], out=out, runs=runs)
     if plot:
-        _plot(quiet, out, out)
+        plotting.after_run(quiet)(out, out)
     steps = result["checkpoints"]
     say(quiet, f"{out}: merged {len(dirs)} " + ("groups" if all(groups) else "runs")
         + f": seeds {result['seed_ids']}, {result['tasks_done']} tasks, checkpoints "
@@ -213,7 +214,7 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
 
 def write_run(out: str, plan: Plan) -> dict:
     """Writes the merged run `plan` into `out` (new or emptied by `rundir.prepare_out`)."""
-    from pblrl_jax.commands.run import make_trainer
+    from pblrl_jax.runs.start import make_trainer
 
     parts, spec, done, steps = plan.parts, plan.spec, plan.done, plan.steps
     os.makedirs(out, exist_ok=True)
@@ -271,7 +272,7 @@ def _write_checkpoints(out: str, parts: list[Part], spec: RunSpec, trainer, step
     its own config) joined along the seed axis, with the merged run's identity and the merged
     metrics files up to that step."""
     from pblrl_jax.runs.checkpoint import Checkpointer
-    from pblrl_jax.commands.run import restore
+    from pblrl_jax.runs.start import restore
 
     ckpt = Checkpointer(rundir.RunPaths(out).checkpoints, keep=max(spec.keep, len(steps)))
     try:
@@ -306,3 +307,37 @@ def _mean_last_meta(parts: list[Part]) -> Optional[dict]:
         if k != "task" and all(isinstance(m.get(k), (int, float)) for m, _ in metas):
             out[k] = sum(m[k] * s for m, s in metas) / sum(s for _, s in metas)
     return out
+
+
+MERGE_EPILOG = """\
+examples:
+  pblrl run experiments/fig2a.yaml --seed-ids 0:5 --seed-groups 1 --out runs/job0   # job 0
+  pblrl run experiments/fig2a.yaml --seed-ids 5:10 --seed-groups 1 --out runs/job1  # job 1
+  pblrl merge runs/fig2a runs/job0 runs/job1   # = seeds 0:10 with --seed-groups 2, bit for bit
+
+Refused (one line, nothing written) unless the runs share their config but the seed range,
+their seeds per seed group and their tasks done, and their ranges neither overlap nor leave
+a gap. Checkpoints are merged at every step all runs keep.
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl merge`'s flags."""
+    mg = sub.add_parser("merge", help="join runs of one config holding disjoint seed ranges",
+                        description="Join run directories of one config that hold disjoint "
+                                    "seed ranges (`pblrl run --seed-ids A:B`, e.g. the jobs of "
+                                    "an array) into one run directory: metrics, checkpoints, "
+                                    "progress and summary, read by info, plot, export, certify "
+                                    "and continued by resume as one run.",
+                        epilog=MERGE_EPILOG, formatter_class=fmt)
+    mg.add_argument("out", metavar="OUT", help="the merged run directory (new)")
+    mg.add_argument("dirs", metavar="DIR", nargs="+", help="run directories to merge")
+    mg.add_argument("--overwrite", action="store_true", help="replace an existing OUT")
+    mg.add_argument("--quiet", action="store_true", help="no messages")
+    mg.add_argument("--no-plot", action="store_true", help="do not write OUT/plots/")
+    mg.set_defaults(main=main)
+
+
+def main(a) -> int:
+    merge(a.out, a.dirs, overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+    return 0

@@ -9,6 +9,8 @@ held-out tasks). `--key K` varies the fresh task, the sampled theta and the epis
 
 from __future__ import annotations
 
+from pblrl_jax.commands import flags
+
 import os
 from typing import Optional
 
@@ -16,6 +18,7 @@ import jax
 import numpy as np
 
 from pblrl_jax.runs.errors import ConfigError
+
 
 RENDER_STREAM = 0x7FFF_FFFC  # beside certify's HELDOUT / POSTERIOR / SPAN streams
 THETAS = ("mean", "sample")
@@ -74,7 +77,7 @@ def render_dir(run_dir: str, out: str, seed: int = 0, task="new", theta: str = "
     """
     from pblrl_jax.viz import frames as drawing
     from pblrl_jax.viz import render
-    from pblrl_jax.commands.run import load_checkpoint
+    from pblrl_jax.runs.start import load_checkpoint
     from pblrl_jax.core.loop import seed_key, task_keys
 
     # Every argument is checked before the (slow) restore.
@@ -127,3 +130,61 @@ def format_result(r: dict) -> str:
             f"seed {r['seed']} ({r['theta']} theta, checkpoint at {r['tasks_done']} tasks) on "
             f"{where} (task parameter {r['task_param']:.4g}): {r['episode_steps']} steps, "
             f"return {r['episode_return']:.4g}; drawn with {r['drawn_with']}")
+
+
+RENDER_EPILOG = """\
+examples:
+  pblrl render runs/default --out default.gif                  # seed 0, mean theta, a new task
+  pblrl render runs/default --seed 2 --task 199 --out t199.gif # the last task seed 2 trained on
+  pblrl render runs/fig4/pblrl --theta sample --key 3 --frames 100 --out lander.gif
+  pblrl render runs/fig5/pblrl --horizon 100 --out swimmer.gif # MUJOCO_GL=egl unless set
+
+A MAML run renders its meta-parameters phi (--theta mean); single_task its P_init.
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl render`'s flags."""
+    rd = sub.add_parser("render", help="a video of one episode of a run's learned policy",
+                        description="Restore a run's checkpoint, take one seed's learned policy "
+                                    "(the mean of its distribution, or a theta drawn from it), "
+                                    "roll one episode on a task of the run's stream or a fresh "
+                                    "one, and write it as a GIF (or MP4 where an ffmpeg writer "
+                                    "is installed). CartPole and LunarLander are drawn in 2-D, "
+                                    "Swimmer with MuJoCo's renderer (a 2-D projection without "
+                                    "OpenGL), other families as a plot of the observation.",
+                        epilog=RENDER_EPILOG, formatter_class=fmt)
+    rd.add_argument("dir", metavar="DIR", help="a run directory with checkpoints")
+    rd.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4", help="the video file")
+    rd.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default %(default)s)")
+    rd.add_argument("--task", default="new", metavar="T|new",
+                    help="task T of the seed's task stream (T < tasks done: one it trained on), "
+                         "or new: a fresh task from the family (default)")
+    rd.add_argument("--theta", choices=("mean", "sample"), default="mean",
+                    help="the distribution's mean (default) or a theta drawn from it")
+    rd.add_argument("--horizon", type=int, metavar="H",
+                    help="episode steps at most (default the run's horizon)")
+    rd.add_argument("--frames", type=int, metavar="F",
+                    help="frames at most, evenly spaced over the episode (default every step)")
+    rd.add_argument("--fps", type=float, metavar="R",
+                    help="frames per second (default the env's real time, at most 50)")
+    rd.add_argument("--step", type=int, metavar="TASKS", help="checkpoint (default latest)")
+    rd.add_argument("--key", type=int, default=0, metavar="K",
+                    help="varies the fresh task, the sampled theta and the episode's noise")
+    rd.add_argument("--json", action="store_true", help="print what was written as JSON")
+    rd.add_argument("--cache-dir", metavar="DIR", help="persistent JAX compilation cache")
+    rd.set_defaults(main=main)
+
+
+def main(a) -> int:
+    # MuJoCo picks its OpenGL platform when it is imported: an offscreen one (EGL) unless the
+    # user chose (osmesa, glfw); without a working one Swimmer falls back to a 2-D drawing.
+    if sys.platform.startswith("linux"):  # "egl" is not a valid value elsewhere
+        os.environ.setdefault("MUJOCO_GL", "egl")
+    from pblrl_jax.runs import compilation_cache, rundir
+
+    compilation_cache.setup(a.cache_dir)
+    r = render_dir(a.dir, a.out, seed=a.seed, task=a.task, theta=a.theta,
+                          horizon=a.horizon, frames=a.frames, fps=a.fps, step=a.step, key=a.key)
+    print(rundir.to_json(r) if a.json else format_result(r))
+    return 0

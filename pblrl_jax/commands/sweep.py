@@ -15,11 +15,15 @@ devices (`driver.run_chunks`); each chunk's metrics are gathered onto every proc
 
 from __future__ import annotations
 
+from pblrl_jax.commands import flags
+
 import os
 from typing import Optional
 
 from pblrl_jax.runs import devices, rundir, experiment_file as yaml_config
-from pblrl_jax.commands.run import make_trainer, primary_does, say, warn_no_meta_update
+from pblrl_jax.runs.distributed import primary_does, say
+from pblrl_jax.runs.groups import warn_no_meta_update
+from pblrl_jax.runs.start import make_trainer
 from pblrl_jax.core.config import TRACED, untraced
 from pblrl_jax.runs.errors import ConfigError
 
@@ -107,3 +111,57 @@ def _write(out: str, config_path: str, raw: dict, specs, keys: list, res, info: 
 
         plotting.plot_dirs([out])
     rundir.write_json(os.path.join(out, rundir.SWEEP_FILE), info)
+
+
+SWEEP_EPILOG = """\
+examples:
+  pblrl sweep experiments/fig6a.yaml                # its sweep: block (N = 25, 50, 100)
+  pblrl sweep experiments/default.yaml --grid beta=0.01,0.03 --grid lam=0.2,0.5 --seeds 4
+  pblrl sweep experiments/default.yaml \\
+      --set 'sweep=[{{alpha: 0.001, beta: 0.1}}, {{alpha: 0.01, beta: 0.03}}]'   # 2 points
+
+Sweepable (traced) keys: {traced}. A config's sweep: block is the same grid that
+`pblrl run` runs point by point; here every grid point x seed runs in one jitted, vmapped call,
+and each point is written to DIR/<key=value,...>/ as a finished run. A block may be a list of
+points (run as given, not crossed); --grid axes are crossed with each of them.
+"""
+
+
+def register(sub, fmt) -> None:
+    """`pblrl sweep`'s flags."""
+    from pblrl_jax.core.config import TRACED
+
+    w = sub.add_parser("sweep", help="a hyper-parameter grid x seeds in one jitted call",
+                       description="Run every point of a grid of traced hyper-parameters times "
+                                   "the seeds in one vmapped call.",
+                       epilog=SWEEP_EPILOG.format(traced=", ".join(TRACED)),
+                       formatter_class=fmt)
+    w.add_argument("config", metavar="CONFIG", help="experiment YAML with one method")
+    w.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a grid axis; repeatable (the grid is their product, crossed with the "
+                        "config's sweep: points)")
+    w.add_argument("--seeds", type=int, metavar="S")
+    w.add_argument("--tasks", type=int, metavar="T")
+    w.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-sweep)")
+    w.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
+    w.add_argument("--overwrite", action="store_true", help="replace an existing DIR")
+    flags.common(w)
+    flags.distributed_flags(w)
+    w.set_defaults(main=main)
+
+
+def main(a) -> int:
+    flags.initialize(a)  # before anything starts a JAX backend
+    from pblrl_jax.runs import compilation_cache
+    from pblrl_jax.runs.errors import ConfigError
+    from pblrl_jax.runs.sweep import parse_grid
+
+    compilation_cache.setup(a.cache_dir)
+    try:
+        grid = parse_grid(a.grid)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    sweep_to_dir(a.config, grid, out=a.out, overrides=a.overrides, settings=flags.settings(a),
+                       overwrite=a.overwrite, quiet=a.quiet, plot=not a.no_plot)
+    return 0

@@ -110,3 +110,37 @@ def summarize(config, metrics: dict, wall_s: float, compile_s: float) -> dict:
     if "window_n" in m:
         out["mean_window_n"] = float(np.nanmean(m["window_n"]))
     return out
+
+
+def chunk_stats(m: dict, dt: float, healthy=None) -> dict:
+    """The chunk's mean return and cost over the `healthy` seeds (bool[S]; all by default),
+    its env steps over all of them (they were all taken)."""
+    import numpy as np
+
+
+    steps = int(np.sum(m["steps"])) if "steps" in m else 0
+    if healthy is not None:
+        m = {k: v[healthy] for k, v in m.items()}
+    ret = task_returns(m)
+    out = {"mean_return": float(ret.mean()), "env_steps": steps,
+           "env_steps_per_s": steps / max(dt, 1e-9), "tasks_per_s": ret.shape[1] / max(dt, 1e-9)}
+    if "cost" in m:
+        out["mean_cost"] = float(np.mean(m["cost"]))
+    return out
+
+def last_meta(m: dict, offset: int, healthy=None) -> Optional[dict]:
+    import numpy as np
+
+
+    if healthy is not None:
+        m = {k: v[healthy] for k, v in m.items()}
+    if "is_meta" not in m or not np.all(np.any(m["is_meta"], axis=1)):
+        return None
+    j = last_meta_index(m["is_meta"])
+    rows = np.arange(j.shape[0])
+    out = {"task": offset + int(j.max()) + 1}
+    for k in META_KEYS + (("window_n",) if "window_n" in m else ()):
+        # Methods without a bound (MAML) record NaN there: leave the key out, not a NaN.
+        if k in m and not np.all(np.isnan(m[k][rows, j])):
+            out[k] = float(np.nanmean(m[k][rows, j]))
+    return out

@@ -361,3 +361,27 @@ def _plot_meta_options(option_runs: list, out: str, head: str, dpi: int) -> str:
     fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
+
+
+def after_run(quiet: bool):
+    """The end-of-run hook `runs.session` and `runs.groups` call as `plot(label, dir)`: writes
+    DIR/plots/returns.png (and _bounds) of a run or a group and says where; a failure is one
+    line and never fails the finished run, unless the disk is full (then nothing else would be
+    written either, and the error is raised)."""
+    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs.distributed import say
+    from pblrl_jax.runs.errors import is_disk_full
+
+    def plot(label: str, run_or_group: str) -> None:
+        try:
+            written = plot_dirs([run_or_group])
+        except Exception as e:
+            if is_disk_full(e):
+                if isinstance(e, OSError) and not e.filename:
+                    e.filename = os.path.join(run_or_group, rundir.PLOTS_DIR)
+                raise
+            say(quiet, f"{label}: plotting failed: {e}")
+            return
+        say(quiet, f"{label}: plots: {', '.join(written)}")
+
+    return plot

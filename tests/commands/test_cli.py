@@ -22,7 +22,8 @@ import yaml
 from pblrl_jax.runs import rundir
 
 from pblrl_jax import cli
-from pblrl_jax.commands import info, run
+from pblrl_jax.commands import info
+from pblrl_jax.core.metrics import last_meta
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -291,7 +292,7 @@ def test_last_meta_of_a_method_without_bound(baseline, tmp_path, capsys):
          "bound_sqrt": nan, "bound_klinv": nan}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert run._last_meta(m, 10) == {"task": 13}
+        assert last_meta(m, 10) == {"task": 13}
     from pblrl_jax.viz import plotting
 
     assert not plotting.has_bound(m)  # no empty bounds figure for MAML
@@ -330,7 +331,7 @@ def test_help(command, capsys):
 
 def test_run_header_shows_a_task_spec_as_written_and_n_only_where_read():
     from pblrl_jax.runs import experiment_file as yaml_config
-    from pblrl_jax.commands.run import describe
+    from pblrl_jax.runs.groups import describe
 
     spec = yaml_config.parse({"env": "gymnax/Pendulum-v1", "method": "single_task",
                               "env_kwargs": {"task": {"m": {"uniform": [0.5, 1.5], "min": 0.1}}}},

@@ -143,7 +143,7 @@ def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
 def test_a_damaged_shard_is_caught_on_one_process(setup, tmp_path):
     """Bit flips in process 1's shards of the last checkpoint: a one-process restore says the
     checkpoint is corrupted (orbax's read or the rows digest), the one before restores."""
-    from pblrl_jax.commands.run import load_checkpoint
+    from pblrl_jax.runs.start import load_checkpoint
     from pblrl_jax.runs.errors import CheckpointError
 
     run = str(tmp_path / "two")

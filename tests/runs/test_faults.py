@@ -71,8 +71,8 @@ if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
     rd.write_summary = die
 if kind == "kill_at_init":  # while the first program compiles: before any checkpoint
     import dataclasses
-    import pblrl_jax.commands.run as run_cmd
-    _make = run_cmd.make_trainer
+    import pblrl_jax.runs.start as run_start
+    _make = run_start.make_trainer
     def make(spec):
         trainer = _make(spec)
         def init(seed_ids):
@@ -83,16 +83,16 @@ if kind == "kill_at_init":  # while the first program compiles: before any check
                 return trainer.init(seed_ids)
             os.kill(os.getpid(), signal.SIGKILL)
         return dataclasses.replace(trainer, init=init)
-    run_cmd.make_trainer = make
+    run_start.make_trainer = make
 if kind == "nan_seed":  # seed ARG's method state made NaN before the loop runs: it diverges
     import jax, jax.numpy as jnp
-    import pblrl_jax.commands.run as run_cmd
-    _run = run_cmd.driver.run_chunks
+    import pblrl_jax.runs.driver as driver
+    _run = driver.run_chunks
     def run_chunks(trainer, state, *a, **k):
         poison = lambda x: (x.at[int(arg)].set(jnp.nan)
                             if jnp.issubdtype(x.dtype, jnp.floating) else x)
         return _run(trainer, state.replace(method=jax.tree.map(poison, state.method)), *a, **k)
-    run_cmd.driver.run_chunks = run_chunks
+    driver.run_chunks = run_chunks
 from pblrl_jax.cli import main
 sys.exit(main(sys.argv[1:]))
 """
@@ -458,7 +458,7 @@ def test_runaway_resume_is_refused(env, files, baseline, tmp_path, capsys):
 
 def test_footprint_admits_the_protocols_and_names_the_limit(monkeypatch):
     from pblrl_jax.runs import footprint, experiment_file as yaml_config
-    from pblrl_jax.commands.run import make_trainer
+    from pblrl_jax.runs.start import make_trainer
     from pblrl_jax.runs.errors import ConfigError
 
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
