@@ -59,10 +59,10 @@ def run_row(cfg: str, sets: list, out: str, seeds: int, tasks: int, groups: int)
 
 
 def summarise(out: str, heldout: int, samples: int) -> dict:
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store
     from pblrl_jax.core.metrics import task_returns
 
-    m, done = rundir.load_metrics(out)
+    m, done = metrics_store.load_metrics(out)
     r = task_returns(m)
     w_first, w_last = min(500, done), min(200, done)
     row = {"tasks": done, "seeds": r.shape[0]}

@@ -30,13 +30,13 @@ import numpy as np
 
 from pblrl_jax.viz import plotting
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.core.intervals import interval, probability_of_improvement
 from pblrl_jax.core.metrics import task_returns
 
 
 def run_result(run_dir: str) -> dict:
-    m, done = rundir.load_metrics(run_dir)
+    m, done = metrics_store.load_metrics(run_dir)
     if done == 0:
         raise SystemExit(f"{run_dir}: no metrics yet")
     ret = task_returns(m)  # [S, T]

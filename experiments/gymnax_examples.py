@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--seed-groups", type=int, default=1)
     a = ap.parse_args()
 
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store, rundir
     from pblrl_jax.core.metrics import task_returns
 
     rows = []
@@ -55,7 +55,7 @@ def main() -> None:
                 pblrl(*args)
         for method in ("pblrl", "single_task", "maml"):
             run = os.path.join(out, method)
-            m, done = rundir.load_metrics(run)
+            m, done = metrics_store.load_metrics(run)
             r = task_returns(m)
             tail = max(1, done // 5)
             s = json.load(open(os.path.join(run, "summary.json")))

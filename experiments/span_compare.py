@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.core.intervals import interval
 from pblrl_jax.core.metrics import task_returns
 
@@ -48,7 +48,7 @@ def run_rows(run_dir: str, seeds: tuple[int, int] | None) -> list[dict]:
     if "span_candidates" not in cert["seeds"][0]:
         raise SystemExit(f"{run_dir}: its certificate has no span certificates "
                          "(certify it with --span)")
-    m, done = rundir.load_metrics(run_dir)
+    m, done = metrics_store.load_metrics(run_dir)
     ret = task_returns(m)  # [S, T]
     ids = [int(i) for i in rundir.seed_ids(run_dir, ret.shape[0])]
     config = rundir.read_spec(run_dir).config

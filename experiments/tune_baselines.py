@@ -77,10 +77,10 @@ def design_args(grid) -> list:
 
 
 def returns(run_dir: str) -> np.ndarray:
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store
     from pblrl_jax.core.metrics import task_returns
 
-    m, _ = rundir.load_metrics(run_dir)
+    m, _ = metrics_store.load_metrics(run_dir)
     return task_returns(m)
 
 

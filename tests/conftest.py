@@ -17,7 +17,7 @@ TINY = {
 # Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
 SLOW_CLI = """
 import sys, time
-import pblrl_jax.runs.rundir as r
+import pblrl_jax.runs.metrics_store as r
 _write = r.write_chunk
 def slow(*a):
     out = _write(*a)

@@ -18,7 +18,7 @@ from typing import Optional
 
 from pblrl_jax.core import methods
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.analysis.certify import VACUOUS, initial_cost
 from pblrl_jax.runs.start import load_checkpoint
 from pblrl_jax.runs.errors import CheckpointError, ConfigError
@@ -53,7 +53,7 @@ TERMS = {
 
 def _initial_cost(run_dir: str, n_seeds: int):
     """The initial policy's cost per seed, from the run's metrics files (None if missing)."""
-    m, covered = rundir.load_metrics(run_dir)
+    m, covered = metrics_store.load_metrics(run_dir)
     v = initial_cost(m) if covered else None
     return v if v is not None and v.shape[0] == n_seeds else None
 
@@ -92,7 +92,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
     span_episodes = SPAN_EPISODES if span_episodes is None else span_episodes
 
     if rundir.is_run_dir(run_dir):  # damaged metrics: one line, before any compute
-        rundir.check_metrics(run_dir)
+        metrics_store.check_metrics(run_dir)
     spec, trainer, state, done = load_checkpoint(run_dir, step)
     if not methods.get(spec.config.method).has_bound:
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "

@@ -6,7 +6,7 @@ import json
 import os
 import socket
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.runs.errors import ConfigError, DamagedMetrics, RunDirError
 
 
@@ -37,9 +37,9 @@ def info_dict(run_dir: str) -> dict:
 
 
 def _metrics_damage(run_dir: str):
-    """The one-line message of the run's damaged metrics (rundir.checked_chunks), or None."""
+    """The one-line message of the run's damaged metrics (metrics_store.checked_chunks), or None."""
     try:
-        rundir.check_metrics(run_dir)
+        metrics_store.check_metrics(run_dir)
     except DamagedMetrics as e:
         return str(e)
     return None
@@ -57,7 +57,7 @@ def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
     for d in (dir_a, dir_b):
         if not rundir.is_run_dir(d):
             raise RunDirError(f"{d} is not a pblrl run directory")
-        m, done = rundir.load_metrics(d)
+        m, done = metrics_store.load_metrics(d)
         if done == 0:
             raise RunDirError(f"{d}: no metrics yet (no finished chunk)")
         rets.append(task_returns(m))
@@ -121,7 +121,7 @@ def format_info(run_dir: str, d: dict = None) -> str:
         lines.append(f"last meta:   task {lm['task']}: "
                      + (", ".join(parts) + " (mean over seeds)" if parts else "no bound (method "
                         "without a PAC-Bayes bound)"))
-    summary = rundir.read_summary(run_dir)
+    summary = metrics_store.read_summary(run_dir)
     for key, what in (("return_all", "all tasks"), ("return_last200", "last 200")):
         if summary and f"{key}_mean_ci95" in summary:
             lo, hi = summary[f"{key}_mean_ci95"]

@@ -24,7 +24,7 @@ from typing import Optional
 
 import numpy as np
 
-from pblrl_jax.runs import rundir, runformat
+from pblrl_jax.runs import metrics_store, rundir, runformat
 from pblrl_jax.runs.errors import RunDirError
 from pblrl_jax.runs.runformat import RunSpec
 
@@ -88,7 +88,7 @@ def read_parts(dirs: list[str]) -> list[Part]:
         if prog.get("status") not in MERGEABLE_STATUS:
             raise RunDirError(f"{d} is {prog.get('status')!r}, not finished or interrupted: "
                               f"`pblrl resume {d}` first")
-        _, covered = rundir.load_metrics(d)
+        _, covered = metrics_store.load_metrics(d)
         parts.append(Part(d, rundir.read_spec(d), prog, covered))
     return sorted(parts, key=lambda p: p.spec.seed_start)
 
@@ -243,7 +243,7 @@ def write_run(out: str, plan: Plan) -> dict:
         if "last_meta" in parts[0].progress:
             progress["last_meta"] = _mean_last_meta(parts)
         rundir.write_progress(out, progress)
-        rundir.write_summary(out, spec.config, totals["run_s"] + totals["compile_s"],
+        metrics_store.write_summary(out, spec.config, totals["run_s"] + totals["compile_s"],
                              totals["compile_s"], {"tasks_planned": spec.tasks,
                                                    "identity_hash": spec.identity_hash(),
                                                    "merged_from": sources})
@@ -254,7 +254,7 @@ def write_run(out: str, plan: Plan) -> dict:
 def _write_metrics(out: str, parts: list[Part], bounds: list[tuple[int, int]]) -> list:
     """The parts' metrics side by side (seed axis 0), written as one file per range of
     `bounds`; returns [(end task, file name, SHA-256)]."""
-    loaded = [rundir.load_metrics(p.path)[0] for p in parts]
+    loaded = [metrics_store.load_metrics(p.path)[0] for p in parts]
     keys = sorted(loaded[0])
     for p, m in zip(parts[1:], loaded[1:]):
         if sorted(m) != keys:
@@ -262,7 +262,7 @@ def _write_metrics(out: str, parts: list[Part], bounds: list[tuple[int, int]]) -
     written = []
     for a, b in bounds:
         chunk = {k: np.concatenate([m[k][:, a:b] for m in loaded], axis=0) for k in keys}
-        written.append((b, *rundir.write_chunk(out, a, b, chunk)))
+        written.append((b, *metrics_store.write_chunk(out, a, b, chunk)))
     return written
 
 

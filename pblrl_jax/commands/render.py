@@ -9,9 +9,9 @@ held-out tasks). `--key K` varies the fresh task, the sampled theta and the epis
 
 from __future__ import annotations
 
-from pblrl_jax.commands import flags
 
 import os
+import sys
 from typing import Optional
 
 import jax

@@ -20,7 +20,7 @@ from pblrl_jax.commands import flags
 import os
 from typing import Optional
 
-from pblrl_jax.runs import devices, rundir, experiment_file as yaml_config
+from pblrl_jax.runs import devices, metrics_store, rundir, experiment_file as yaml_config
 from pblrl_jax.runs.distributed import primary_does, say
 from pblrl_jax.runs.groups import warn_no_meta_update
 from pblrl_jax.runs.start import make_trainer
@@ -99,7 +99,7 @@ def _write(out: str, config_path: str, raw: dict, specs, keys: list, res, info: 
         d = info["dirs"][i]
         metrics = {k: v[i] for k, v in res.metrics.items()}
         point = {k: getattr(spec.config, k) for k in keys}
-        rundir.write_finished_run(
+        metrics_store.write_finished_run(
             d, spec, metrics, wall_s=wall / len(specs), compile_s=res.compile_s / len(specs),
             header=f"Grid point {spec.name} of `pblrl sweep {config_path}` (one vmapped call; "
                    "no checkpoints).",

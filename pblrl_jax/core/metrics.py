@@ -5,6 +5,8 @@ Metrics are numpy arrays with leading axes [S, T] (`METRIC_DOCS`).
 
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 
 METRIC_DOCS = {

@@ -87,10 +87,10 @@ def summarize(res: Results) -> dict:
 def save(res: Results, out_dir: str) -> dict:
     """Writes `res` as a finished run directory (config.yaml, metrics/, summary.json,
     progress.json: the format of `pblrl run`, without checkpoints); returns the summary."""
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store
     from pblrl_jax.runs.runformat import RunSpec
 
     spec = RunSpec(config=res.config, seeds=res.n_seeds, tasks=res.n_tasks, chunk=res.n_tasks,
                    checkpoint_every=res.n_tasks, keep=1)
-    return rundir.write_finished_run(out_dir, spec, res.metrics, res.wall_s, res.compile_s,
+    return metrics_store.write_finished_run(out_dir, spec, res.metrics, res.wall_s, res.compile_s,
                                      header="Saved by pblrl_jax.runs.experiment.save (no checkpoints).")

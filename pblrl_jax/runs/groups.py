@@ -10,7 +10,7 @@ import os
 import signal
 from typing import Callable, Optional
 
-from pblrl_jax.runs import devices, footprint, rundir, runformat, session, start
+from pblrl_jax.runs import devices, footprint, metrics_store, rundir, runformat, session, start
 from pblrl_jax.runs import experiment_file as yaml_config
 from pblrl_jax.runs.distributed import primary_does, say
 from pblrl_jax.runs.errors import ConfigError, Interrupted, RunDirError
@@ -153,9 +153,9 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: Optional[Callabl
             if resume and (rundir.is_run_dir(run_dir) or rundir.never_started(run_dir)):
                 prog = rundir.read_progress(run_dir) if rundir.is_run_dir(run_dir) else {}
                 if (prog.get("status") == "finished" and prog.get("tasks_done") == spec.tasks
-                        and rundir.read_summary(run_dir) is not None and step is None
-                        and not (repair and rundir.first_damaged_task(run_dir) is not None)):
-                    rundir.check_metrics(run_dir)  # damaged: refused, with --repair's hint
+                        and metrics_store.read_summary(run_dir) is not None and step is None
+                        and not (repair and metrics_store.first_damaged_task(run_dir) is not None)):
+                    metrics_store.check_metrics(run_dir)  # damaged: refused, with --repair's hint
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
                     continue
                 outcomes.append(session.execute(run_dir, rundir.read_spec(run_dir), fresh=False,

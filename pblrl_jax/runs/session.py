@@ -17,7 +17,7 @@ import time
 from typing import Callable, Optional
 
 from pblrl_jax.core.metrics import chunk_stats, last_meta
-from pblrl_jax.runs import devices, distributed, driver, faults, footprint, rundir, start
+from pblrl_jax.runs import devices, distributed, driver, faults, footprint, metrics_store, rundir, start
 from pblrl_jax.runs.distributed import ABORT, GO, SAVE, StartSync, say
 from pblrl_jax.runs.errors import ConfigError, Diverged, Interrupted, PblrlError, RunDirError, is_disk_full
 from pblrl_jax.runs.runformat import RunSpec
@@ -166,7 +166,7 @@ def _execute(run_dir, spec, trainer, *, fresh, quiet, stop, step, label, plot,
         s = (start.fresh(run_dir, spec, trainer, sync) if fresh else
              start.resumed(run_dir, spec, trainer, step, quiet, label, sync))
     except OSError as e:
-        if isfaults.disk_full(e):
+        if is_disk_full(e):
             raise faults.disk_full(run_dir, spec, e) from None
         raise
     return PrimaryRun(run_dir, spec, trainer, s, quiet=quiet, stop=stop, label=label,
@@ -201,7 +201,7 @@ class PrimaryRun:
         try:
             self.s.ckpt.save(step, self.s.state, self.ckpt_meta())
         except Exception as e:  # orbax raises many kinds
-            if isfaults.disk_full(e):  # this save's own failure (an earlier async one: `close`)
+            if is_disk_full(e):  # this save's own failure (an earlier async one: `close`)
                 self.s.ckpt.close(quiet=True)
                 raise faults.disk_full(self.run_dir, self.spec, e, self.write_progress,
                                  what=f"the checkpoint at task {step}") from None
@@ -211,7 +211,7 @@ class PrimaryRun:
         try:
             self.s.ckpt.close()  # waits for the async saves
         except Exception as e:
-            if isfaults.disk_full(e):
+            if is_disk_full(e):
                 raise
             raise faults.fail_checkpoint(self.run_dir, self.s.done, e) from None
 
@@ -224,7 +224,7 @@ class PrimaryRun:
     def write_summary(self) -> None:
         s = self.s
         wall = s.totals["run_s"] + s.totals["compile_s"]
-        rundir.write_summary(self.run_dir, self.spec.config, wall, s.totals["compile_s"],
+        metrics_store.write_summary(self.run_dir, self.spec.config, wall, s.totals["compile_s"],
                              _summary_extra(self.spec, s.diverged), drop_seeds=sorted(s.diverged))
 
     def outcome(self, status: str) -> RunOutcome:
@@ -269,7 +269,7 @@ class PrimaryRun:
         newly = faults.diverged_seeds(m, a, s.diverged)
         # Every seed's metrics are kept, the diverged ones' too: the `finite` flag marks their
         # tasks from the divergence on.
-        name, digest = rundir.write_chunk(run_dir, a, b, m)
+        name, digest = metrics_store.write_chunk(run_dir, a, b, m)
         s.digests[name] = digest
         healthy = faults.healthy(m, {**s.diverged, **newly})
         stats = chunk_stats(m, dt, healthy)
@@ -333,7 +333,7 @@ class PrimaryRun:
             return self.outcome("finished")
         except BaseException as e:
             s.ckpt.close(quiet=True)  # release orbax threads: no noise after the error message
-            if isinstance(e, Exception) and not isinstance(e, PblrlError) and isfaults.disk_full(e):
+            if isinstance(e, Exception) and not isinstance(e, PblrlError) and is_disk_full(e):
                 raise faults.disk_full(self.run_dir, spec, e, self.write_progress) from None
             if isinstance(e, KeyboardInterrupt):  # a second signal: not "killed?" in `info`
                 try:

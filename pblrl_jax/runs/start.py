@@ -11,7 +11,7 @@ import os
 import time
 from typing import Optional
 
-from pblrl_jax.runs import devices, faults, rundir, runformat
+from pblrl_jax.runs import devices, faults, metrics_store, rundir, runformat
 from pblrl_jax.runs.distributed import StartSync, primary_does, say
 from pblrl_jax.runs.errors import CheckpointError, ConfigError, RunDirError
 from pblrl_jax.runs.runformat import RunSpec
@@ -149,7 +149,7 @@ def resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bo
         raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below the "
                           f"{done} tasks already done")
     expected = meta.get("metrics_files", {})
-    rundir.verify_metrics(run_dir, done, expected)
+    metrics_store.verify_metrics(run_dir, done, expected)
     sync.ok(done, step)
 
     def discard() -> dict:
@@ -164,7 +164,7 @@ def resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bo
                 ck.delete(newer)
         finally:
             ck.close(quiet=True)
-        return rundir.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
+        return metrics_store.drop_metrics_after(run_dir, done, expected, say=lambda m: say(quiet, m))
 
     digests = {}
 
@@ -173,7 +173,7 @@ def resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bo
 
     state, meta, ckpt = shared_start(run_dir, spec, trainer, step, before_open)
     diverged = {}  # on_diverge=continue: the seeds marked so far, from the metrics on disk
-    for a, _, _, m in rundir.checked_chunks(run_dir, done):
+    for a, _, _, m in metrics_store.checked_chunks(run_dir, done):
         diverged.update(faults.diverged_seeds(m, a, diverged))
     totals = dict(meta.get("totals", {"run_s": 0.0, "compile_s": 0.0, "env_steps": 0}))
     progress["tasks"] = spec.tasks
@@ -185,7 +185,7 @@ def repair_step(run_dir: str, quiet: bool, label: str) -> tuple[bool, Optional[i
     """(fresh, step) of `resume --repair`: the loop is deterministic, so the chunks from the
     last checkpoint at or before the first damaged task on are recomputed bit for bit (fresh
     from task 0 when no kept checkpoint is that early). Intact metrics: a plain resume."""
-    first = rundir.first_damaged_task(run_dir)
+    first = metrics_store.first_damaged_task(run_dir)
     if first is None:
         say(quiet, f"{label}: metrics intact, nothing to repair")
         return False, None

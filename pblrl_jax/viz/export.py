@@ -23,7 +23,7 @@ import re
 
 import numpy as np
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.runs.errors import RunDirError
 from pblrl_jax.core.metrics import OPTION_METRIC_DOCS, task_returns
 
@@ -48,7 +48,7 @@ def metrics_frame(path: str):
         raise RunDirError(f"{path}: no pblrl run directories found")
     frames = []
     for run in runs:
-        m, done = rundir.load_metrics(run)
+        m, done = metrics_store.load_metrics(run)
         if not done:
             continue
         n_seeds = next(iter(m.values())).shape[0]

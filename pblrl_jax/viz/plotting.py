@@ -155,11 +155,11 @@ def _load_runs(dirs: list[str], names: Optional[list[str]] = None) -> tuple[list
     have at least one finished chunk; a run whose config.yaml was edited is warned about."""
     import sys
 
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store, rundir
 
     runs, run_dirs = [], []
     for label, r in _labels(dirs, names):
-        m, covered = rundir.load_metrics(r)
+        m, covered = metrics_store.load_metrics(r)
         if covered == 0:
             continue
         warning = rundir.config_edited(r)

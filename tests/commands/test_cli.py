@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
 from pblrl_jax.commands import info
@@ -43,7 +43,7 @@ def baseline(env, tiny_yaml, tmp_path_factory):
     """An uninterrupted run of the tiny config (in process)."""
     out = str(tmp_path_factory.mktemp("runs") / "baseline")
     assert cli.main(["run", tiny_yaml, "--out", out, "--quiet"]) == 0
-    metrics, covered = rundir.load_metrics(out)
+    metrics, covered = metrics_store.load_metrics(out)
     assert covered == TINY["tasks"]
     return out, metrics
 
@@ -90,7 +90,7 @@ def test_sigkill_then_resume_is_bit_identical(env, tiny_yaml, baseline, tmp_path
     assert "stopped (its process is gone" in info.format_info(out)
 
     assert cli.main(["resume", out, "--quiet"]) == 0
-    metrics, covered = rundir.load_metrics(out)
+    metrics, covered = metrics_store.load_metrics(out)
     assert covered == TINY["tasks"]
     assert _same(metrics, baseline[1])
     assert rundir.read_progress(out)["status"] == "finished"
@@ -112,7 +112,7 @@ def test_resume_if_exists_starts_then_continues_after_sigkill(env, tiny_yaml, ba
     assert rundir.read_progress(out)["tasks_done"] < TINY["tasks"]
     # The requeued job, the same command: continues from the checkpoint, bit-identically.
     assert cli.main(job + ["--quiet"]) == 0
-    metrics, covered = rundir.load_metrics(out)
+    metrics, covered = metrics_store.load_metrics(out)
     assert covered == TINY["tasks"] and _same(metrics, baseline[1])
     assert rundir.read_progress(out)["sessions"] == 2
     assert cli.main(job) == 0  # finished: a no-op
@@ -121,7 +121,7 @@ def test_resume_if_exists_starts_then_continues_after_sigkill(env, tiny_yaml, ba
     assert cli.main(job + ["--set", "N=4"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "holds a run of another config: N: 2 (run directory) -> 4" in err[0]
-    assert _same(rundir.load_metrics(out)[0], baseline[1])
+    assert _same(metrics_store.load_metrics(out)[0], baseline[1])
     assert cli.main(job + ["--overwrite"]) == 2
 
 
@@ -166,7 +166,7 @@ def test_sigint_checkpoints_exits_nonzero_and_resumes(env, tiny_yaml, baseline, 
     assert prog["tasks_done"] < TINY["tasks"]
     assert rundir.checkpoint_steps(out)[-1] == prog["tasks_done"]  # checkpointed on the way out
     assert cli.main(["resume", out, "--quiet"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline[1])
+    assert _same(metrics_store.load_metrics(out)[0], baseline[1])
 
 
 def _copy(baseline, tmp_path, name):
@@ -193,14 +193,14 @@ def test_changed_config_is_refused(baseline, tmp_path, capsys, changes, key):
     assert rc == 2, err
     assert "differs from the config the checkpoint was made with" in err and key in err
     assert "Traceback" not in err
-    assert rundir.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
+    assert metrics_store.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
 
 
 def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
     run_dir = _copy(baseline, tmp_path, "extended")
     _edit_config(run_dir, tasks=10)
     assert cli.main(["resume", run_dir, "--quiet"]) == 0
-    metrics, covered = rundir.load_metrics(run_dir)
+    metrics, covered = metrics_store.load_metrics(run_dir)
     assert covered == 10
     assert _same({k: v[:, :8] for k, v in metrics.items()}, baseline[1])
 
@@ -219,7 +219,7 @@ def test_a_run_dir_from_before_kernels_and_seed_groups_auto_resumes_exactly(env,
     _edit_config(short, tasks=8)
     assert cli.main(["resume", short, "--quiet"]) == 0
     assert cli.main(["run", tiny_yaml, "--out", full, *old]) == 0
-    assert _same(rundir.load_metrics(short)[0], rundir.load_metrics(full)[0])
+    assert _same(metrics_store.load_metrics(short)[0], metrics_store.load_metrics(full)[0])
 
 
 def test_corrupted_checkpoint_is_reported(baseline, tmp_path, capsys):
@@ -249,7 +249,7 @@ def test_existing_dir_refused_without_overwrite(env, tiny_yaml, baseline, tmp_pa
     rc = cli.main(["run", tiny_yaml, "--out", run_dir, "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "already exists" in err and "--overwrite" in err
-    assert rundir.load_metrics(run_dir)[1] == TINY["tasks"]  # untouched
+    assert metrics_store.load_metrics(run_dir)[1] == TINY["tasks"]  # untouched
     other = tmp_path / "not_a_run"
     other.mkdir()
     (other / "precious.txt").write_text("keep me")
@@ -258,7 +258,7 @@ def test_existing_dir_refused_without_overwrite(env, tiny_yaml, baseline, tmp_pa
     assert (other / "precious.txt").exists()
     assert cli.main(["run", tiny_yaml, "--out", run_dir, "--overwrite", "--quiet",
                      "--tasks", "4"]) == 0
-    assert rundir.load_metrics(run_dir)[1] == 4
+    assert metrics_store.load_metrics(run_dir)[1] == 4
 
 
 def test_plot_writes_pngs(baseline, tmp_path, capsys):

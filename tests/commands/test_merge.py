@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
 from pblrl_jax.commands import info, run
@@ -46,8 +46,8 @@ def _same(a: dict, b: dict) -> bool:
 
 
 def test_a_seed_range_holds_the_streams_of_the_bigger_run(runs):
-    full = rundir.load_metrics(runs["full"])[0]
-    job1, covered = rundir.load_metrics(runs["job1"])
+    full = metrics_store.load_metrics(runs["full"])[0]
+    job1, covered = metrics_store.load_metrics(runs["job1"])
     assert covered == TINY["tasks"] and job1["steps"].shape[0] == 2
     assert _same({k: v[2:4] for k, v in full.items()}, job1)
     assert rundir.read_config_mapping(runs["job1"])["seed_ids"] == "2:4"
@@ -58,9 +58,9 @@ def test_a_seed_range_holds_the_streams_of_the_bigger_run(runs):
 def test_merged_jobs_equal_the_single_run(runs, capsys):
     out = str(runs["d"] / "merged")
     assert cli.main(["merge", out, runs["job1"], runs["job0"], *QUIET]) == 0
-    merged, covered = rundir.load_metrics(out)
+    merged, covered = metrics_store.load_metrics(out)
     assert covered == TINY["tasks"]
-    assert _same(merged, rundir.load_metrics(runs["full"])[0])  # bit for bit
+    assert _same(merged, metrics_store.load_metrics(runs["full"])[0])  # bit for bit
     prog = rundir.read_progress(out)
     assert prog["status"] == "finished" and prog["seeds"] == 4
     assert prog["identity_hash"] == rundir.read_progress(runs["full"])["identity_hash"]
@@ -92,7 +92,7 @@ def test_merged_run_resumes_bit_identically(runs):
     with open(cfg, "w") as f:
         f.write(text)
     assert cli.main(["resume", out, *QUIET]) == 0
-    assert _same(rundir.load_metrics(out)[0], rundir.load_metrics(runs["full"])[0])
+    assert _same(metrics_store.load_metrics(out)[0], metrics_store.load_metrics(runs["full"])[0])
     # Tasks done differ: the 4-task job and the 8-task job do not make one run.
     with pytest.raises(Exception, match="has 8 tasks done and .* 4: resume the shorter"):
         from pblrl_jax.commands import merge
@@ -158,10 +158,10 @@ def test_groups_merge_run_by_run(runs):
     assert cli.main(["merge", out, *jobs, *QUIET]) == 0
     assert rundir.is_group_dir(out) and rundir.find_runs(out) == [
         os.path.join(out, "pblrl"), os.path.join(out, "single_task")]
-    assert _same(rundir.load_metrics(os.path.join(out, "pblrl"))[0],
-                 rundir.load_metrics(runs["full"])[0])
-    st = [rundir.load_metrics(os.path.join(j, "single_task"))[0] for j in jobs[::-1]]
-    assert _same(rundir.load_metrics(os.path.join(out, "single_task"))[0],
+    assert _same(metrics_store.load_metrics(os.path.join(out, "pblrl"))[0],
+                 metrics_store.load_metrics(runs["full"])[0])
+    st = [metrics_store.load_metrics(os.path.join(j, "single_task"))[0] for j in jobs[::-1]]
+    assert _same(metrics_store.load_metrics(os.path.join(out, "single_task"))[0],
                  {k: np.concatenate([m[k] for m in st]) for k in st[0]})
     assert cli.main(["resume", out, *QUIET]) == 0  # finished runs: nothing to do
     assert rundir.read_experiment(out).runs[0].seed_groups == 2

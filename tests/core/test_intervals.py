@@ -8,7 +8,7 @@ import scipy.stats
 
 from pblrl_jax.core import intervals
 
-from pblrl_jax.runs import rundir, experiment_file as yaml_config
+from pblrl_jax.runs import metrics_store, rundir, experiment_file as yaml_config
 
 from pblrl_jax import cli
 
@@ -63,7 +63,7 @@ def _fake_run(path, per_seed_return, tasks=8):
     r = np.asarray(per_seed_return, np.float32)[:, None, None] * np.ones((s, tasks, 2), np.float32)
     metrics = {"cost_returns": r, "finetune_returns": r, "steps": np.ones((s, tasks), np.int32),
                "cost": np.zeros((s, tasks), np.float32)}
-    rundir.write_finished_run(str(path), spec, metrics, 1.0, 0.5, "test")
+    metrics_store.write_finished_run(str(path), spec, metrics, 1.0, 0.5, "test")
     return str(path)
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
 from pblrl_jax.runs.checkpoint import Checkpointer
@@ -80,8 +80,8 @@ def _rel(a, b) -> float:
 
 
 def test_two_processes_equal_one_up_to_rounding(setup):
-    two, covered = rundir.load_metrics(setup["two"])
-    one = rundir.load_metrics(setup["one"])[0]
+    two, covered = metrics_store.load_metrics(setup["two"])
+    one = metrics_store.load_metrics(setup["one"])[0]
     assert covered == TINY["tasks"] and sorted(two) == sorted(one)
     assert two["steps"].shape[0] == TINY["seeds"]  # gathered whole, not per process
     diffs = {k: _rel(two[k], one[k]) for k in two}
@@ -129,12 +129,12 @@ def test_kill_then_two_process_resume_is_bit_identical(setup, env, capsys):
 
     rcs, outs = _wait(_launch(d, env, ["resume", killed, "--quiet", "--no-plot"]))
     assert rcs == [0, 0], outs
-    a, b = rundir.load_metrics(killed)[0], rundir.load_metrics(setup["two"])[0]
+    a, b = metrics_store.load_metrics(killed)[0], metrics_store.load_metrics(setup["two"])[0]
     assert all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)  # bit for bit
 
     # The same checkpoint resumed by one process: equal up to the same rounding.
     assert cli.main(["resume", alone, "--quiet", "--no-plot"]) == 0
-    c = rundir.load_metrics(alone)[0]
+    c = metrics_store.load_metrics(alone)[0]
     for k in c:
         assert (_rel(c[k], b[k]) < 1e-4) if k in ROUNDED else np.array_equal(
             c[k], b[k], equal_nan=True), k
@@ -170,7 +170,7 @@ def test_two_process_resume_of_a_one_process_checkpoint(setup, env):
     rcs, outs = _wait(_launch(d, env, ["resume", again, "--step", "4", "--quiet",
                                        "--no-plot"]))
     assert rcs == [0, 0], outs
-    a, b = rundir.load_metrics(again)[0], rundir.load_metrics(setup["one"])[0]
+    a, b = metrics_store.load_metrics(again)[0], metrics_store.load_metrics(setup["one"])[0]
     for k in a:
         assert (_rel(a[k], b[k]) < 1e-4) if k in ROUNDED else np.array_equal(
             a[k], b[k], equal_nan=True), k
@@ -194,8 +194,8 @@ def test_sweep_on_two_processes_equals_one(setup, env):
     assert sorted(os.listdir(two)) == sorted(os.listdir(one))
     diffs = {}
     for point in ("beta=0.01", "beta=0.05"):
-        a = rundir.load_metrics(os.path.join(two, point))[0]
-        b = rundir.load_metrics(os.path.join(one, point))[0]
+        a = metrics_store.load_metrics(os.path.join(two, point))[0]
+        b = metrics_store.load_metrics(os.path.join(one, point))[0]
         assert sorted(a) == sorted(b) and a["steps"].shape == (TINY["seeds"], 4)
         for k in a:
             diffs[k] = max(diffs.get(k, 0.0), _rel(a[k], b[k]))

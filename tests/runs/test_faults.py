@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
 
@@ -37,14 +37,15 @@ FAULTY_CLI = r"""
 import errno, os, signal, sys, time
 kind, _, arg = os.environ.get("FAULT", "").partition(":")
 import pblrl_jax.runs.rundir as rd
+import pblrl_jax.runs.metrics_store as ms
 from pblrl_jax.runs.checkpoint import Checkpointer
 if kind == "slow":  # sleep after each metrics chunk, so a signal can land mid-run
-    _write = rd.write_chunk
+    _write = ms.write_chunk
     def slow(*a):
         out = _write(*a)
         time.sleep(float(arg))
         return out
-    rd.write_chunk = slow
+    ms.write_chunk = slow
 if kind in ("kill_before_first_checkpoint", "enospc_at"):
     _save = Checkpointer.save
     def save(self, step, state, meta):
@@ -68,7 +69,7 @@ if kind == "enospc_writing":  # a full disk when summary.json or the plots are w
 if kind == "kill_at_summary":  # after the final checkpoint, before summary.json
     def die(*a, **k):
         os.kill(os.getpid(), signal.SIGKILL)
-    rd.write_summary = die
+    ms.write_summary = die
 if kind == "kill_at_init":  # while the first program compiles: before any checkpoint
     import dataclasses
     import pblrl_jax.runs.start as run_start
@@ -113,7 +114,7 @@ def baseline(env, files):
     cfg, _, d = files
     out = str(d / "baseline")
     assert cli.main(["run", cfg, "--out", out, "--quiet", "--no-plot"]) == 0
-    return rundir.load_metrics(out)[0]
+    return metrics_store.load_metrics(out)[0]
 
 
 def _cli(script, env, fault, *args, wait=True):
@@ -159,7 +160,7 @@ def test_concurrent_writers_are_refused(env, files, baseline):
     first.communicate(timeout=300)
     assert first.returncode == 0
     assert os.path.isfile(os.path.join(out, "summary.json"))
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 def test_kill_before_the_first_checkpoint_resumes_from_task_0(env, files, baseline):
@@ -172,7 +173,7 @@ def test_kill_before_the_first_checkpoint_resumes_from_task_0(env, files, baseli
     rc, _, err = _cli(script, env, "", "run", cfg, "--out", out, "--quiet")
     assert rc == 2 and f"pblrl resume {out}" in _one_line(err)
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 def test_kill_after_the_final_checkpoint_gets_its_summary_from_resume(env, files, baseline):
@@ -185,7 +186,7 @@ def test_kill_after_the_final_checkpoint_gets_its_summary_from_resume(env, files
     assert cli.main(["resume", out, "--quiet"]) == 0
     assert os.path.isfile(os.path.join(out, "summary.json"))
     assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 @pytest.mark.parametrize("trial", range(2))
@@ -202,7 +203,7 @@ def test_kill_at_a_random_moment_then_resume_is_bit_identical(env, files, baseli
     p.send_signal(signal.SIGKILL)
     p.communicate()
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 def test_disk_full_during_a_checkpoint(env, files, baseline):
@@ -216,7 +217,7 @@ def test_disk_full_during_a_checkpoint(env, files, baseline):
     assert rundir.checkpoint_steps(out) == [0]
     assert rundir.read_progress(out)["status"] == "failed: disk full"
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 @pytest.mark.parametrize("what, file", [("summary", "summary.json"),
@@ -234,7 +235,7 @@ def test_disk_full_writing_the_summary_or_plots(env, files, baseline, tmp_path, 
     assert rundir.read_progress(out)["status"] == "finished"
     assert os.path.isfile(os.path.join(out, "summary.json"))
     assert os.path.isfile(os.path.join(out, "plots", "returns.png"))
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 def test_divergence_stops_with_the_last_finite_checkpoint(env, files, tmp_path, capsys):
@@ -247,7 +248,7 @@ def test_divergence_stops_with_the_last_finite_checkpoint(env, files, tmp_path, 
     assert "diverged: seed" in err and "non-finite method." in err, err
     prog = rundir.read_progress(out)
     assert prog["status"] == "diverged" and "diverged" in prog["message"]
-    metrics, covered = rundir.load_metrics(out)
+    metrics, covered = metrics_store.load_metrics(out)
     assert covered == prog["tasks_done"] < TINY["tasks"]
     # Every seed's metrics up to the stop are kept, the diverged tasks marked by `finite`; the
     # last checkpoint holds finite numbers, so it is before the chunk that diverged.
@@ -273,8 +274,8 @@ def test_resume_from_an_older_checkpoint_with_newer_ones_present(env, files, bas
     assert cli.main(["resume", out, "--step", "4"]) == 0
     err = capsys.readouterr().err
     assert "discarding the checkpoints after task 4" in err
-    assert rundir.load_metrics(out)[1] == 12
-    m = rundir.load_metrics(out)[0]
+    assert metrics_store.load_metrics(out)[1] == 12
+    m = metrics_store.load_metrics(out)[0]
     _same({k: v[:, :8] for k, v in m.items()}, baseline)
 
 
@@ -416,8 +417,8 @@ def test_kill_during_the_first_compile_leaves_a_resumable_run(env, files, baseli
     os.remove(os.path.join(old, "progress.json"))
     assert cli.main(["resume", old, "--quiet", "--no-plot"]) == 0
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
-    assert _same(rundir.load_metrics(old)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(old)[0], baseline)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -529,9 +530,9 @@ def test_damaged_metrics_are_refused_by_every_reader_then_repaired(env, files, b
     assert _snapshot(out) == before  # no refused command deleted (or changed) anything
     assert not os.path.exists(tmp_path / "x.csv") and not os.path.exists(tmp_path / "x.png")
     assert cli.main(["resume", out, "--repair", "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
     assert cli.main(["info", out]) == 0
-    assert rundir.read_index(out) is not None  # a repaired legacy run has its index
+    assert metrics_store.read_index(out) is not None  # a repaired legacy run has its index
 
 
 def test_legacy_metrics_without_an_index_still_read(env, files, baseline, tmp_path):
@@ -539,12 +540,12 @@ def test_legacy_metrics_without_an_index_still_read(env, files, baseline, tmp_pa
     out = str(tmp_path / "legacy")
     shutil.copytree(str(d / "baseline"), out)
     os.remove(os.path.join(out, "metrics", "index.jsonl"))
-    assert rundir.read_index(out) is None
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert metrics_store.read_index(out) is None
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
     # A chunk past progress.json's tasks (a kill before it was counted) is not read.
     shutil.copy(os.path.join(out, "metrics", "chunk_00000006_00000008.npz"),
                 os.path.join(out, "metrics", "chunk_00000008_00000010.npz"))
-    assert rundir.load_metrics(out)[1] == TINY["tasks"]
+    assert metrics_store.load_metrics(out)[1] == TINY["tasks"]
 
 
 @pytest.fixture
@@ -601,7 +602,7 @@ def test_a_real_full_disk_is_one_true_line_and_resumes_bit_identically(env, file
         rundir.read_progress(out)["status"] == "failed: disk full")
     os.remove(filler)
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 @pytest.mark.parametrize("on_diverge", ["stop", "continue"])
@@ -616,7 +617,7 @@ def test_one_diverging_seed_keeps_the_healthy_seeds_data(env, files, baseline, t
                       "--no-plot", "--set", f"on_diverge={on_diverge}")
     prog = rundir.read_progress(out)
     assert prog["diverged_seeds"] == {"1": 0}
-    metrics, covered = rundir.load_metrics(out)
+    metrics, covered = metrics_store.load_metrics(out)
     assert not metrics["finite"][1].any()
     healthy = {k: v[:1] for k, v in baseline.items()}
     if on_diverge == "stop":
@@ -738,11 +739,11 @@ def test_resume_step_on_a_finished_run_and_a_corrupt_summary(env, files, baselin
     shutil.copytree(str(d / "baseline"), out)
     open(os.path.join(out, "summary.json"), "w").write('{"n_tasks": 8, "trunc')
     assert cli.main(["resume", out, "--quiet", "--no-plot"]) == 0  # rewrites the summary
-    assert rundir.read_summary(out)["n_tasks"] == TINY["tasks"]
+    assert metrics_store.read_summary(out)["n_tasks"] == TINY["tasks"]
     assert cli.main(["resume", out, "--step", "4", "--no-plot"]) == 0  # not ignored
     err = capsys.readouterr().err
     assert "resuming from the checkpoint at task 4/8" in err, err
-    assert _same(rundir.load_metrics(out)[0], baseline)
+    assert _same(metrics_store.load_metrics(out)[0], baseline)
 
 
 def test_a_second_sigterm_aborts_with_143_and_says_so(env, files, tmp_path):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir, tracking
+from pblrl_jax.runs import metrics_store, rundir, tracking
 
 from pblrl_jax import cli
 from pblrl_jax.runs.errors import ConfigError
@@ -34,7 +34,7 @@ def tracked(env, tiny_yaml, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("runs") / "tracked")
     assert cli.main(["run", tiny_yaml, "--out", out, "--quiet", "--no-plot",
                      "--logger", "tensorboard", "csv"]) == 0
-    return out, rundir.load_metrics(out)[0]
+    return out, metrics_store.load_metrics(out)[0]
 
 
 def read_events(logdir: str) -> dict:
@@ -103,7 +103,7 @@ def test_tensorboard_and_csv_read_back_equal_the_metrics(tracked):
 def test_tracking_leaves_the_metrics_unchanged(env, tracked, tiny_yaml, tmp_path):
     plain = str(tmp_path / "plain")
     assert cli.main(["run", tiny_yaml, "--out", plain, "--quiet", "--no-plot"]) == 0
-    m = rundir.load_metrics(plain)[0]
+    m = metrics_store.load_metrics(plain)[0]
     for k, v in tracked[1].items():
         np.testing.assert_array_equal(v, m[k], err_msg=k)
 
@@ -116,7 +116,7 @@ def test_a_resume_from_an_older_checkpoint_logs_each_task_once(env, tracked, tmp
     # From the checkpoint at task 4: tasks 5..8 run again; their rows are replaced, not doubled.
     assert cli.main(["resume", run_dir, "--step", "4", "--quiet", "--no-plot"]) == 0
     table = read_csv(os.path.join(rundir.RunPaths(run_dir).tracking, tracking.CSV_FILE))
-    for tag, series in expected(rundir.load_metrics(run_dir)[0]).items():
+    for tag, series in expected(metrics_store.load_metrics(run_dir)[0]).items():
         assert table[tag] == pytest.approx(series, rel=1e-12), tag
     assert rundir.read_spec(run_dir).logger == ("tensorboard", "csv")  # kept in config.yaml
 

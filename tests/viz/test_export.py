@@ -7,7 +7,7 @@ import pytest
 
 pd = pytest.importorskip("pandas")
 
-from pblrl_jax.runs import experiment, rundir  # noqa: E402
+from pblrl_jax.runs import experiment, metrics_store  # noqa: E402
 
 from pblrl_jax.viz import export
 
@@ -32,7 +32,7 @@ def test_frame_has_a_row_per_seed_and_task_and_every_metric(group):
     df = export.metrics_frame(group)
     assert len(df) == 2 * 2 * 7
     assert sorted(df["run"].unique()) == ["adaptive", "plain"]
-    m, _ = rundir.load_metrics(os.path.join(group, "plain"))
+    m, _ = metrics_store.load_metrics(os.path.join(group, "plain"))
     cols = set(df.columns)
     for k, v in m.items():
         want = {k} if v.ndim == 2 else {f"{k}[{j}]" for j in range(v.shape[2])}
@@ -53,7 +53,7 @@ def test_csv_round_trips_every_metric_exactly(group, tmp_path, capsys):
     assert "28 rows written" in capsys.readouterr().out
     back = export.frame_to_metrics(pd.read_csv(out))
     for name in ("plain", "adaptive"):
-        m, _ = rundir.load_metrics(os.path.join(group, name))
+        m, _ = metrics_store.load_metrics(os.path.join(group, name))
         assert sorted(back[name]) == sorted(m)
         for k, v in m.items():
             got = back[name][k]

@@ -49,10 +49,10 @@ def test_render_writes_a_gif_of_the_episode(run_dir, tmp_path, capsys):
 
 def test_task_t_is_the_runs_task_t(run_dir):
     """--task T re-creates the task the run drew at index T (its recorded task_param)."""
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import metrics_store
     from pblrl_jax.commands import render as cmd
 
-    metrics, _ = rundir.load_metrics(run_dir)
+    metrics, _ = metrics_store.load_metrics(run_dir)
     r = cmd.render_dir(run_dir, run_dir + "/../t2.gif", seed=1, task=2, horizon=2)
     assert r["task_param"] == pytest.approx(float(metrics["task_param"][1, 2]), rel=1e-6)
 
