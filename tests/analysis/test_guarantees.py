@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pblrl_jax.runs import rundir
+from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
 from pblrl_jax.analysis.certify import FIELDS, SPAN_FIELDS
@@ -118,8 +118,8 @@ def test_sweep_writes_runs_equal_to_separate_runs(tiny, capsys):
     runs = rundir.find_runs(out)
     assert [os.path.basename(r) for r in runs] == ["N=2", "N=3"]
     # The N=2 point is the same experiment as the plain run.
-    m_sweep, n = rundir.load_metrics(runs[0])
-    m_run, _ = rundir.load_metrics(run_dir)
+    m_sweep, n = metrics_store.load_metrics(runs[0])
+    m_run, _ = metrics_store.load_metrics(run_dir)
     assert n == 6
     for k in m_run:
         np.testing.assert_allclose(m_sweep[k], m_run[k], rtol=1e-5, atol=1e-6, err_msg=k)
@@ -143,8 +143,8 @@ def test_sweep_runs_a_list_of_points(tiny, capsys):
                      "--cache-dir", "off"]) == 0
     runs = rundir.find_runs(out)
     assert [os.path.basename(r) for r in runs] == ["N=2,beta=0.03", "N=3,beta=0.01"]
-    m_sweep, _ = rundir.load_metrics(runs[0])
-    m_run, _ = rundir.load_metrics(run_dir)
+    m_sweep, _ = metrics_store.load_metrics(runs[0])
+    m_run, _ = metrics_store.load_metrics(run_dir)
     for k in m_run:
         np.testing.assert_allclose(m_sweep[k], m_run[k], rtol=1e-5, atol=1e-6, err_msg=k)
     second = yaml.safe_load(open(os.path.join(runs[1], "config.yaml")))
