@@ -37,8 +37,8 @@ Backends (`backend=`, static like the integrator; only `physics_step` differs):
 - "mjx" (default): the substeps in MJX, float32, traced into the caller's XLA program; the path
   for accelerators.
 - "mujoco": the substeps in MuJoCo C, float64, on the host, through `jax.pure_callback`
-  (`MuJoCoStepper`): under any nesting of `vmap` the whole batch reaches one host call, which
-  steps it with `mujoco.rollout`. It runs on the host CPU (under a GPU backend every env step
+  (`MuJoCoStepper`, the general stepper of `envs/mujoco_stepper.py` at 4 substeps): under any
+  nesting of `vmap` the whole batch reaches one host call, which steps it with `mujoco.rollout`. It runs on the host CPU (under a GPU backend every env step
   would copy the batch to the host and back) and is not differentiable (no JVP rule); the
   learners never differentiate through the env (their gradients are of the log-probabilities of
   stored trajectories). As with MJX, each env step starts from qacc_warmstart = 0 (`rollout`
@@ -47,23 +47,23 @@ Backends (`backend=`, static like the integrator; only `physics_step` differs):
 
 from __future__ import annotations
 
-import copy
 import importlib.util
 import os
-import threading
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import mujoco
-import mujoco.rollout
 import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 from mujoco import mjx
 
+from envs import mujoco_stepper
 from envs.family import (BenchHints, TaskFamily, check_choice, check_number, check_order,
                          clipped_return_bounds)
+# The general C stepper's pieces under the names Swimmer's callers have used.
+from envs.mujoco_stepper import available_cores, full_physics_state, stepping_model  # noqa: F401
 
 FRAME_SKIP = 4
 TIMESTEP = 0.01
@@ -102,151 +102,16 @@ def swimmer_model(integrator: str = "rk4") -> mujoco.MjModel:
     return m
 
 
-def full_physics_state(m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """f64[B, 1 + nq + nv] mjSTATE_FULLPHYSICS rows (time 0, qpos, qvel) for qpos f[B, nq] and
-    qvel f[B, nv]. Needs a model whose full physics state is only those (no act, history,
-    mocap or plugin state), which `MuJoCoStepper` checks."""
-    b = qpos.shape[0]
-    state = np.zeros((b, 1 + m.nq + m.nv), np.float64)
-    state[:, 1:1 + m.nq] = qpos
-    state[:, 1 + m.nq:] = qvel
-    return state
-
-
-def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def stepping_model(m: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy of `m` for the C stepper with the contact pipeline switched off where the model can
-    have no contact (no geom with a nonzero contype or conaffinity, as in Swimmer): collision
-    detection then finds nothing either way, so every step is bit-identical (a test checks) and
-    ~10% cheaper. A model that can have contacts is copied unchanged."""
-    m = copy.deepcopy(m)
-    if not (np.any(m.geom_contype) or np.any(m.geom_conaffinity)):
-        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    return m
-
-
-class _Pool:
-    """One `mujoco.rollout.Rollout` with its MjData (one per worker thread) and, per batch size,
-    the model list and the preallocated input and output arrays of a checks-skipping call."""
-
-    def __init__(self, m: mujoco.MjModel, threads: int):
-        self.runner = mujoco.rollout.Rollout(nthread=threads)
-        self.data = [mujoco.MjData(m) for _ in range(max(threads, 1))]
-        self.buffers: dict = {}
-
-    def step(self, m: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray):
-        b = qpos.shape[0]
-        bufs = self.buffers.get(b)
-        if bufs is None:
-            nstate = 1 + m.nq + m.nv
-            bufs = self.buffers[b] = (
-                [m] * b, np.zeros((b, nstate)), np.zeros((b, FRAME_SKIP, m.nu)),
-                np.empty((b, FRAME_SKIP, nstate)), np.empty((b, FRAME_SKIP, m.nsensordata)))
-        models, init, control, state, sensordata = bufs
-        # Time stays 0 (column 0), as in full_physics_state.
-        init[:, 1:1 + m.nq] = qpos
-        init[:, 1 + m.nq:] = qvel
-        control[:] = ctrl[:, None]  # held for the FRAME_SKIP substeps
-        # No initial_warmstart: rollout starts each row from qacc_warmstart = 0, as MJX does.
-        # skip_checks: the shapes and dtypes are this method's own (the checked path would
-        # tile a [B, 1, nu] control itself; this one is [B, FRAME_SKIP, nu] already).
-        self.runner.rollout(models, self.data, init, control, skip_checks=True,
-                            nstep=FRAME_SKIP, state=state, sensordata=sensordata,
-                            control_spec=mujoco.mjtState.mjSTATE_CTRL.value)
-        return state[:, -1]
-
-
-class MuJoCoStepper:
-    """The host side of the "mujoco" backend: FRAME_SKIP MuJoCo C steps of a batch of states.
-
-    `stepper(qpos, qvel, ctrl)` takes f32[..., nq], f32[..., nv], f32[..., nu] with the same
-    leading dims (any number, including none), steps each row from time 0 with its control held
-    for FRAME_SKIP substeps in float64, and returns (qpos, qvel) as float32 with the input's
-    shapes. One `mujoco.rollout` call steps the whole batch, with its checks skipped and its
-    arrays preallocated per batch size (the Python around the C call costs ~0.1 ms, a third of
-    a 10-row call).
-
-    Threads: rows are independent, so the result is bit-identical whatever the thread count. A
-    batch of at least `min_rows` rows per worker is split over `threads` worker threads (one
-    shared thread pool); smaller batches, and a call that finds the pool busy (the loop's seed
-    groups, `driver.run_chunks(seed_groups=G)`, call in from G threads at once), step on the
-    calling thread, so the cores are never oversubscribed and small batches do not pay the
-    pool's hand-off (measured on 2 cores: 20 rows 0.67 ms on one thread, 0.54 ms on two;
-    100 rows 3.2 ms against 2.0 ms).
-
-    Pools are kept in a free list, not in a `threading.local`: XLA runs the callback on its own
-    worker threads, whose Python thread state (a `_DummyThread`'s) is cleared when each call
-    releases the GIL; that frees the thread's `threading.local` values, and freeing an MjData
-    there segfaulted (seen in `PyThreadState_Clear`, flaky). A call takes a pool (or makes one
-    when all are in use) and gives it back, so nothing is allocated per call once warm and no
-    MjData is stepped by two calls at once.
+class MuJoCoStepper(mujoco_stepper.MuJoCoStepper):
+    """Swimmer's host stepper: `envs.mujoco_stepper.MuJoCoStepper` with FRAME_SKIP substeps and
+    (qpos, qvel) out (its `mujoco.rollout` path).
 
     Args:
-      m: the model (its options are the physics; `swimmer_model`). The stepper steps
-        `stepping_model(m)`, bit-identical to `m`.
-      threads: worker threads for large batches; "auto" (default): the cores this process may
-        use (`available_cores`); 0 or 1: every batch on the calling thread.
-      min_rows: rows per worker below which a batch stays on the calling thread.
+      m: the model (`swimmer_model`). threads, min_rows: as the general stepper's.
     """
 
     def __init__(self, m: mujoco.MjModel, threads: int | str = "auto", min_rows: int = 16):
-        if threads == "auto":
-            threads = available_cores()
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 0:
-            raise ValueError(f"threads={threads!r} is invalid: allowed an integer >= 0 or 'auto'")
-        if isinstance(min_rows, bool) or not isinstance(min_rows, int) or min_rows < 1:
-            raise ValueError(f"min_rows={min_rows!r} is invalid: allowed an integer >= 1")
-        full = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        if full != 1 + m.nq + m.nv:
-            raise ValueError(f"model's full physics state has {full} numbers: allowed only "
-                             f"time, qpos, qvel ({1 + m.nq + m.nv})")
-        self.model = stepping_model(m)
-        self.threads = threads if threads > 1 else 0
-        self.min_rows = min_rows
-        self._free: list = []  # idle single-thread pools
-        self._threaded = None  # the one multi-thread pool, made on first use
-        self._threaded_busy = False
-        self._lock = threading.Lock()
-
-    def _take(self, rows: int):
-        with self._lock:
-            if self.threads and rows >= self.min_rows * self.threads and not self._threaded_busy:
-                self._threaded_busy = True
-                if self._threaded is None:
-                    self._threaded = _Pool(self.model, self.threads)
-                return self._threaded
-            if self._free:
-                return self._free.pop()
-        return _Pool(self.model, 0)
-
-    def _give_back(self, pool: _Pool) -> None:
-        with self._lock:
-            if pool is self._threaded:
-                self._threaded_busy = False
-            else:
-                self._free.append(pool)
-
-    def __call__(self, qpos, qvel, ctrl):
-        m = self.model
-        lead = np.shape(qpos)[:-1]
-        qpos = np.asarray(qpos).reshape(-1, m.nq)
-        qvel = np.asarray(qvel).reshape(-1, m.nv)
-        ctrl = np.asarray(ctrl).reshape(-1, m.nu)
-        pool = self._take(qpos.shape[0])
-        try:
-            last = pool.step(m, qpos, qvel, ctrl)
-            out = (last[:, 1:1 + m.nq].astype(np.float32).reshape(lead + (m.nq,)),
-                   last[:, 1 + m.nq:].astype(np.float32).reshape(lead + (m.nv,)))
-        finally:
-            self._give_back(pool)
-        return out
+        super().__init__(m, FRAME_SKIP, threads=threads, min_rows=min_rows)
 
 
 @struct.dataclass
@@ -316,13 +181,9 @@ class SwimmerVel(environment.Environment[EnvState, EnvParams]):
         return d.qpos, d.qvel
 
     def _mujoco_physics_step(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array):
-        """`physics_step` on MuJoCo C. vmap_method="broadcast_all": under nested vmap (seeds x
-        episodes) the callback gets every argument with all the batch dims, [S, E, 5], in one
-        host call (the stepper flattens them), instead of one call per row."""
-        args = tuple(jnp.asarray(x, jnp.float32) for x in (qpos, qvel, ctrl))
-        out = (jax.ShapeDtypeStruct(args[0].shape, jnp.float32),
-               jax.ShapeDtypeStruct(args[1].shape, jnp.float32))
-        return jax.pure_callback(self.stepper, out, *args, vmap_method="broadcast_all")
+        """`physics_step` on MuJoCo C: one host call per batched step
+        (`mujoco_stepper.host_physics_step`)."""
+        return mujoco_stepper.host_physics_step(self.stepper, qpos, qvel, ctrl)
 
     def step_env(self, key: jax.Array, state: EnvState, action: Any, params: EnvParams):
         del key  # deterministic dynamics
