@@ -13,7 +13,8 @@ seeds: 10
 tasks: 2000
 chunk: 100
 checkpoint_every: 500
-# The kernels docs/RESULTS.md's figures from this file were made with, pinned so that a rerun
-# reproduces them; without this line the default, closed, is faster (its learning matches within
-# seed noise: docs/RESULTS.md, "Round 3, session 15").
+# Pinned like the figure files; docs/RESULTS.md's adaptive-N table from this file was made before
+# the setting existed, i.e. with kernels: reference (set it here to rerun the table so). Without
+# this line the default, closed, is faster (its learning matches within seed noise:
+# docs/RESULTS.md, "The gradient's backward pass by hand").
 kernels: fast

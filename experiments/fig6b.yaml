@@ -17,5 +17,5 @@ chunk: 50
 checkpoint_every: 100
 # The kernels docs/RESULTS.md's figures from this file were made with, pinned so that a rerun
 # reproduces them; without this line the default, closed, is faster (its learning matches within
-# seed noise: docs/RESULTS.md, "Round 3, session 15").
+# seed noise: docs/RESULTS.md, "The gradient's backward pass by hand").
 kernels: fast

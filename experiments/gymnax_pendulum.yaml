@@ -14,5 +14,5 @@ seeds: 4
 tasks: 200
 # The kernels docs/RESULTS.md's figures from this file were made with, pinned so that a rerun
 # reproduces them; without this line the default, closed, is faster (its learning matches within
-# seed noise: docs/RESULTS.md, "Round 3, session 15").
+# seed noise: docs/RESULTS.md, "The gradient's backward pass by hand").
 kernels: fast

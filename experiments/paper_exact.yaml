@@ -14,7 +14,7 @@ horizon: 300
 episodes: {cost: 10, finetune: 10, per_update: 1}
 chunk: 100
 checkpoint_every: 100
-# The kernels docs/RESULTS.md's figures from this file were made with, pinned so that a rerun
-# reproduces them; without this line the default, closed, is faster (its learning matches within
-# seed noise: docs/RESULTS.md, "Round 3, session 15").
+# Pinned like the figure files, so that its runs compare with theirs; without this line the
+# default, closed, is faster (its learning matches within seed noise: docs/RESULTS.md, "The
+# gradient's backward pass by hand").
 kernels: fast
