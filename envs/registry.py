@@ -1,10 +1,11 @@
 """Task-family registry, a plain table: name -> factory ("module:function", imported on first
-use, so MuJoCo loads only for Swimmer-Vel).
+use, so MuJoCo loads only for the MuJoCo families).
 
 A factory is `f(max_steps=300, **task_kwargs) -> TaskFamily`; its signature holds the task
 arguments' defaults (the only place they are written) and its body checks their values.
 `gymnax/<id>` names any gymnax environment as a family drawn from the config
-(`envs/gymnax_family.py`); `register_family(name, factory)` adds a user's own (docs/EXTENDING.md).
+(`envs/gymnax_family.py`), `brax/<name>` a brax one (`envs/brax_family.py`);
+`register_family(name, factory)` adds a user's own (docs/EXTENDING.md).
 """
 
 from __future__ import annotations
@@ -22,28 +23,35 @@ FAMILIES: dict[str, Union[str, Callable[..., TaskFamily]]] = {
     "lunarlander": "envs.lunarlander:lunarlander",
     "lunarlander-goal": "envs.lunarlander:lunarlander_goal",
     "swimmer-vel": "envs.swimmer:swimmer_vel",
+    "halfcheetah-vel": "envs.locomotion:halfcheetah_vel",
+    "halfcheetah-dir": "envs.locomotion:halfcheetah_dir",
+    "ant-dir": "envs.locomotion:ant_dir",
+    "ant-goal": "envs.locomotion:ant_goal",
 }
 
 
 GYMNAX_PREFIX = "gymnax/"
+BRAX_PREFIX = "brax/"
+PREFIXES = (GYMNAX_PREFIX, BRAX_PREFIX)
 
 
 def names() -> list[str]:
-    """The registered task-family names (plus any `gymnax/<id>`, see `is_known`)."""
-    return sorted(FAMILIES)
+    """The registered task-family names in registration order, the built-in ones first in the
+    table's order (plus any `gymnax/<id>` or `brax/<name>`, see `is_known`)."""
+    return list(FAMILIES)
 
 
 def is_known(name: str) -> bool:
-    return name in FAMILIES or (isinstance(name, str) and name.startswith(GYMNAX_PREFIX))
+    return name in FAMILIES or (isinstance(name, str) and name.startswith(PREFIXES))
 
 
 def register_family(name: str, factory: Callable[..., TaskFamily],
                     overwrite: bool = False) -> None:
     """Adds a task family: `factory(max_steps=300, **task_kwargs) -> TaskFamily`, its
     signature holding the task arguments' defaults. Refuses a taken name unless `overwrite`."""
-    if not isinstance(name, str) or not name or name.startswith(GYMNAX_PREFIX):
+    if not isinstance(name, str) or not name or name.startswith(PREFIXES):
         raise ValueError(f"family name {name!r} is invalid: allowed a non-empty string not "
-                         f"starting with {GYMNAX_PREFIX!r}")
+                         f"starting with {' or '.join(map(repr, PREFIXES))}")
     if not callable(factory):
         raise ValueError(f"family {name!r}: factory {factory!r} is not callable")
     if "max_steps" not in inspect.signature(factory).parameters:
@@ -58,9 +66,14 @@ def factory(name: str) -> Callable[..., TaskFamily]:
         from envs.gymnax_family import gymnax_family
 
         return functools.partial(gymnax_family, name[len(GYMNAX_PREFIX):])
+    if isinstance(name, str) and name.startswith(BRAX_PREFIX):
+        from envs.brax_family import brax_family
+
+        return functools.partial(brax_family, name[len(BRAX_PREFIX):])
     if name not in FAMILIES:
-        raise ValueError(f"env={name!r} is invalid: allowed one of {names()}, or "
-                         f"{GYMNAX_PREFIX}<id> for a gymnax environment")
+        raise ValueError(f"env={name!r} is invalid: allowed one of {names()}, "
+                         f"{GYMNAX_PREFIX}<id> for a gymnax environment or {BRAX_PREFIX}<name> "
+                         f"for a brax one")
     target = FAMILIES[name]
     if callable(target):
         return target
