@@ -49,7 +49,7 @@ def main() -> None:
     import jax
     import jax.numpy as jnp
 
-    from pblrl_jax.runs import devices
+    from pblrl_jax.runs import devices, seed_groups
     from pblrl_jax.core.config import traced
     from pblrl_jax.core.loop import make_train
     from pblrl_jax.runs.experiment_file import load
@@ -62,7 +62,7 @@ def main() -> None:
     seeds = a.seeds or spec.seeds
     tasks = a.tasks or spec.tasks
     chunk = min(a.chunk or spec.chunk or tasks, tasks)
-    groups = devices.default_seed_groups(seeds)
+    groups = seed_groups.default(seeds)
     out = {"config": a.config, "overrides": a.set, "xla_flags": a.xla_flags,
            "seeds_per_group": seeds // groups, "chunk": chunk}
 

@@ -22,7 +22,7 @@ from pblrl_jax.runs import experiment
 from pblrl_jax.core.config import Config
 from pblrl_jax.core.policy import KERNELS
 from figure_results import cell, poi_cell
-from pblrl_jax.runs.experiment_file import seed_groups_value
+from pblrl_jax.runs.seed_groups import parse as seed_groups_value
 
 SETTINGS = {
     # The authors' published PB-LRL reference protocol (their logs: PB-LRL 41.8 +- 12.0,

@@ -117,21 +117,13 @@ def split_names(values: Optional[Sequence[str]]) -> list:
 
 
 def parse_seed_groups(text) -> object:
-    """"auto" (also for None: as `pblrl run`) or an integer >= 1."""
-    from pblrl_jax.runs.experiment_file import seed_groups_value
+    """"auto" (also for None: as `pblrl run`) or an integer >= 1 (`seed_groups.parse`)."""
+    from pblrl_jax.runs import seed_groups
 
-    g = "auto" if text is None else seed_groups_value(text)
+    g = seed_groups.AUTO if text is None else seed_groups.parse(text)
     if g is None:
         raise ConfigError(f"--seed-groups {text!r} is invalid: allowed an integer >= 1 or auto")
     return g
-
-
-def groups_for(seed_groups, n_seeds: int) -> object:
-    """The seed groups a run of `n_seeds` uses: G where G divides the seeds, else 1 (so that one
-    --seed-groups serves 1, 10 and 100 seeds); "auto" as it is (the driver picks)."""
-    if seed_groups == "auto" or n_seeds % seed_groups == 0:
-        return seed_groups
-    return 1
 
 
 def base_doc(config_path: Optional[str], overrides: Sequence[str] = (),
@@ -199,6 +191,7 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
     """Validates the flags (one-line `ConfigError`s naming the value and what is allowed) and
     every family's config; None means the default (see `sizes`)."""
     from envs import registry
+    from pblrl_jax.runs import seed_groups as seed_groups_mod
 
     for flag, v in (("--tasks", tasks), ("--chunk", chunk), ("--env-batch", env_batch),
                     ("--env-steps", env_steps)):
@@ -228,6 +221,11 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
                 raise ConfigError(f"{flag}={v} is invalid for {name}: the config's "
                                   f"parallel_tasks={unit} needs a multiple of {unit}")
         n_tasks = -(-sz["tasks"] // unit) * unit
+        for n in sz["seeds"]:  # each loop run's G, refused here when it does not divide
+            try:
+                seed_groups_mod.resolve(groups, n, "--seed-groups")
+            except ValueError as e:
+                raise ConfigError(f"{e} (with --seeds {n} for {name})") from None
         fams.append(FamilyPlan(env=name, doc=fs, env_batch=sz["env_batch"],
                                env_steps=sz["env_steps"], reps=sz["reps"],
                                gym_steps=sz["gym_steps"], seeds=tuple(sz["seeds"]),
@@ -401,7 +399,7 @@ def worker(payload: dict) -> dict:
     import jax.numpy as jnp
 
     from pblrl_jax.runs import compilation_cache, driver, experiment
-    from pblrl_jax.runs import start
+    from pblrl_jax.runs import seed_groups, start
 
     t_imported = time.time()
     cache = compilation_cache.setup(payload.get("cache_dir"))
@@ -411,7 +409,7 @@ def worker(payload: dict) -> dict:
     state = jax.block_until_ready(trainer.init(jnp.arange(n)))
     t_built = time.time()
     groups = payload["seed_groups"]
-    groups = driver.default_seed_groups(n) if groups == "auto" else groups
+    groups = seed_groups.resolve(groups, n)
     marks = {}
 
     def on_compile(k, dt):  # the last call comes right before the first chunk runs
@@ -482,7 +480,7 @@ def loop_runs(fp: FamilyPlan, plan: Plan, cache_dir: Optional[str],
     for n in fp.seeds:
         say(f"{fp.env}: loop, {n} seed(s) x {fp.tasks} tasks (chunk {fp.chunk})")
         out.append(spawn({"doc": fp.doc, "source": plan.source, "seeds": n, "tasks": fp.tasks,
-                          "chunk": fp.chunk, "seed_groups": groups_for(plan.seed_groups, n),
+                          "chunk": fp.chunk, "seed_groups": plan.seed_groups,
                           "cache_dir": cache_dir}))
     return out
 
@@ -494,7 +492,7 @@ def compile_runs(fp: FamilyPlan, plan: Plan, cache_dir: str,
     compilation cache `cache_dir` (empty before the cold run)."""
     n = min(fp.seeds)
     payload = {"doc": fp.doc, "source": plan.source, "seeds": n, "tasks": fp.unit,
-               "chunk": fp.unit, "seed_groups": groups_for(plan.seed_groups, n),
+               "chunk": fp.unit, "seed_groups": plan.seed_groups,
                "cache_dir": cache_dir}
     say(f"{fp.env}: compile, cold ({n} seed(s), one chunk of {fp.unit} task(s), empty cache)")
     cold = spawn(payload)
@@ -733,8 +731,7 @@ def register(sub, fmt) -> None:
     b.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call (default T)")
     b.add_argument("--seed-groups", metavar="G",
                    help="seed groups of the loop runs, an integer or auto (default auto, as pblrl "
-                        "run; G applies "
-                        "to seed counts it divides, 1 elsewhere)")
+                        "run; an integer must divide every seed count)")
     b.add_argument("--env-batch", type=int, metavar="B",
                    help="envs of the bare-step scan (default 1024; fewer for slow families)")
     b.add_argument("--env-steps", type=int, metavar="N",

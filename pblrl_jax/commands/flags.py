@@ -9,9 +9,9 @@ import argparse
 
 def seed_groups(text: str):
     """--seed-groups: "auto" or an integer >= 1 (checked against the seeds by the config)."""
-    from pblrl_jax.runs.experiment_file import seed_groups_value
+    from pblrl_jax.runs import seed_groups as seed_groups_mod
 
-    v = seed_groups_value(text)
+    v = seed_groups_mod.parse(text)
     if v is None:
         raise argparse.ArgumentTypeError(f"{text!r} is invalid: allowed an integer >= 1 or auto")
     return v

@@ -13,7 +13,6 @@ and `gather_hosts` are the collectives the driver, the runner and the checkpoint
 
 from __future__ import annotations
 
-import math
 import os
 
 import jax
@@ -148,30 +147,9 @@ def shard_leading(tree, axis: int = 0):
     return jax.device_put(tree, NamedSharding(mesh, spec))
 
 
-SEEDS_PER_GROUP = 5  # measured best on 2 CPU cores (docs/RESULTS.md, "Scaling in seeds")
-
-
 def cores() -> int:
     """CPU cores this process may use."""
     try:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # pragma: no cover - not Linux
         return os.cpu_count() or 1
-
-
-def default_seed_groups(n_seeds: int) -> int:
-    """Seed groups for `seed_groups: auto`: on one CPU device, groups of about SEEDS_PER_GROUP
-    seeds and at least one group per core (the smallest divisor of S that is >= both
-    S / SEEDS_PER_GROUP and the cores, or S); elsewhere 1 (devices shard instead).
-
-    One jitted call keeps XLA's CPU runtime near one core (its per-op work is too small to
-    spread); groups dispatched from threads use all cores, and smaller groups pad less (each
-    group's while-loops stop when its own episodes end).
-    """
-    if n_seeds < 1 or len(jax.devices()) > 1 or jax.default_backend() != "cpu":
-        return 1
-    want = max(cores(), -(-n_seeds // SEEDS_PER_GROUP))
-    # The divisors in pairs (g, S / g) up to sqrt(S): a huge S costs sqrt(S) steps, not S.
-    divisors = {d for g in range(1, math.isqrt(n_seeds) + 1) if n_seeds % g == 0
-                for d in (g, n_seeds // g)}
-    return min(g for g in divisors if g >= want or g == n_seeds)

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, Optional
 
 import jax
 import numpy as np
 
 from pblrl_jax.runs import devices
+from pblrl_jax.runs import seed_groups as seed_groups_mod
 from pblrl_jax.core.config import Config, traced
 from pblrl_jax.core.loop import Trainer
 
@@ -29,11 +29,6 @@ class DriveResult:
     metrics: Optional[dict]  # concatenated along the task axis (None unless collect=True)
     compile_s: float
     run_s: float
-
-
-def default_seed_groups(n_seeds: int) -> int:
-    """`seed_groups="auto"`: `devices.default_seed_groups`."""
-    return devices.default_seed_groups(n_seeds)
 
 
 def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
@@ -73,7 +68,8 @@ def run_chunks(
       on_chunk: called as on_chunk(state, tasks_done_by_this_call, chunk_metrics, seconds).
       should_stop: checked before each chunk; True stops the loop (the state so far returned).
       seed_groups: split the seeds into this many equal groups, each chunk's groups run side by
-        side from threads, at most one per core ("auto": `default_seed_groups`). More groups
+        side from threads, at most one per core (`seed_groups.resolve`: "auto" or a divisor of
+        the seeds). More groups
         than cores still pays: each group's while-loops stop when its own episodes end, so
         smaller groups pad less (docs/RESULTS.md, "Scaling in seeds"). 1 (the default) is one call, the
         reference. Seeds are independent, but XLA vectorises float functions differently at
@@ -103,29 +99,18 @@ def run_chunks(
         state = devices.shard_leading(state)
     seed_axis = 1 if grid else 0
     n_seeds = jax.tree.leaves(state)[0].shape[seed_axis]
-    groups = default_seed_groups(n_seeds) if seed_groups == "auto" else seed_groups
-    if isinstance(groups, bool) or not isinstance(groups, int) or groups < 1 or n_seeds % groups:
-        raise ValueError(f"seed_groups={groups!r} must be an integer >= 1 that divides the "
-                         f"{n_seeds} seeds")
-    size = n_seeds // groups
+    groups = seed_groups_mod.resolve(seed_groups, n_seeds)
     multi = devices.multi_process()
     if multi and groups != 1:  # each group's gather is a collective: one order on every process
         raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
                          "processes run the seeds as one group (seed_groups 1)")
 
     def split(tree):
-        if groups == 1:
-            return [tree]
-        return [jax.tree.map(lambda x: jax.lax.slice_in_dim(x, i * size, (i + 1) * size,
-                                                            axis=seed_axis), tree)
-                for i in range(groups)]
+        return seed_groups_mod.split(tree, groups, seed_axis)
 
     def join(trees, concatenate):
-        if groups == 1:
-            return trees[0]
-        return jax.tree.map(lambda *xs: concatenate(xs, axis=seed_axis), *trees)
+        return seed_groups_mod.join(trees, concatenate, seed_axis)
 
-    pool = ThreadPoolExecutor(min(groups, devices.cores())) if groups > 1 else None
     plan = chunk_plan(n_tasks, chunk_size)
     compiled, compile_s = {}, 0.0
     for k in sorted(set(plan), reverse=True):
@@ -138,7 +123,7 @@ def run_chunks(
     chunks, done, run_s = [], 0, 0.0
     task_axis = 2 if grid else 1
     parts = split(state)
-    try:
+    with seed_groups_mod.Pool(groups) as pool:
         for k in plan:
             if should_stop is not None and should_stop():
                 break
@@ -148,7 +133,7 @@ def run_chunks(
                 st, mm = compiled[k](part, cfg)
                 return st, devices.to_host(mm)
 
-            outs = list(pool.map(one, parts)) if pool else [one(parts[0])]
+            outs = pool.map(one, parts)
             parts = [o[0] for o in outs]
             m = join([o[1] for o in outs], np.concatenate)
             dt = time.perf_counter() - t0
@@ -158,9 +143,6 @@ def run_chunks(
                 chunks.append(m)
             if on_chunk is not None:
                 on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
-    finally:
-        if pool is not None:
-            pool.shutdown()
     state = join(parts, jax.numpy.concatenate)
     metrics = None
     if collect and chunks:

@@ -9,10 +9,11 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
                     one job of an array; seeds is then B - A (`pblrl run --seed-ids A:B`
                     overrides the file's seeds). `pblrl merge` joins such runs into one.
   seed_groups       int >= 1 dividing seeds, or auto: groups of seeds run from threads, at
-                    most one per core (default auto: `devices.default_seed_groups`, groups of
-                    ~5 seeds, >= one per core on a CPU; 1 is one call, G > 1 agrees with it up
-                    to float rounding, see driver.py). Resolved when the file is read and
-                    recorded in the run's config.yaml; a stored file without it means 1.
+                    most one per core (default auto: `seed_groups.default`, groups of ~5
+                    seeds, >= one per core on a CPU; 1 is one call, G > 1 agrees with it up
+                    to float rounding). Resolved when the run starts, on the machine that
+                    runs it, and recorded in the run's config.yaml; a stored file without it
+                    means 1.
   tasks             int >= 1, tasks per seed                                     (default 2000)
   chunk             int >= 1, tasks per jitted call (results do not depend on it) (default min(tasks, 50))
   checkpoint_every  int >= 1, a multiple of chunk                                (default chunk)
@@ -55,6 +56,7 @@ import yaml
 from pblrl_jax.core import config as config_mod
 from pblrl_jax.core.checks import is_int as _is_int
 from pblrl_jax.core.config import Config
+from pblrl_jax.runs import seed_groups
 from pblrl_jax.runs.errors import ConfigError
 from pblrl_jax.runs.runformat import ON_DIVERGE, RUN_DEFAULTS, RunSpec, seed_range_value, stored_mapping
 
@@ -242,17 +244,6 @@ def apply_settings(doc: dict, settings: Optional[dict]) -> dict:
             _check_known("settings", [key], allowed_keys())
             doc[key] = v
     return doc
-
-
-def seed_groups_value(v: Any):
-    """A `seed_groups` value as "auto" or an integer >= 1 (a string of digits, as a command-line
-    flag gives it, counts); None where it is neither."""
-    if isinstance(v, str):
-        v = v.strip().lower()
-        if v == "auto":
-            return "auto"
-        v = int(v) if v.isdigit() else v
-    return v if _is_int(v) and v >= 1 else None
 
 
 def _run_int(source: str, doc: dict, key: str, default):
@@ -449,15 +440,12 @@ def _run_settings(source: str, doc: dict) -> dict:
     chunk = _run_int(source, doc, "chunk", None) or min(tasks, DEFAULT_CHUNK)
     ckpt = _run_int(source, doc, "checkpoint_every", None) or chunk
     keep = _run_int(source, doc, "keep", RUN_DEFAULTS["keep"])
-    groups = seed_groups_value(doc.get("seed_groups", RUN_DEFAULTS["seed_groups"]))
+    # auto stays auto here: it is resolved when the run starts (`seed_groups.resolve`).
+    groups = seed_groups.parse(doc.get("seed_groups", RUN_DEFAULTS["seed_groups"]))
     if groups is None:
         raise _bad(source, "seed_groups", doc["seed_groups"], "an integer >= 1 or auto")
-    if groups == "auto":
-        from pblrl_jax.runs import devices
-
-        groups = devices.default_seed_groups(seeds)
-    if seeds % groups:
-        raise _bad(source, "seed_groups", groups, f"a divisor of seeds={seeds}")
+    if groups != seed_groups.AUTO and seeds % groups:
+        raise _bad(source, "seed_groups", groups, f"auto or a divisor of seeds={seeds}")
     if ckpt % chunk:
         raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
     on_diverge = doc.get("on_diverge", RUN_DEFAULTS["on_diverge"])

@@ -74,13 +74,21 @@ class RunSpec:
     chunk: int
     checkpoint_every: int
     keep: int
-    seed_groups: int = 1
+    seed_groups: int = 1  # or "auto" until the run starts (`resolved`)
     on_diverge: str = "stop"  # ON_DIVERGE; how the runner treats a diverged seed, not results
     seed_start: int = 0  # seed ids seed_start .. seed_start + seeds - 1 (`seed_ids: A:B`)
     name: str = ""  # sub-path inside the experiment's directory ("" for a single run)
     description: str = ""
     plugins: tuple = ()  # resolved plugin modules / absolute .py paths (imported already)
     logger: tuple = ()  # tracking.LOGGERS names; how a run is watched, not what it computes
+
+    def resolved(self) -> "RunSpec":
+        """This run with its seed groups resolved on this machine (`seed_groups.resolve`: auto
+        becomes a number); a number stays as it is."""
+        from pblrl_jax.runs import seed_groups
+
+        return dataclasses.replace(self, seed_groups=seed_groups.resolve(self.seed_groups,
+                                                                          self.seeds))
 
     @property
     def seed_range(self) -> tuple[int, int]:

@@ -80,6 +80,7 @@ def execute(run_dir: str, spec: RunSpec, *, fresh: bool, quiet: bool = False,
     first damaged metrics chunk (`start.repair_step`), recomputing every chunk from there."""
     stop = stop or StopFlag(quiet)
     label = label or os.path.basename(os.path.normpath(run_dir))
+    spec = spec.resolved()  # seed_groups: auto is resolved here, when the run starts
     trainer = start.make_trainer(spec)
     if devices.multi_process():
         if spec.seed_groups != 1:

@@ -80,6 +80,8 @@ def test_quick_json_has_every_figure(env, capsys):
     (["--seeds", "1", "0"], ["--seeds 0 is invalid: allowed an integer >= 1"]),
     (["--tasks", "0"], ["--tasks 0 is invalid"]),
     (["--seed-groups", "x"], ["--seed-groups 'x' is invalid: allowed an integer >= 1 or auto"]),
+    (["--seed-groups", "3", "--seeds", "1", "6"],
+     ["--seed-groups=3 is invalid: allowed auto or a divisor of the 1 seeds (1) (with --seeds 1"]),
     (["--method", "nope"], ["method='nope' is invalid", "pblrl"]),
     (["--set", "alpah=1"], ["unknown key 'alpah'"]),
     (["--config", "no/such.yaml"], ["no/such.yaml: no such config file"]),
@@ -142,8 +144,6 @@ def test_plan_keeps_parallel_tasks_blocks_whole():
 
 def test_helpers():
     assert bench.split_names(["a,b", "b", " c "]) == ["a", "b", "c"]
-    assert bench.groups_for(2, 10) == 2 and bench.groups_for(2, 1) == 1
-    assert bench.groups_for("auto", 7) == "auto"
     assert [bench.fmt_rate(x) for x in (12_345_678, 45_200, 93.61, None, float("nan"))] == [
         "12.3M", "45.2k", "93.6", "n/a", "n/a"]
 

@@ -39,9 +39,12 @@ def test_seed_groups_agree_with_one_call(trainer):
 def test_seed_groups_must_divide_the_seeds(trainer):
     import jax.numpy as jnp
 
-    with pytest.raises(ValueError, match="seed_groups=3 must be an integer >= 1 that divides"):
+    with pytest.raises(ValueError, match=r"seed_groups=3 is invalid: allowed auto or a divisor "
+                                         r"of the 4 seeds \(1, 2, 4\)"):
         driver.run_chunks(trainer, trainer.init(jnp.arange(4)), TINY, 2, 2, seed_groups=3)
     with pytest.raises(ValueError, match="seed_groups=0"):
         driver.run_chunks(trainer, trainer.init(jnp.arange(4)), TINY, 2, 2, seed_groups=0)
-    assert driver.default_seed_groups(7) in (1, 7)  # a prime: one group or one per seed
-    assert 10 % driver.default_seed_groups(10) == 0
+    from pblrl_jax.runs import seed_groups
+
+    assert seed_groups.default(7) in (1, 7)  # a prime: one group or one per seed
+    assert 10 % seed_groups.default(10) == 0

@@ -74,12 +74,14 @@ def test_stored_configs_without_kernels_mean_the_reference_kernels(tmp_path):
 
 def test_seed_groups_default_to_auto_and_stored_files_without_them_mean_one(tmp_path,
                                                                            monkeypatch):
-    from pblrl_jax.runs import devices
+    from pblrl_jax.runs import devices, seed_groups
 
     monkeypatch.setattr(devices, "cores", lambda: 2)
-    assert [devices.default_seed_groups(s) for s in (1, 2, 3, 4, 10, 12, 100, 7)] == \
+    assert [seed_groups.default(s) for s in (1, 2, 3, 4, 10, 12, 100, 7)] == \
         [1, 2, 3, 2, 2, 3, 20, 7]
     r = yaml_config.parse(_with(seeds=10), "t").runs[0]
+    assert r.seed_groups == "auto"  # parsing asks no hardware: resolved when the run starts
+    r = r.resolved()
     assert r.seed_groups == 2 and r.to_dict()["seed_groups"] == 2
     one = yaml_config.parse(_with(seeds=10, seed_groups=1), "t").runs[0]
     path = str(tmp_path / "config.yaml")
@@ -87,7 +89,8 @@ def test_seed_groups_default_to_auto_and_stored_files_without_them_mean_one(tmp_
     assert "seed_groups" not in one.to_dict()
     back = yaml_config.load_run_spec(path, stored=True)
     assert back.seed_groups == 1 and back.identity_hash() == one.identity_hash()
-    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed a divisor"):
+    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed auto or a "
+                                          "divisor"):
         yaml_config.parse(_with(seeds=10, seed_groups=3), "t")
     with pytest.raises(ConfigError, match="config seed_groups='many' is invalid"):
         yaml_config.parse(_with(seeds=10, seed_groups="many"), "t")
@@ -302,7 +305,8 @@ def test_seed_groups_setting():
     # Part of the identity only when used: runs made before the option keep their hash.
     assert "seed_groups" not in one.identity() and two.identity()["seed_groups"] == 2
     assert one.identity_hash() != two.identity_hash()
-    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed a divisor"):
+    with pytest.raises(ConfigError, match="config seed_groups=3 is invalid: allowed auto or a "
+                                          "divisor"):
         yaml_config.parse(dict(base, seed_groups=3), "t")
 
 
