@@ -36,7 +36,7 @@ def bench_loop(seeds: int, tasks: int, chunk: int, env: str, seed_groups: int = 
     from pblrl_jax.runs.experiment_file import parse_value
 
     sets = dict(kv.split("=", 1) for kv in config.split(",") if kv)
-    c = Config(env=env, **{k: parse_value(v) for k, v in sets.items()})
+    c = Config.create(env=env, **{k: parse_value(v) for k, v in sets.items()})
     t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
     res = experiment.run(c, n_seeds=seeds, n_tasks=tasks, chunk_size=min(chunk, tasks),
                          seed_groups=seed_groups)

@@ -1,7 +1,7 @@
 """Experiment configuration: one pytree, static structure apart from traced hyper-parameters.
 
-`Config` is a `flax.struct` dataclass, in the manner of rejax. Fields marked
-`struct.field(pytree_node=False)` are static: they shape the compiled program (env, horizon,
+`Config` is a frozen dataclass registered as a pytree, in the manner of rejax. Fields marked
+`pytree_node=False` (`_static`) are static: they shape the compiled program (env, horizon,
 episode counts, network, optimiser kinds) and live in the pytree's structure. The other fields
 (alpha, beta, lam, delta, N, gamma: `RUN_TRACED`) are its leaves: the jitted loop takes the
 whole `Config` as an argument, so inside it those are tracers. A method can therefore read only
@@ -11,7 +11,7 @@ stacked [G] arrays, one compiled program for the whole grid.
 `Config` holds the run-wide fields; what only one method reads is that method's own config,
 `Config.options` (a `methods.method.MethodConfig` pytree of the method's class: MAML's
 `maml_lr` is a traced leaf of it, `maml_order` a static field). Users write the options flat
-(`maml_order: 1`, `--set meta_steps=3`) and `Config(**flat)` / `replace` route them.
+(`maml_order: 1`, `--set meta_steps=3`) and `Config.create(**flat)` / `replace` route them.
 
 `validate` is the one validator of the run-wide fields; the method validates its own options
 (`MethodConfig.validate`, which may also check the run-wide fields it depends on). Each
@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING, Optional
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
 from pblrl_jax.core.checks import fail as _fail
 from pblrl_jax.core.checks import is_int as _is_int
@@ -51,17 +50,29 @@ _USER_TYPES = (int, float, str, bool, type(None), list, tuple, dict)
 
 
 def _static(default):
-    return struct.field(pytree_node=False, default=default)
+    return dataclasses.field(default=default, metadata={"pytree_node": False})
 
 
-@struct.dataclass
+def _pytree(cls):
+    """`cls` as a frozen dataclass and a jax pytree: `pytree_node=False` fields are its static
+    structure, the others its leaves (jax rebuilds it through `__init__` on unflatten)."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    return jax.tree_util.register_dataclass(
+        cls, data_fields=[f.name for f in fields if f.metadata.get("pytree_node", True)],
+        meta_fields=[f.name for f in fields if not f.metadata.get("pytree_node", True)])
+
+
+@_pytree
 class Config:
     """One experiment: the run-wide fields plus the method's own config (`options`). Every
     field is documented in docs/CONFIG.md.
 
-    Built flat, as users and stored files write it: `Config(method="maml", maml_order=1)` routes
-    a method's option keys (`methods.method.MethodConfig.flat_keys`) into `options`; `replace`
-    does the same."""
+    `Config(**fields)` takes the fields themselves (`options` a method's `MethodConfig`, None:
+    its defaults). Built flat, as users and stored files write it, it is
+    `Config.create(method="maml", maml_order=1)`: a method's option keys
+    (`methods.method.MethodConfig.flat_keys`) are routed into `options`; `replace` does the
+    same."""
 
     env: str = _static("cartpole-goal")
     # Task arguments as sorted (key, value) pairs; missing ones take the family's defaults.
@@ -104,6 +115,8 @@ class Config:
         # validate only the user's construction, where the leaves are Python values.
         if not all(isinstance(getattr(self, k), _USER_TYPES) for k in RUN_TRACED):
             return
+        if self.options is None:
+            object.__setattr__(self, "options", build_options(self.method, None, {}))
         if isinstance(self.env_kwargs, dict):
             from envs.family import freeze  # nested task arguments made hashable
 
@@ -136,9 +149,29 @@ class Config:
         return d
 
     @classmethod
+    def create(cls, **flat) -> "Config":
+        """From flat keys, as users and stored files write them: the run-wide fields, and the
+        method's option keys (`maml_order=1`, `adaptive_n={...}`) routed into `options`
+        (`build_options`: another method's option is refused unless at its default, an unknown
+        key refused naming the allowed ones)."""
+        fields = {k: flat.pop(k) for k in list(flat) if k in FIELDS}
+        fields["options"] = build_options(fields.get("method", DEFAULT_METHOD),
+                                          fields.get("options"), flat)
+        return cls(**fields)
+
+    @classmethod
     def from_dict(cls, d: dict) -> "Config":
         """From a flat mapping (`to_dict`'s shape, or a stored run's); unknown keys refused."""
-        return cls(**d)
+        return cls.create(**d)
+
+    def replace(self, **updates) -> "Config":
+        """`Config` with fields replaced; flat option keys reach `options`, and a new method
+        starts from its own options' defaults."""
+        flat = {k: updates.pop(k) for k in list(updates) if k not in FIELDS}
+        method = updates.get("method", self.method)
+        options = updates.get("options", self.options if method == self.method else None)
+        updates["options"] = build_options(method, options, flat) if flat else options
+        return dataclasses.replace(self, **updates)
 
     def static_part(self) -> dict:
         """The static fields, the method's included, by flat key (what a compiled program
@@ -217,32 +250,6 @@ def build_options(method: str, options, flat: dict):
               f"{method!r})")
     base = {} if options is None else options.to_flat()
     return cls.from_flat({**base, **{k: v for k, v in flat.items() if k in mine}})
-
-
-_dataclass_init = Config.__init__
-
-
-def _init(self, **kw):
-    # The dataclass's own __init__ (what jax's unflatten calls, options given), preceded by
-    # the routing of flat option keys for a user's construction.
-    flat = {k: kw.pop(k) for k in list(kw) if k not in FIELDS}
-    if flat or kw.get("options") is None:
-        kw["options"] = build_options(kw.get("method", DEFAULT_METHOD), kw.get("options"), flat)
-    _dataclass_init(self, **kw)
-
-
-def _replace(self, **updates) -> "Config":
-    """`Config` with fields replaced; flat option keys reach `options`, and a new method starts
-    from its own options' defaults."""
-    flat = {k: updates.pop(k) for k in list(updates) if k not in FIELDS}
-    method = updates.get("method", self.method)
-    options = updates.get("options", self.options if method == self.method else None)
-    updates["options"] = build_options(method, options, flat) if flat else options
-    return dataclasses.replace(self, **updates)
-
-
-Config.__init__ = _init
-Config.replace = _replace
 
 
 def traced(config: Config) -> Config:

@@ -22,7 +22,7 @@ def group(tmp_path_factory):
     """A group directory with two runs (one with adaptive N, whose window_n is NaN-laden)."""
     root = tmp_path_factory.mktemp("export")
     for name, c in (("plain", Config(**SMALL)),
-                    ("adaptive", Config(adaptive_n={"n_min": 2, "n_max": 4}, **SMALL))):
+                    ("adaptive", Config.create(adaptive_n={"n_min": 2, "n_max": 4}, **SMALL))):
         experiment.save(experiment.run(c, n_seeds=2, n_tasks=7, chunk_size=7),
                         str(root / name))
     return str(root)

@@ -140,7 +140,7 @@ def test_dice_runs_in_the_loop_and_needs_order_2():
     from pblrl_jax.runs import experiment
     from pblrl_jax.core.config import Config
 
-    c = Config(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
+    c = Config.create(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
                finetune_episodes=2, episodes_per_update=1, N=2)
     res = experiment.run(c, n_seeds=2, n_tasks=4, chunk_size=4)
     vb = np.asarray(res.state.method.value_baseline)
@@ -148,13 +148,13 @@ def test_dice_runs_in_the_loop_and_needs_order_2():
     assert res.metrics["finite"].all() and res.metrics["is_meta"][0].tolist() == [False, True] * 2
     from pblrl_jax.runs.runformat import config_mapping
 
-    assert "maml_estimator" not in config_mapping(Config(method="maml"))  # old runs' identity
+    assert "maml_estimator" not in config_mapping(Config.create(method="maml"))  # old runs' identity
     with pytest.raises(ValueError, match="'dice' needs order 2"):
-        Config(method="maml", maml_estimator="dice", maml_order=1)
+        Config.create(method="maml", maml_estimator="dice", maml_order=1)
     with pytest.raises(ValueError, match="maml_estimator='promp' is invalid: allowed one of"):
-        Config(method="maml", maml_estimator="promp")
+        Config.create(method="maml", maml_estimator="promp")
     with pytest.raises(ValueError, match="'lvc' needs order 2"):
-        Config(method="maml", maml_estimator="lvc", maml_order=1)
+        Config.create(method="maml", maml_estimator="lvc", maml_order=1)
 
 
 def test_finetuning_alpha_never_reaches_the_meta_parameters():
@@ -166,7 +166,7 @@ def test_finetuning_alpha_never_reaches_the_meta_parameters():
     from pblrl_jax.core.config import Config
     from pblrl_jax.runs.sweep import run_sweep
 
-    c = Config(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
+    c = Config.create(method="maml", maml_estimator="dice", horizon=20, cost_episodes=2,
                finetune_episodes=2, episodes_per_update=1, N=2)
     res = run_sweep(c, {"alpha": [0.003, 0.3]}, n_seeds=2, n_tasks=4, chunk_size=4)
     m = res.metrics
@@ -182,7 +182,7 @@ def test_lvc_runs_in_the_loop_with_parallel_tasks():
     from pblrl_jax.runs import experiment
     from pblrl_jax.core.config import Config
 
-    c = Config(method="maml", maml_estimator="lvc", horizon=20, cost_episodes=2,
+    c = Config.create(method="maml", maml_estimator="lvc", horizon=20, cost_episodes=2,
                finetune_episodes=2, episodes_per_update=1, N=2, parallel_tasks=2)
     res = experiment.run(c, n_seeds=2, n_tasks=4, chunk_size=4)
     assert res.state.method.value_baseline is None

@@ -52,26 +52,26 @@ def test_resize_keeps_the_newest_entries_where_pushes_would_have_put_them(r_old,
 
 
 def test_prior_history_sets_the_ring_and_stays_out_of_the_identity():
-    c = Config(prior_history=41)
+    c = Config.create(prior_history=41)
     assert c.options.prior_history == 41
-    tr = make_train(Config(prior_history=4, **SMALL))
+    tr = make_train(Config.create(prior_history=4, **SMALL))
     assert tr.init(jnp.arange(2)).method.history.start.shape == (2, 4)
     spec = lambda cfg: runformat.RunSpec(config=cfg, seeds=10, tasks=2000, chunk=50,
                                          checkpoint_every=50, keep=3)
     assert spec(c).identity_hash() == spec(Config()).identity_hash()
     assert spec(c).to_dict()["prior_history"] == 41  # config.yaml keeps it
-    assert "prior_history" not in spec(Config()).to_dict()  # older files stay as they were
+    assert "prior_history" not in spec(Config.create()).to_dict()  # older files stay as they were
     for bad in (1, 2.5, "x"):
         with pytest.raises(ValueError, match=f"prior_history={bad!r} is invalid: allowed an "
                                              "integer >= 2"):
-            Config(prior_history=bad)
+            Config.create(prior_history=bad)
 
 
 def test_a_resume_with_a_longer_ring_is_bit_identical_and_keeps_what_it_had(tmp_path):
     """3 tasks with a ring of 2, checkpointed, restored into a ring of 5 and run 4 more tasks:
     every leaf but the ring equals a 7-task run with a ring of 5 from the start, and the ring
     holds what that run's holds except the entry the short ring had dropped."""
-    short, long_ = (make_train(Config(prior_history=r, **SMALL)) for r in (2, 5))
+    short, long_ = (make_train(Config.create(prior_history=r, **SMALL)) for r in (2, 5))
     c = traced(Config(**SMALL))
     s3, _ = short.run_chunk(short.init(jnp.arange(2)), c, 3)
     ck = Checkpointer(str(tmp_path / "ck"))

@@ -52,7 +52,7 @@ def test_default_identity_unchanged_by_the_new_fields():
     spec = runformat.RunSpec(config=c, seeds=10, tasks=2000, chunk=50, checkpoint_every=50,
                                keep=3)
     assert spec.identity_hash() == "50345b5dd7cb72fa"  # the hash runs made before them carry
-    on = Config(adaptive_n={"n_max": 40}, meta_steps=3)
+    on = Config.create(adaptive_n={"n_max": 40}, meta_steps=3)
     d = on.to_dict()
     assert d["adaptive_n"] == {"n_min": 10, "n_max": 40, "n_init": 10, "grow": 2.0, "z": 1.0}
     assert d["meta_buffer"] == 40 and Config.from_dict(d) == on
@@ -72,13 +72,13 @@ def test_default_identity_unchanged_by_the_new_fields():
 ])
 def test_bad_option_values_are_named(kw, needle):
     with pytest.raises(ValueError, match=None) as e:
-        Config(**kw)
+        Config.create(**kw)
     assert needle in str(e.value)
 
 
 @pytest.fixture(scope="module")
 def adaptive_run():
-    c = Config(N=50, adaptive_n=ADAPTIVE, **SMALL)
+    c = Config.create(N=50, adaptive_n=ADAPTIVE, **SMALL)
     return c, experiment.run(c, n_seeds=3, n_tasks=50, chunk_size=25)
 
 
@@ -217,7 +217,7 @@ def test_importance_sampled_cost_and_gradient_match_monte_carlo_at_a_nearby_p():
 
 
 def test_meta_steps_take_guarded_steps_vmapped_over_seeds_and_a_grid():
-    c = Config(N=4, meta_steps=3, meta_buffer=6, beta=3e-4, **SMALL)
+    c = Config.create(N=4, meta_steps=3, meta_buffer=6, beta=3e-4, **SMALL)
     res = experiment.run(c, n_seeds=2, n_tasks=12, chunk_size=12)
     m = res.metrics
     meta = m["is_meta"]
