@@ -117,15 +117,23 @@ def test_vacuous_certificates_are_reported_as_such(run):
     # Three tasks per window: the bound says nothing, and the certificate says so.
     for cert in certs:
         assert cert["posterior_bound"] >= 0.99 and cert["vacuous"]
-        # The statement leads with the span certificate when it is tighter; whichever leads,
-        # it says VACUOUS exactly when that one is.
-        lead_vacuous = (cert["span_vacuous"] if cert["span_bound"] < cert["posterior_bound"]
-                        else cert["vacuous"])
-        assert ("VACUOUS" in cert["statement"]) == lead_vacuous
-    # Below 0.99 but above the initial policy's cost is vacuous too.
+        # With spans on, the statement is the span certificate, declared before any bound is
+        # seen (never the smaller of the two, which would hold at 1 - 4 delta only); it says
+        # VACUOUS exactly when the span certificate is.
+        assert cert["statement_of"] == "span_bound"
+        assert cert["statement_confidence"] == cert["span_confidence"] == 1 - 2 * cert["delta"]
+        assert f"{cert['span_bound']:.4f}" in cert["statement"]
+        assert f"probability >= {1 - 2 * cert['delta']:g}" in cert["statement"]
+        assert ("VACUOUS" in cert["statement"]) == cert["span_vacuous"]
+        assert cert["return_guarantee_clipped"] is False and "clipped" not in cert["statement"]
+    # Below 0.99 but above the initial policy's cost is vacuous too. With --span off the
+    # statement is the one-window certificate, whichever bound is smaller.
     again = certify(tr, res.state, n_tasks=10, samples_per_task=4, delta=0.999,
-                    initial_cost=np.zeros(2))
-    assert all(c["vacuous"] for c in again)
+                    initial_cost=np.zeros(2), spans=None)
+    for c in again:
+        assert c["vacuous"] and c["statement_of"] == "posterior_bound"
+        assert c["statement_confidence"] == c["posterior_confidence"]
+        assert f"{c['posterior_bound']:.4f}" in c["statement"] and "VACUOUS" in c["statement"]
 
 
 def test_heldout_is_deterministic_and_independent_of_batching(run):
@@ -136,6 +144,12 @@ def test_heldout_is_deterministic_and_independent_of_batching(run):
     c = certify(tr, res.state, n_tasks=30, batch=10, samples_per_task=2)
     np.testing.assert_allclose([x["heldout_cost"] for x in c], [x["heldout_cost"] for x in a],
                                rtol=1e-5)
+    # The held-out means are estimates: their standard error (ddof 1) is std (ddof 0) /
+    # sqrt(M - 1), and P_{k+1}'s is there too.
+    for x in a:
+        assert x["heldout_cost_se"] == pytest.approx(x["heldout_cost_std"] / math.sqrt(29),
+                                                     rel=1e-5)
+        assert 0 <= x["posterior_heldout_cost_se"] <= 0.5 / math.sqrt(29)
 
 
 def test_certify_errors(run):
@@ -272,16 +286,19 @@ def test_span_candidates_are_declared_and_checked(run):
 
 
 def test_adaptive_n_certificate_pays_for_its_window_choice():
-    """Adaptive N: the last closed window is chosen by the data, so the one-window statements
-    take delta / (n_max x reachable lengths); spans are multiples of n_init."""
+    """Adaptive N: the last closed window is chosen by the data, so the statements that read
+    its tasks' recorded costs take delta / (n_max x reachable lengths): test_bound_pk, Maurer's
+    step of posterior_bound, and both steps of bound_klinv_mc; spans are multiples of n_init,
+    and a declared span out of reach stays an unavailable candidate (J unchanged)."""
     from pblrl_jax.analysis.certify import window_choices, window_lengths
+    from pblrl_jax.core.methods.pblrl import empty_history_leaf
 
     cfg = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=3,
                  init_std=0.1, adaptive_n={"n_min": 2, "n_max": 4, "n_init": 2, "grow": 2.0})
     assert window_lengths(cfg) == [2, 4] and window_choices(cfg) == 8
     # From n_init = 10: grown 20, 40, 80, 100 (the cap), shrunk from there 50, 25, 12, ...: the
     # set is closed under the rule and inside [n_min, n_max].
-    lengths = window_lengths(Config(adaptive_n={"n_min": 10, "n_max": 100, "grow": 2.0}))
+    lengths = window_lengths(Config.create(adaptive_n={"n_min": 10, "n_max": 100, "grow": 2.0}))
     assert {10, 20, 40, 80, 100, 50, 25, 12} <= set(lengths) and lengths == sorted(set(lengths))
     for n in lengths:
         assert 10 <= n <= 100
@@ -289,15 +306,95 @@ def test_adaptive_n_certificate_pays_for_its_window_choice():
     assert window_choices(TINY) == 1
     tr = make_train(cfg)
     res = experiment.run(cfg, n_seeds=2, n_tasks=7, trainer=tr)
-    for cert in certify(tr, res.state, n_tasks=20, batch=20, samples_per_task=2):
-        n, d = cert["window_tasks"], cert["delta"]
-        assert cert["window_choices"] == 8
+    certs = certify(tr, res.state, n_tasks=20, batch=20, samples_per_task=2)
+    for cert in certs:
+        n, d, K = cert["window_tasks"], cert["delta"], 8
+        assert cert["window_choices"] == K
         b = kl_inv(cert["posterior_sample_bound"],
-                   (cert["posterior_kl"] + math.log(2 * math.sqrt(n) * 8 / d)) / n)
+                   (cert["posterior_kl"] + math.log(2 * math.sqrt(n) * K / d)) / n)
         assert cert["posterior_bound"] == pytest.approx(b, abs=5e-5)
+        assert cert["posterior_confidence"] == pytest.approx(1 - 2 * d)
         assert cert["test_bound_pk"] == pytest.approx(
-            kl_inv(cert["window_cost"], math.log(8 / d) / n), abs=2e-5)
+            kl_inv(cert["window_cost"], math.log(K / d) / n), abs=2e-5)
+        mc = kl_inv(kl_inv(cert["window_cost"], math.log(2 * K / d) / n),
+                    (cert["kl"] + math.log(2 * math.sqrt(n) * K / d)) / n)
+        assert cert["bound_klinv_mc"] == pytest.approx(mc, abs=5e-5)
+        assert cert["bound_klinv_mc"] >= cert["test_bound_pk"] - 1e-6  # on its event
         assert [r["tasks"] for r in cert["span_candidates"]] == [2, 4]
+    # A hand-declared span that no seed reaches is kept as an unavailable candidate under
+    # adaptive N (the reach depends on the costs there), not refused: J stays 2.
+    h = res.state.method.history
+    empty = jax.tree_util.tree_map_with_path(
+        lambda p, x: jnp.asarray(empty_history_leaf(jax.tree_util.keystr(p), np.asarray(x))), h)
+    state = res.state.replace(method=res.state.method.replace(history=empty))
+    far = 7 - min(int(s) for s in np.asarray(state.task_index - state.method.window.count
+                                             - state.method.last_window.n)) + 1
+    again = certify(tr, state, n_tasks=20, batch=20, samples_per_task=2, spans=[1, far])
+    for cert in again:
+        assert [r["tasks"] for r in cert["span_candidates"]] == [1, far]
+        assert [r["available"] for r in cert["span_candidates"]] == [True, False]
+        assert cert["span_delta"] == pytest.approx(cert["delta"] / 2)
+
+
+def _closure_of_the_loops_rule(rule, block=1):
+    """The window lengths reachable from n_init by `_next_window_length` itself, forced to grow
+    (the cost rose: d = 1 > tol = 0) or to shrink (d = 0), run both ways JAX runs it: compiled
+    (XLA: x / grow as x * (1 / grow)) and op by op on scalars (IEEE float32 division)."""
+    from pblrl_jax.core.methods.pblrl import AdaptiveN, _next_window_length
+
+    def step(a, cost):
+        return _next_window_length(a, cost, jnp.float32(4.0), rule, block).n
+
+    ways, seen, todo = (jax.jit(step), step), set(), [rule.n_init]
+    while todo:
+        n = todo.pop()
+        if n in seen:
+            continue
+        seen.add(n)
+        for prev in (-1.0, 0.0):
+            a = AdaptiveN(n=jnp.float32(n), cost_sq_sum=jnp.float32(0.0),
+                          prev_cost=jnp.float32(prev), prev_var=jnp.float32(0.0),
+                          have_prev=jnp.bool_(True))
+            todo += [int(way(a, jnp.float32(0.0))) for way in ways]
+    return sorted(seen)
+
+
+@pytest.mark.parametrize("grow", [1.2, 1.5])
+def test_window_choices_count_the_loops_own_rule(grow):
+    """The union's count is an enumeration of the loop's rule, not a closure in other
+    arithmetic: for grow 1.2 in [5, 200] from 10 the float64 closure lacked 7, 9, 11 (the
+    loop's float32 reaches them) and held lengths the loop never reaches."""
+    from pblrl_jax.analysis.certify import window_choices, window_lengths
+
+    cfg = Config.create(adaptive_n={"n_min": 5, "n_max": 200, "n_init": 10, "grow": grow})
+    want = _closure_of_the_loops_rule(cfg.options.adaptive_n)
+    assert window_lengths(cfg) == want
+    assert window_choices(cfg) == 200 * len(want)
+    if grow == 1.2:
+        assert {7, 9, 11} <= set(want) and len(want) == 100
+    # Windows in whole blocks of parallel_tasks = 5 (n_min, n_max multiples of 5).
+    blocked = Config.create(adaptive_n={"n_min": 5, "n_max": 200, "n_init": 10, "grow": grow},
+                     parallel_tasks=5)
+    got = window_lengths(blocked)
+    assert got == _closure_of_the_loops_rule(blocked.options.adaptive_n, 5)
+    assert all(n % 5 == 0 for n in got)
+
+
+def test_window_lengths_cover_what_the_loop_recorded():
+    """A run with grow 1.2 and z = 0 (a window grows whenever its cost rose): from 19 the loop's
+    windows grow 23, 28, 34, 41, 50, 61, where a float64 closure of the rule goes 50 -> 60 and
+    lacks 61. Every window length the loop recorded at a meta update is one that
+    `window_lengths` counts."""
+    from pblrl_jax.analysis.certify import window_lengths
+
+    cfg = Config.create(horizon=10, cost_episodes=1, finetune_episodes=1, episodes_per_update=1,
+                 hidden=(4,), init_std=0.5,
+                 adaptive_n={"n_min": 19, "n_max": 70, "n_init": 19, "grow": 1.2, "z": 0.0})
+    res = experiment.run(cfg, n_seeds=4, n_tasks=600)
+    m = res.metrics
+    seen = set(np.asarray(m["window_n"])[np.asarray(m["is_meta"])].astype(int).tolist())
+    assert 61 in seen, seen
+    assert seen <= set(window_lengths(cfg))
 
 
 def test_span_settings_are_checked_before_any_rollout(run):
@@ -313,7 +410,7 @@ def test_span_settings_are_checked_before_any_rollout(run):
 def test_seed_groups_give_the_one_call_certificate(run):
     """Seeds evaluated in groups from threads (two here) give the certificate of one vmapped
     call over all seeds, field for field; a bad --seed-groups is one line."""
-    from pblrl_jax.analysis import certify as certify_mod
+    from pblrl_jax.analysis import programs as certify_mod
 
     tr, res, certs = run
     one = certify(tr, res.state, n_tasks=50, batch=20, samples_per_task=4, seed_groups=1)
@@ -324,6 +421,6 @@ def test_seed_groups_give_the_one_call_certificate(run):
     with pytest.raises(ValueError, match=r"--seed-groups=0 is invalid: allowed an integer"):
         certify_mod.group_count(0, 4)
     # The span evaluation's "auto": one seed per call wherever the seeds are split at all.
-    split = certify_mod.devices.default_seed_groups(6) > 1
+    split = certify_mod.group_count("auto", 6) > 1
     assert certify_mod.span_seed_groups("auto", 6) == (6 if split else 1)
     assert certify_mod.span_seed_groups(4, 6) == 3
