@@ -4,15 +4,20 @@ import os
 
 import pytest
 
+from pblrl_jax.core.config import Config
 from pblrl_jax.runs import compilation_cache
 
-# The CLI test modules' tiny run (2 seeds x 8 tasks, N = 2, 20-step episodes): compiles in
-# seconds; modules that need more seeds take `dict(TINY, seeds=4)`.
+# The tiny run of the CLI tests, as an experiment file's mapping (2 seeds x 8 tasks, N = 2,
+# 20-step episodes): compiles in seconds; a module that needs more says what differs, e.g.
+# `dict(TINY, seeds=4)`. TINY_CONFIG is the Python API's tiny Config, the same way.
 TINY = {
     "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
     "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
     "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
 }
+
+TINY_CONFIG = Config(horizon=30, cost_episodes=2, finetune_episodes=2, episodes_per_update=1,
+                     N=2, init_std=0.1)
 
 # Runs the CLI in a subprocess, sleeping after each metrics chunk so a signal can land mid-run.
 SLOW_CLI = """

@@ -1,9 +1,12 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scipy.optimize import brentq
 
 from pblrl_jax.core import bounds
+
+pytestmark = pytest.mark.unit  # fast: nothing here compiles a run
 
 
 def _kl(q, p):

@@ -1,9 +1,12 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 enable_x64 = jax.enable_x64
 
 from pblrl_jax.core.distributions import DiagGaussian, ema, kl, reparameterize, sample
+
+pytestmark = pytest.mark.unit  # fast: nothing here compiles a run
 
 
 def _kl_full_cov(m0, v0, m1, v1):

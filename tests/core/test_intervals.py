@@ -12,6 +12,8 @@ from pblrl_jax.runs import metrics_store, rundir, experiment_file as yaml_config
 
 from pblrl_jax import cli
 
+pytestmark = pytest.mark.unit  # fast: nothing here compiles a run
+
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 10, 13])
 def test_iqm_is_scipys_trim_mean(n):

@@ -7,9 +7,9 @@ import pytest
 from pblrl_jax.runs import experiment
 from pblrl_jax.core.config import Config
 from pblrl_jax.core.loop import make_train
+from conftest import TINY_CONFIG  # noqa: E402
 
-TINY = Config(horizon=30, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=2,
-              init_std=0.1)
+TINY = TINY_CONFIG
 
 
 @pytest.fixture(scope="module")

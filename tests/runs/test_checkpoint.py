@@ -12,12 +12,13 @@ from pblrl_jax.runs.checkpoint import Checkpointer
 from pblrl_jax.core.config import Config
 from pblrl_jax.runs.errors import CheckpointError
 from pblrl_jax.core.loop import make_train
+from conftest import TINY_CONFIG  # noqa: E402
 
 # A failed orbax restore leaves tensorstore callbacks that hit orbax's closed event loop; the
 # CLI hides that noise (checkpoint._mute_closed_loop_noise), pytest's own hook reports it.
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = Config(horizon=20, cost_episodes=2, finetune_episodes=2, N=2)
+TINY = TINY_CONFIG
 
 
 @pytest.fixture(scope="module")

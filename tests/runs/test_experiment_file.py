@@ -7,15 +7,14 @@ import yaml
 
 from pblrl_jax.runs import runformat, experiment_file as yaml_config
 from pblrl_jax.runs.errors import ConfigError
+from conftest import TINY  # noqa: E402
+
+pytestmark = pytest.mark.unit  # fast: nothing here compiles a run
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXPERIMENTS = os.path.join(REPO, "experiments")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 2, "tasks": 8, "chunk": 2, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
+TINY = {k: v for k, v in TINY.items() if k != "checkpoint_every"}
 
 
 def _with(**kw):

@@ -23,14 +23,11 @@ import yaml
 from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
+from conftest import TINY  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 2, "tasks": 8, "chunk": 2, "checkpoint_every": 4, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
+
 
 # The CLI in a subprocess, with one fault injected (FAULT=kind:arg).
 FAULTY_CLI = r"""

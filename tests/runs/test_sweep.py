@@ -11,9 +11,9 @@ import pytest
 from pblrl_jax.runs import experiment
 from pblrl_jax.core.config import Config
 from pblrl_jax.runs.sweep import grid_points, parse_grid, run_sweep
+from conftest import TINY_CONFIG  # noqa: E402
 
-TINY = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=2,
-              init_std=0.1)
+TINY = TINY_CONFIG
 
 
 def test_2x2_sweep_equals_separate_runs():

@@ -11,14 +11,11 @@ import envs
 from pblrl_jax.viz import frames, render
 from pblrl_jax import cli
 from pblrl_jax.core.policy import make_policy
+from conftest import TINY  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
-TINY = {
-    "env": "cartpole-goal", "env_kwargs": {"s": 0.1}, "method": "pblrl", "N": 2,
-    "seeds": 2, "tasks": 4, "chunk": 2, "horizon": 20,
-    "episodes": {"cost": 2, "finetune": 2, "per_update": 2},
-}
+TINY = dict(TINY, tasks=4)
 SHAPE = (frames.HEIGHT, frames.WIDTH, 3)
 
 

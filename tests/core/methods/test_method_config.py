@@ -12,6 +12,8 @@ from pblrl_jax.core.config import Config, stack, traced_keys
 from pblrl_jax.core.methods.maml import MAMLConfig
 from pblrl_jax.core.methods.pblrl import AdaptiveNConfig, PBLRLConfig
 
+pytestmark = pytest.mark.unit  # fast: nothing here compiles a run
+
 
 def test_flat_keys_build_the_methods_own_config_and_round_trip():
     c = Config.create(method="maml", maml_order=1, maml_lr=0.3)
