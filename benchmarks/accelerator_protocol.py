@@ -1,7 +1,8 @@
 """The paper protocol on whatever JAX device is there (a GPU when one is lent), prepared to run as
 one command inside a short device lease: 10 and 100 seeds, each with and without
 `parallel_tasks` (a window's tasks vmapped: the loop's sequential depth falls N-fold, which is
-what an accelerator's width can use and a 2-core CPU cannot: docs/RESULTS.md, session 14).
+what an accelerator's width can use and a 2-core CPU cannot: docs/RESULTS.md, "Window-parallel
+tasks").
 
 Each case is `pblrl run experiments/default.yaml --seeds S --tasks T --set N=50
 parallel_tasks=B --chunk C` in its own process (a fresh persistent cache, so compile is cold),

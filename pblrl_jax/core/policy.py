@@ -8,22 +8,17 @@ keeps the per-step body of a rollout free of PRNG work.
 Three implementations of the same policy (`KERNELS`, the config's static `kernels` field):
 - "closed" (the default): "fast"'s forward pass and action draws, and the score gradient
   sum_r w_r grad log pi(a_r | s_r; theta) written out by hand (`Policy.score_grad`: the MLP's
-  backward pass as three matmuls per layer, no autodiff). Measured on 2 CPU cores
-  (docs/RESULTS.md, "Round 3, session 15"): 0.5-0.6x the time of autodiff's gradient of the
-  same sum on a cost rollout's 15 000 rows, and the paper protocol in 0.76x the wall time. It equals autodiff's up to float rounding (~2e-7
-  relative), so it is another arithmetic, not a bit-identical rewrite.
-- "fast": tanh computed as 2 logistic(2x) - 1, and a categorical action drawn by
-  inverse CDF from one uniform per step; the gradient by `jax.grad`. Measured on 2 CPU cores
-  (docs/RESULTS.md, "Cheaper steps"): XLA's CPU `tanh` costs ~2.7 ns per element against ~0.7
-  ns for the logistic form (the 2x32 MLP's two tanh layers were about half of a CartPole
-  rollout step), and Gumbel-max needs a uniform and two logs per action where inverse CDF needs
-  one uniform per step. The default of runs made before "closed" (their config.yaml says
-  `kernels: fast`, so they resume exactly).
+  backward pass as three matmuls per layer, no autodiff); equal to autodiff's up to float
+  rounding, so another arithmetic, not a bit-identical rewrite.
+- "fast": tanh computed as 2 logistic(2x) - 1 (cheaper than XLA's CPU tanh), a categorical
+  action drawn by inverse CDF from one uniform per step (Gumbel-max needs a uniform and two logs
+  per action); the gradient by `jax.grad`. What runs made before "closed" used (their
+  config.yaml says `kernels: fast`, so they resume exactly).
 - "reference": `jnp.tanh` and Gumbel-max, what every run before the option used (a run
   directory whose config has no `kernels` key is read as "reference", so it resumes exactly).
 They give the same distribution over actions and the same function and gradient up to float
-rounding (tests/test_policy.py); "reference" draws another random stream. Learning agrees within
-seed noise, not bit for bit.
+rounding (tests/core/test_policy.py); "reference" draws another random stream. Learning agrees
+within seed noise, not bit for bit. Their speeds: docs/RESULTS.md, "Throughput".
 """
 
 from __future__ import annotations
