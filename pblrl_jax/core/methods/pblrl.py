@@ -473,13 +473,51 @@ def _next_window_length(a: AdaptiveN, mean_cost, n, rule: AdaptiveNConfig,
     var_mean = var_tasks / n
     d = mean_cost - a.prev_cost
     tol = rule.z * jnp.sqrt(var_mean + a.prev_var)
-    # Division and multiplication by B = 1 are exact: the sequential rule unchanged bit for bit.
-    grown = jnp.minimum(jnp.ceil(a.n * rule.grow / block) * block, rule.n_max)
-    shrunk = jnp.maximum(jnp.floor(a.n / rule.grow / block) * block, rule.n_min)
+    grown, shrunk = window_length_moves(a.n, rule, block)
     n_next = jnp.where(d > tol, grown, jnp.where(jnp.abs(d) <= tol, shrunk, a.n))
     n_next = jnp.where(a.have_prev, n_next, a.n)
     return AdaptiveN(n=n_next.astype(jnp.float32), cost_sq_sum=jnp.float32(0.0),
                      prev_cost=mean_cost, prev_var=var_mean, have_prev=jnp.bool_(True))
+
+
+def window_length_moves(n, rule: AdaptiveNConfig, block: int = 1, xp=jnp):
+    """(grown, shrunk): the two lengths `_next_window_length` can move a window of length n
+    (f32, any shape) to, in float32: ceil(n grow / B) B capped at n_max, floor(n / grow / B) B
+    floored at n_min (B = `parallel_tasks`). Division and multiplication by B = 1 are exact:
+    the sequential rule unchanged bit for bit. `xp`: jax.numpy (the loop's), or numpy for the
+    same formula in IEEE float32 on the host (`reachable_window_lengths`)."""
+    if xp is np:  # the constants as the loop's jaxpr holds them: float32
+        n, g, b = np.asarray(n, np.float32), np.float32(rule.grow), np.float32(block)
+    else:
+        g, b = rule.grow, block
+    grown = xp.minimum(xp.ceil(n * g / b) * b, rule.n_max)
+    shrunk = xp.maximum(xp.floor(n / g / b) * b, rule.n_min)
+    return grown, shrunk
+
+
+def reachable_window_lengths(rule: AdaptiveNConfig, block: int = 1) -> tuple[int, ...]:
+    """Every window length the adaptive rule can reach from n_init, sorted: the closure of
+    {n_init} under `window_length_moves` (or keeping n). The loop's compiled rule is one
+    arithmetic: XLA on a CPU computes x / grow as x * (1 / grow), which differs from a float32
+    division in the last bit for many x (grow 1.2: 5 * 1.2 gives ceil 6 one way, 7 the other).
+    Whether a backend's compiler does so is its own choice, so each step takes the moves of
+    both: the rule compiled here (jax.jit, the loop's constants) and the same formula in IEEE
+    float32 (numpy). For grow 1.5 and 2.0 they agree; for grow 1.2 from 10 in [5, 200] the
+    compiled rule alone reaches 79 lengths, IEEE alone 89 (7, 9, 11, ...), both 100. What
+    certify's union over window choices counts (docs/GUARANTEES.md, "Adaptive N")."""
+    lengths = np.arange(rule.n_min, rule.n_max + 1, dtype=np.float32)
+    compiled = jax.jit(lambda n: window_length_moves(n, rule, block))(jnp.asarray(lengths))
+    table = {}
+    for grown, shrunk in (compiled, window_length_moves(lengths, rule, block, xp=np)):
+        for n, g, s in zip(lengths, np.asarray(grown), np.asarray(shrunk)):
+            table.setdefault(int(n), set()).update((int(g), int(s)))
+    seen, todo = set(), [int(rule.n_init)]
+    while todo:
+        n = todo.pop()
+        if n not in seen:
+            seen.add(n)
+            todo += [m for m in table[n] if m not in seen]
+    return tuple(sorted(seen))
 
 
 def importance_weights(dist: DiagGaussian, behaviour: DiagGaussian, theta: jax.Array,
