@@ -21,56 +21,63 @@ learned from it (the one a user deploys next). Per seed:
 (2) For P_k, fixed before window k, the window is a test set: kl^-1(c_hat_k, ln(1 / delta) / N)
     (`test_bound_pk`). Beside it, the training-time PAC-Bayes window bound in both forms (eq. 5,
     `bound_sqrt`, and kl-inverse, `bound_klinv`), the kl-inverse one with the Monte-Carlo mean
-    cost replaced by its sample-convergence upper end (`bound_klinv_mc`, probability
-    1 - 2 delta), and P_k's held-out cost on the same M tasks.
-A bound >= `VACUOUS` (or >= the initial policy's cost, when it is given) says nothing and is
-marked `vacuous`. Each statement holds for one window at its own confidence; K windows read
-together need delta / K each (`pblrl certify --all --union`).
+    cost replaced by its sample-convergence upper end (`bound_klinv_mc`, which holds wherever
+    `test_bound_pk` does), and P_k's held-out cost on the same M tasks.
+(3) The span certificates of P_{k+1} (`span_certificates`): the last n tasks against the prior
+    in force before them, for each n declared, the union paid over them.
+A seed's `statement` states the span certificate where spans are certified and the posterior
+certificate otherwise, fixed by the flags before any bound is computed (`budget.headline_of`):
+never the smaller of the two. A bound >= `VACUOUS` (or >= the initial policy's cost, when it is
+given) says nothing and is marked `vacuous`. What each statement costs, and how a file's add up:
+`analysis.budget`; the sentences: `analysis.statements`; the jitted evaluations:
+`analysis.programs`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pblrl_jax.analysis import budget, programs, statements
+from pblrl_jax.analysis.budget import window_choices, window_lengths
+from pblrl_jax.analysis.programs import (by_groups, check_groups, group_count, span_program,
+                                         span_seed_groups, window_programs)
 from pblrl_jax.core import bounds
+from pblrl_jax.core.distributions import kl
+from pblrl_jax.core.loop import Trainer
 
-from pblrl_jax.runs import devices
-from pblrl_jax.core.costs import clipped_fraction, trajectory_costs
-from pblrl_jax.core.distributions import kl, sample
-from pblrl_jax.core.loop import Trainer, seed_key, task_keys
-from pblrl_jax.core.rollout import rollout
-
-HELDOUT_STREAM = 0x7FFF_FFFF
-POSTERIOR_STREAM = 0x7FFF_FFFE
 VACUOUS = 0.99
 _kl_inverse = jax.jit(bounds.kl_inverse)
 _kl_inverse_bound = jax.jit(bounds.kl_inverse_bound)
+# Names read from here: the streams (tests) and the jitted programs' former names
+# (benchmarks/certify_parts.py).
+HELDOUT_STREAM, POSTERIOR_STREAM, SPAN_STREAM = (programs.HELDOUT_STREAM,
+                                                 programs.POSTERIOR_STREAM, programs.SPAN_STREAM)
+_programs, _span_program = window_programs, span_program
 FIELDS = (
     "seed", "tasks_trained", "window_tasks", "window_start", "window_cost", "kl", "bound_sqrt",
     "bound_klinv", "bound_klinv_mc", "test_bound_pk", "heldout_tasks", "heldout_cost",
-    "heldout_cost_std", "heldout_test_bound", "heldout_below_bound_klinv",
+    "heldout_cost_std", "heldout_cost_se", "heldout_test_bound", "heldout_below_bound_klinv",
     "heldout_below_bound_klinv_mc", "delta",
     "posterior_samples_per_task", "posterior_window_cost", "posterior_sample_bound",
     "posterior_kl", "posterior_bound", "posterior_confidence", "posterior_return_guarantee",
-    "posterior_heldout_cost", "posterior_heldout_test_bound", "posterior_heldout_return",
-    "posterior_heldout_below", "clipped_step_fraction", "initial_cost", "vacuous",
-    "window_task_params", "window_choices", "statement",
+    "posterior_heldout_cost", "posterior_heldout_cost_se", "posterior_heldout_test_bound",
+    "posterior_heldout_return", "posterior_heldout_below", "clipped_step_fraction",
+    "return_guarantee_clipped", "initial_cost", "vacuous",
+    "window_task_params", "window_choices", "statement", "statement_of", "statement_confidence",
 )
 SPAN_FIELDS = (
     "span_bound", "span_tasks", "span_start", "span_prior_start", "span_tasks_trained",
     "span_kl", "span_sample_cost",
     "span_sample_bound", "span_confidence", "span_delta", "span_samples_per_task",
-    "span_episodes_per_sample", "span_candidates", "span_return_guarantee", "span_heldout_below", "span_vacuous",
+    "span_episodes_per_sample", "span_candidates", "span_return_guarantee", "span_heldout_below",
+    "span_vacuous", "span_clipped_step_fraction",
 )
-SPAN_STREAM = 0x7FFF_FFFD
 # Default span lengths, in windows: declared before any data is seen (docs/GUARANTEES.md).
 SPAN_MULTIPLES = (1, 2, 5, 10, 20)
 # Span sample convergence: L fresh thetas per span task, E zero-shot episodes each. Every theta
@@ -92,42 +99,6 @@ def initial_cost(metrics: dict):
     first = np.argmax(meta, axis=1)  # each seed's own first meta update
     v = np.asarray(metrics["window_cost"])[np.arange(meta.shape[0]), first]
     return v if np.all(np.isfinite(v)) else None
-
-
-def window_lengths(config) -> list[int]:
-    """The window lengths the adaptive-N rule can reach from n_init (`pblrl._next_window_length`:
-    grown ceil(n grow / B) B, shrunk floor(n / grow / B) B, or kept, clipped to [n_min, n_max]);
-    [N] without adaptive N."""
-    a, b = _adaptive_n(config), config.parallel_tasks
-    if a is None:
-        return [int(config.N)]
-    seen, todo = set(), [int(a.n_init)]
-    while todo:
-        n = todo.pop()
-        if n in seen:
-            continue
-        seen.add(n)
-        todo += [int(min(math.ceil(n * a.grow / b) * b, a.n_max)),
-                 int(max(math.floor(n / a.grow / b) * b, a.n_min))]
-    return sorted(seen)
-
-
-def _adaptive_n(config):
-    """The run's adaptive window rule (`methods.pblrl.AdaptiveNConfig`), or None for a fixed N
-    (or a method without the option)."""
-    return getattr(config.options, "adaptive_n", None)
-
-
-def window_choices(config) -> int:
-    """How many windows "the last window closed by the run's end" can be, for the union bound
-    that makes the one-window certificates sound under adaptive N (docs/GUARANTEES.md): its
-    end e lies in (T - n_max, T] (the open window holds fewer than n_max tasks) and its length
-    is one of `window_lengths`, so at most n_max * len(window_lengths) (start, length) pairs.
-    1 for a fixed N: the window is then fixed by T alone."""
-    a = _adaptive_n(config)
-    if a is None:
-        return 1
-    return int(a.n_max) * len(window_lengths(config))
 
 
 def _check(trainer: Trainer, n_tasks, delta, samples_per_task):
@@ -177,7 +148,7 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
     """
     seconds = {} if seconds is None else seconds
     delta = _check(trainer, n_tasks, delta, samples_per_task)
-    group_count(seed_groups, state.task_index.shape[0])  # checked before any rollout too
+    check_groups(seed_groups, state.task_index.shape[0])  # before any rollout too
     if spans is not None:  # checked before any rollout, so a bad value costs nothing
         _check_span_args(trainer, state, spans, span_samples, span_episodes)
     n_seeds = state.task_index.shape[0]
@@ -211,11 +182,18 @@ def _certify_checked(trainer: Trainer, state, n_tasks, delta, seed_ids, batch, s
                                      heldout_cost=[x["posterior_heldout_cost"] for x in out],
                                      initial_cost=initial_cost, episodes=span_episodes,
                                      seed_groups=seed_groups)
-        lo, hi = trainer.family.return_bounds
         for x, sp in zip(out, span):
             x.update(sp)
-            if sp["span_bound"] < x["posterior_bound"]:
-                x["statement"] = span_statement(x, lo, hi)
+    fam = trainer.family
+    for x in out:
+        # The headline is declared by the flags (budget.headline_of), never chosen by value.
+        x["statement_of"] = budget.headline_of(spans)
+        if x["statement_of"] == "span_bound":
+            x["statement_confidence"] = x["span_confidence"]
+            x["statement"] = statements.span_statement(x, fam, x["statement_confidence"])
+        else:
+            x["statement_confidence"] = x["posterior_confidence"]
+            x["statement"] = statements.window_statement(x, fam, x["statement_confidence"])
     return out
 
 
@@ -230,14 +208,17 @@ def _timed(seconds: dict, part: str):
 
 def _check_span_args(trainer: Trainer, state, spans, span_samples, span_episodes) -> None:
     """Refuses bad span settings before any rollout: samples and episodes >= 1, the declared
-    lengths (`span_candidates`), and a declared length that no seed's known priors reach
-    (`span_reach`; "auto" keeps such a length as an unavailable candidate)."""
+    lengths (`span_candidates`), and, with a fixed N, a declared length that no seed's known
+    priors reach (`span_reach`: then a function of N and the ring's size, not of the data).
+    "auto", and any declared list under adaptive N (where the window starts, and so the reach,
+    depend on the training costs), keep such a length as an unavailable candidate instead, so
+    the declared J stands."""
     for flag, v in (("--span-samples", span_samples), ("--span-episodes", span_episodes)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1:
             raise ValueError(f"{flag}={v!r} must be an integer >= 1")
     t_end = int(np.asarray(state.task_index).max())
     cands = span_candidates(trainer.config, t_end, spans)
-    if spans == "auto":
+    if spans == "auto" or budget.adaptive_rule(trainer.config) is not None:
         return
     longest = span_reach(all_prior_entries(state.method, t_end), t_end)
     if max(cands) > longest:
@@ -276,7 +257,7 @@ def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: f
     lw = ms.last_window
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n
-    run_heldout, run_posterior = _programs(trainer, n, n_tasks, batch, L)
+    run_heldout, run_posterior = window_programs(trainer, n, n_tasks, batch, L)
     with _timed(seconds, "heldout"):
         h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
                                                  lw.dist, ms.dist))
@@ -290,9 +271,10 @@ def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: f
     # the window's tasks as the sample: test_bound_pk, Maurer's step of posterior_bound) pay a
     # union over every window it could be. 1 for a fixed N.
     choices = window_choices(trainer.config)
+    _check_reached_lengths(trainer.config, state)
     init = None if initial_cost is None else np.asarray(initial_cost)
     return [_seed_certificate(
-        trainer.family.return_bounds, n, n_tasks, delta, L, choices, seed=int(seed_ids[i]),
+        trainer.family, n, n_tasks, delta, L, choices, seed=int(seed_ids[i]),
         tasks_trained=int(state.task_index[i]), start=int(starts[i]),
         window_cost=float(lw.cost[i]), kl_k=kl_k[i], kl_post=float(kl_post[i]),
         post_costs=post_costs[i], post_clipped=post_clipped[i], task_params=task_params[i],
@@ -300,21 +282,42 @@ def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: f
         for i in range(len(seed_ids))]
 
 
+def _check_reached_lengths(config, state) -> None:
+    """Adaptive N: every window length the run's state holds (the last closed window's and the
+    open one's) must be one `window_lengths` counts, else the union is not the run's (a run
+    whose rule was computed in arithmetic that `methods.pblrl.reachable_window_lengths` does
+    not model): refused, naming the length."""
+    if budget.adaptive_rule(config) is None:
+        return
+    ms = state.method
+    held = set(np.asarray(ms.last_window.n).astype(int).tolist()) | set(
+        np.asarray(ms.adaptive.n).astype(int).tolist())
+    stray = sorted(held - set(window_lengths(config)))
+    if stray:
+        raise ValueError(f"adaptive N: this run holds a window of {stray[0]} tasks, which the "
+                         f"rule's reachable lengths {window_lengths(config)} lack; the union "
+                         "over window choices would not cover it")
+
+
 def _klinv(q: float, rhs: float) -> float:
     return float(_kl_inverse(jnp.float32(q), jnp.float32(rhs)))
 
 
-def _seed_certificate(return_bounds, n, n_tasks, d, L, choices, *, seed, tasks_trained, start,
+def _seed_certificate(family, n, n_tasks, d, L, choices, *, seed, tasks_trained, start,
                       window_cost, kl_k, kl_post, post_costs, post_clipped, task_params, h_pk,
                       h_post, init) -> dict:
     """One seed's `FIELDS` from its window's numbers (float32 kl-inverses, as the loop's;
-    kl_k: f32, the training-time KL)."""
-    lo, hi = return_bounds
+    kl_k: f32, the training-time KL). `d`: the statement delta; `choices`: K, the windows the
+    certified one could be (adaptive N; 1 for a fixed N)."""
+    lo, hi = family.return_bounds
     wc, dw = window_cost, d / choices
-    # The training-time window bound, with the loop's own arithmetic (bounds.py).
+    # The training-time window bound, with the loop's own arithmetic (bounds.py): at d, the
+    # loop's objective (under adaptive N not a statement: budget.ADAPTIVE_DIAGNOSTICS).
     b_sqrt = float(bounds.sqrt_bound(wc, kl_k, n, d))
     b_klinv = float(_kl_inverse_bound(wc, kl_k, n, d))
-    b_mc = float(_kl_inverse_bound(_klinv(wc, math.log(2.0 / d) / n), kl_k, n, d))
+    # Both of its steps read the window's recorded costs, which chose the window under adaptive
+    # N: delta / K in each (with K = 1 unchanged). It is >= test_bound_pk's inverse.
+    b_mc = float(_kl_inverse_bound(_klinv(wc, math.log(2.0 / dw) / n), kl_k, n, dw))
     c_l = float(post_costs.mean())
     # Given the training run, the fresh thetas are independent whichever window it chose:
     # the sample step needs no union.
@@ -323,121 +326,36 @@ def _seed_certificate(return_bounds, n, n_tasks, d, L, choices, *, seed, tasks_t
     hp, hq = float(h_pk.mean()), float(h_post.mean())
     vacuous = bool(b_post >= VACUOUS or (init is not None and b_post >= init))
     guarantee = lo + (1.0 - b_post) * (hi - lo)
-    conf = 1.0 - 2.0 * d
-    statement = (
-        f"With probability >= {conf:g} (over the window's tasks and the certificate's "
-        f"episodes), the distribution learned at task {start + n} has expected "
-        f"zero-shot cost <= {b_post:.4f} on a new task, i.e. expected return >= "
-        f"{guarantee:.4g} (cost range {lo:g}..{hi:g})"
-        + ("; VACUOUS: this says nothing useful" if vacuous else ""))
     return dict(
         seed=seed, tasks_trained=tasks_trained, window_tasks=n,
         window_start=start, window_cost=wc, kl=float(kl_k), bound_sqrt=b_sqrt,
         bound_klinv=b_klinv, bound_klinv_mc=b_mc,
         test_bound_pk=_klinv(wc, math.log(1.0 / dw) / n),
         heldout_tasks=n_tasks, heldout_cost=hp, heldout_cost_std=float(h_pk.std()),
+        heldout_cost_se=_standard_error(h_pk),
         heldout_test_bound=_klinv(hp, math.log(1.0 / d) / n_tasks),
         heldout_below_bound_klinv=bool(hp < b_klinv),
         heldout_below_bound_klinv_mc=bool(hp < b_mc), delta=d,
         posterior_samples_per_task=L, posterior_window_cost=c_l,
         posterior_sample_bound=s_bound, posterior_kl=kl_post,
-        posterior_bound=b_post, posterior_confidence=conf,
+        posterior_bound=b_post, posterior_confidence=1.0 - 2.0 * d,
         posterior_return_guarantee=float(guarantee),
-        posterior_heldout_cost=hq,
+        posterior_heldout_cost=hq, posterior_heldout_cost_se=_standard_error(h_post),
         posterior_heldout_test_bound=_klinv(hq, math.log(1.0 / d) / n_tasks),
         posterior_heldout_return=float(lo + (1.0 - hq) * (hi - lo)),
         posterior_heldout_below=bool(hq < b_post),
-        clipped_step_fraction=float(post_clipped.mean()), initial_cost=init,
+        clipped_step_fraction=float(post_clipped.mean()),
+        return_guarantee_clipped=statements.clipped_return(family), initial_cost=init,
         vacuous=vacuous, window_task_params=task_params.tolist(),
-        window_choices=choices, statement=statement,
+        window_choices=choices,
     )
 
 
-def group_count(seed_groups, n_seeds: int) -> int:
-    """The seed groups for `n_seeds` seeds: "auto" is `devices.default_seed_groups` (one group
-    per core on a CPU, 1 elsewhere); an integer G >= 1 is used as the largest divisor of the
-    seeds that is <= G (a subset of seeds, as adaptive N certifies, need not divide by G)."""
-    if seed_groups == "auto":
-        return devices.default_seed_groups(n_seeds)
-    if isinstance(seed_groups, bool) or not isinstance(seed_groups, int) or seed_groups < 1:
-        raise ValueError(f"--seed-groups={seed_groups!r} is invalid: allowed an integer >= 1 "
-                         "or auto")
-    return max(g for g in range(1, min(seed_groups, n_seeds) + 1) if n_seeds % g == 0)
-
-
-def span_seed_groups(seed_groups, n_seeds: int, one_seed_per_call: bool = True) -> int:
-    """The seed groups of the span evaluation: "auto" is one seed per call where
-    `devices.default_seed_groups` splits the seeds at all (a CPU) and the family asks for it
-    (`TaskFamily.span_batch`), else `group_count`'s; an integer as `group_count`."""
-    if seed_groups == "auto" and one_seed_per_call:
-        return n_seeds if devices.default_seed_groups(n_seeds) > 1 else 1
-    return group_count(seed_groups, n_seeds)
-
-
-def by_groups(program, groups: int, *args):
-    """`program(*args)` with every argument's leading (seed) axis cut into `groups` equal parts,
-    each part's call made from its own thread (XLA releases the GIL while it runs), the outputs
-    joined in seed order as numpy arrays. A vmapped row does not depend on the rows beside it,
-    so the result is the one call's, bit for bit (tests/test_certify.py)."""
-    if groups == 1:
-        return program(*args)
-    n = jax.tree.leaves(args)[0].shape[0]
-    size = n // groups
-    parts = [jax.tree.map(lambda x, i=i: x[i * size:(i + 1) * size], args)
-             for i in range(groups)]
-    with ThreadPoolExecutor(min(groups, devices.cores())) as pool:
-        outs = list(pool.map(lambda a: jax.device_get(program(*a)), parts))
-    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
-
-
-def span_statement(x: dict, lo: float, hi: float) -> str:
-    """The one-sentence statement of a seed's span certificate."""
-    return (f"With probability >= {x['span_confidence']:g} (over the tasks since task "
-            f"{x['span_start']} and the certificate's episodes; {len(x['span_candidates'])} "
-            f"span lengths declared beforehand), the distribution learned at task "
-            f"{x['span_tasks_trained']} has expected zero-shot cost <= {x['span_bound']:.4f} on "
-            f"a new task, i.e. expected return >= {x['span_return_guarantee']:.4g} (cost range "
-            f"{lo:g}..{hi:g}; span of the last {x['span_tasks']} tasks, prior fixed before "
-            f"task {x['span_start']})"
-            + ("; VACUOUS: this says nothing useful" if x["span_vacuous"] else ""))
-
-
-@functools.lru_cache(maxsize=16)
-def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
-    """The jitted held-out and posterior evaluations (cached: one compile per shape)."""
-    cfg = trainer.config
-    fam, policy = trainer.family, trainer.context.policy
-
-    def episodes(key, dist, params):
-        return _episodes(trainer, key, dist, params)
-
-    n_batches = -(-n_tasks // batch)
-
-    def heldout(seed_id, dist):
-        key = jax.random.fold_in(seed_key(cfg.seed, seed_id), HELDOUT_STREAM)
-
-        def one(k):
-            k_task, k_ep = jax.random.split(k)
-            return episodes(k_ep, dist, fam.sample_params(k_task))[0]
-
-        keys = jax.random.split(key, n_batches * batch).reshape(n_batches, batch, -1)
-        return jax.lax.map(jax.vmap(one), keys).reshape(-1)[:n_tasks]
-
-    def posterior(seed_id, loop_key, start, dist):
-        """Window k's tasks re-created, L fresh thetas of `dist` on each: costs [N, L]."""
-        root = jax.random.fold_in(seed_key(cfg.seed, seed_id), POSTERIOR_STREAM)
-
-        def one_task(t):
-            params = fam.sample_params(task_keys(loop_key, t)[0])
-            costs, clipped = jax.vmap(lambda k: episodes(k, dist, params))(
-                jax.random.split(jax.random.fold_in(root, t), L))
-            return costs, clipped, fam.task_param(params)
-
-        return jax.lax.map(one_task, start + jnp.arange(n))
-
-    run_heldout = jax.jit(jax.vmap(lambda sid, d_k, d_k1: (heldout(sid, d_k),
-                                                           heldout(sid, d_k1))))
-    return run_heldout, jax.jit(jax.vmap(posterior))
+def _standard_error(costs: np.ndarray) -> float:
+    """The standard error of a mean of M held-out costs: sample std (ddof 1) / sqrt(M); nan
+    for M = 1. An estimate's spread, not a bound: mean +- 1.96 se is its ~95% interval."""
+    m = costs.shape[0]
+    return float(np.std(costs, ddof=1) / math.sqrt(m)) if m > 1 else float("nan")
 
 
 # Span certificates (docs/GUARANTEES.md, "Span certificates").
@@ -445,7 +363,7 @@ def _programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
 
 def span_base(config) -> int:
     """The window length that span candidates are multiples of: N, or adaptive_n's n_init."""
-    a = _adaptive_n(config)
+    a = budget.adaptive_rule(config)
     return int(config.N) if a is None else int(a.n_init)
 
 
@@ -585,7 +503,7 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
     lo, hi = fam.return_bounds
     fam_batch, one_seed = fam.span_batch
     task_batch = fam_batch if task_batch is None else task_batch
-    program = _span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
+    program = span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
     costs, clipped = map(np.asarray, by_groups(
         program, span_seed_groups(seed_groups, n_seeds, one_seed), jnp.asarray(seed_ids), state.key,
         jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
@@ -622,38 +540,6 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
             span_episodes_per_sample=episodes,
             span_candidates=rows, span_return_guarantee=float(lo + (1.0 - best["bound"]) * (hi - lo)),
             span_heldout_below=None if hq is None else bool(hq < best["bound"]),
-            span_vacuous=vac, span_tasks_trained=t_end))
+            span_vacuous=vac, span_tasks_trained=t_end,
+            span_clipped_step_fraction=best["clipped_step_fraction"]))
     return out
-
-
-@functools.lru_cache(maxsize=8)
-def _span_program(trainer: Trainer, n: int, L: int, batch: int, episodes: int):
-    """Jitted: the last n tasks before `start + n` re-created, L fresh thetas of `dist` on each,
-    `episodes` zero-shot episodes per theta: (costs f32[S, n, L], clipped fractions
-    f32[S, n, L]), vmapped over seeds."""
-    cfg = trainer.config
-    fam, policy = trainer.family, trainer.context.policy
-
-    def costs(seed_id, loop_key, start, dist):
-        root = jax.random.fold_in(seed_key(cfg.seed, seed_id), SPAN_STREAM)
-
-        def one_task(t):
-            params = fam.sample_params(task_keys(loop_key, t)[0])
-            return jax.vmap(lambda k: _episodes(trainer, k, dist, params, episodes))(
-                jax.random.split(jax.random.fold_in(root, t), L))
-
-        return jax.lax.map(one_task, start + jnp.arange(n), batch_size=batch)
-
-    return jax.jit(jax.vmap(costs))
-
-
-def _episodes(trainer: Trainer, key, dist, params, episodes: int | None = None):
-    """(mean cost of `episodes` (default `cost_episodes`) zero-shot episodes of one theta ~ dist
-    on a task, the fraction of their steps clipped)."""
-    cfg = trainer.config
-    episodes = cfg.cost_episodes if episodes is None else episodes
-    fam, policy = trainer.family, trainer.context.policy
-    k_theta, k_roll = jax.random.split(key)
-    theta, _ = sample(k_theta, dist)
-    traj = rollout(k_roll, theta, fam.env, params, policy, episodes, cfg.horizon)
-    return jnp.mean(trajectory_costs(traj, fam)), clipped_fraction(traj, fam)

@@ -293,8 +293,9 @@ def test_adaptive_n_certificate_pays_for_its_window_choice():
     from pblrl_jax.analysis.certify import window_choices, window_lengths
     from pblrl_jax.core.methods.pblrl import empty_history_leaf
 
-    cfg = Config(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1, N=3,
-                 init_std=0.1, adaptive_n={"n_min": 2, "n_max": 4, "n_init": 2, "grow": 2.0})
+    cfg = Config.create(horizon=25, cost_episodes=2, finetune_episodes=2, episodes_per_update=1,
+                        N=3, init_std=0.1,
+                        adaptive_n={"n_min": 2, "n_max": 4, "n_init": 2, "grow": 2.0})
     assert window_lengths(cfg) == [2, 4] and window_choices(cfg) == 8
     # From n_init = 10: grown 20, 40, 80, 100 (the cap), shrunk from there 50, 25, 12, ...: the
     # set is closed under the rule and inside [n_min, n_max].
@@ -388,8 +389,9 @@ def test_window_lengths_cover_what_the_loop_recorded():
     from pblrl_jax.analysis.certify import window_lengths
 
     cfg = Config.create(horizon=10, cost_episodes=1, finetune_episodes=1, episodes_per_update=1,
-                 hidden=(4,), init_std=0.5,
-                 adaptive_n={"n_min": 19, "n_max": 70, "n_init": 19, "grow": 1.2, "z": 0.0})
+                        hidden=(4,), init_std=0.5,
+                        adaptive_n={"n_min": 19, "n_max": 70, "n_init": 19, "grow": 1.2,
+                                    "z": 0.0})
     res = experiment.run(cfg, n_seeds=4, n_tasks=600)
     m = res.metrics
     seen = set(np.asarray(m["window_n"])[np.asarray(m["is_meta"])].astype(int).tolist())
