@@ -19,36 +19,12 @@ from typing import Optional
 from pblrl_jax.core import methods
 
 from pblrl_jax.runs import metrics_store, rundir
+from pblrl_jax.analysis import budget, statements
 from pblrl_jax.analysis.certify import VACUOUS, initial_cost
 from pblrl_jax.runs.start import load_checkpoint
 from pblrl_jax.runs.errors import CheckpointError, ConfigError
 
-TERMS = {
-    "posterior_bound": "C_D(P_{k+1}) <= kl^-1(S, (KL(P_{k+1} || P0_k) + ln(2 sqrt(N)/delta)) / N) "
-                       "with S = kl^-1(c_L, ln(1/delta)/(N L)) from L fresh thetas of P_{k+1} on "
-                       "each re-created task of window k; probability 1 - 2 delta",
-    "posterior_return_guarantee": "lo + (1 - posterior_bound)(hi - lo): the guaranteed expected "
-                                  "zero-shot (cost) return of P_{k+1}",
-    "test_bound_pk": "kl^-1(window_cost, ln(1/delta)/N): test-set bound for P_k, which was fixed "
-                     "before window k; probability 1 - delta",
-    "bound_sqrt": "eq. 5 on window k's recorded mean cost (P_k, prior P0_k): the training-time "
-                  "bound; probability 1 - delta",
-    "bound_klinv": "kl-inverse form of the same; probability 1 - delta",
-    "bound_klinv_mc": "bound_klinv with the window's Monte-Carlo mean cost replaced by its "
-                      "sample-convergence upper end kl^-1(c, ln(2/delta)/N); probability "
-                      "1 - 2 delta",
-    "heldout_test_bound": "kl^-1(held-out mean cost of P_k, ln(1/delta)/M)",
-    "posterior_heldout_test_bound": "kl^-1(held-out mean cost of P_{k+1}, ln(1/delta)/M)",
-    "span_bound": "min over the declared span lengths n of kl^-1(S_n, (KL(P_{k+1} || P0(T - n)) "
-                  "+ ln(2 sqrt(n) J/delta)) / n), S_n = kl^-1(c_L, ln(J/delta)/(n L)) on the last "
-                  "n tasks, P0(T - n) the prior in force before them, J candidates; probability "
-                  "1 - 2 delta for all J at once",
-    "window_choices": "adaptive N: the windows the last closed one could be (n_max x reachable "
-                      "lengths); posterior_bound and test_bound_pk take delta / window_choices",
-    "vacuous": "posterior_bound >= 0.99, or >= the initial policy's cost (its first window's)",
-    "union": "each window's statement holds with its own confidence; K windows read together "
-             "need delta / K each (--union)",
-}
+TERMS = statements.TERMS
 
 
 def _initial_cost(run_dir: str, n_seeds: int):
@@ -72,9 +48,10 @@ def parse_spans(text: str):
 
 def statement_delta(base: float, union_windows: int = 1, seeds: int = 1,
                     joint: bool = False) -> float:
-    """delta of each seed's (and each window's) statement: the requested delta divided by the
-    K windows read together (--all --union) and, with --joint, by the S seeds, so that all of
-    them hold together with probability >= 1 - 2 delta (docs/GUARANTEES.md)."""
+    """delta of each seed's (and each window's) statements: the requested delta divided by the
+    K windows read together (--all --union) and, with --joint, by the S seeds, so that the
+    headline statements of all of them hold together with probability >= 1 - 2 delta; every
+    statement of the file together: `budget.joint_statements` (docs/GUARANTEES.md)."""
     return base / union_windows / (seeds if joint else 1)
 
 
@@ -111,7 +88,8 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         raise ConfigError(f"{run_dir}: {e}") from None
     for s in seeds:
         s["tasks_done"] = done
-    together = union_k * (spec.seeds if joint else 1)
+    held = budget.joint_statements(each, spec.seeds, union_k, spans=spans is not None,
+                                   adaptive=budget.adaptive_rule(spec.config) is not None)
     out = {
         "run_dir": os.path.abspath(run_dir), "tasks_done": done,
         # The meta update that closed the certified window (tasks are counted from 1).
@@ -119,9 +97,11 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         "heldout_tasks": n_tasks, "posterior_samples_per_task": samples,
         "delta": each, "delta_requested": base, "union_windows": union_k,
         "joint_seeds": spec.seeds if joint else 1,
-        # The confidence at which every statement of this certificate (all seeds with --joint,
-        # all windows with --union) holds at once; without either, each seed's alone.
-        "joint_confidence": 1.0 - 2.0 * each * together,
+        # Every statement this file holds (all its seeds; with --union, the K windows' files
+        # read together), each with its failure budget; joint_confidence: all at once.
+        "joint_statements": held, "joint_confidence": budget.joint_confidence(held),
+        # The seeds' (and windows') headline statements alone, all at once.
+        "joint_headline_confidence": budget.headline_confidence(each, spec.seeds, union_k),
         "spans": spans, "span_samples_per_task": span_samples if spans is not None else None,
         "span_episodes_per_sample": span_episodes if spans is not None else None,
         "seconds": time.perf_counter() - t0,
@@ -160,68 +140,95 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 
 
 def format_certificate(cert: dict) -> str:
+    """The tables of one certificate file, its headline statement and what holds together."""
+    seeds = cert["seeds"]
+    clipped = bool(seeds[0].get("return_guarantee_clipped"))
+    ret = "clipped_return_guarantee" if clipped else "return_guarantee"
+    w = len(ret)
     rows = [f"{cert['run_dir']}: window ending at task {cert['last_meta_task']} (checkpoint at "
             f"{cert['tasks_done']}); delta {cert['delta']:g} per bound"
             + (f" (= {cert['delta_requested']:g} / {cert['union_windows']} windows)"
                if cert.get("union_windows", 1) > 1 else "")
             + f", L = {cert['posterior_samples_per_task']} thetas per window task, "
               f"M = {cert['heldout_tasks']} held-out tasks",
+            "held-out costs are estimates (se: their standard error); mean<B says whether one "
+            "lies below a bound, a sanity check, not a test"
+            + ("; returns are of the clipped per-step rewards" if clipped else ""),
             "",
             "learned P_{k+1}: posterior bound B (PAC-Bayes + sample convergence, prob 1 - 2 delta), "
-            "guaranteed return, held-out cost of P_{k+1} (below B?)",
-            "seed  posterior_bound  return_guarantee  heldout_cost  heldout_return  below_B  "
+            f"guaranteed {'clipped ' if clipped else ''}return, held-out cost of P_{{k+1}}",
+            f"seed  posterior_bound  {ret}  heldout_cost      se  heldout_return  mean<B  "
             "clipped_steps  verdict"]
 
     def below(ok: bool, vacuous: bool) -> str:
         # Lying below a vacuous bound is no evidence of anything: say so instead of "yes".
         return "vacuous" if vacuous else ("yes" if ok else "NO")
 
-    if "span_bound" in cert["seeds"][0]:
-        rows[1:1] = ["", "span certificate of P_{k+1}: the last n tasks against the prior in "
+    if "span_bound" in seeds[0]:
+        rows[3:3] = ["", "span certificate of P_{k+1}: the last n tasks against the prior in "
                          "force before them, best of the declared n (prob 1 - 2 delta for all)",
-                     "seed  span_bound  tasks  from_task  span_kl  return_guarantee  "
-                     "heldout_cost  below  verdict   candidates n:bound"]
-        at = 4
-        for s in cert["seeds"]:
+                     f"seed  span_bound  tasks  from_task  span_kl  {ret}  heldout_cost      "
+                     "se  mean<B  clipped_steps  verdict   candidates n:bound"]
+        at = 6
+        for s in seeds:
             cands = " ".join(f"{r['tasks']}:{r['bound']:.3f}" if r["available"] else
                              f"{r['tasks']}:n/a" for r in s["span_candidates"])
             rows.insert(at, f"{s['seed']:>4}  {s['span_bound']:10.4f}  {s['span_tasks']:5d}  "
                             f"{s['span_start']:9d}  {s['span_kl']:7.3f}  "
-                            f"{s['span_return_guarantee']:16.4g}  "
+                            f"{s['span_return_guarantee']:{w}.4g}  "
                             f"{s['posterior_heldout_cost']:12.4f}  "
-                            f"{below(s['span_heldout_below'], s['span_vacuous']):>5}  "
+                            f"{s['posterior_heldout_cost_se']:6.4f}  "
+                            f"{below(s['span_heldout_below'], s['span_vacuous']):>6}  "
+                            f"{s['span_clipped_step_fraction']:13.2%}  "
                             f"{'VACUOUS' if s['span_vacuous'] else 'certified':9} {cands}")
             at += 1
-    for s in cert["seeds"]:
+    for s in seeds:
         verdict = "VACUOUS" if s["vacuous"] else "certified"
         rows.append(f"{s['seed']:>4}  {s['posterior_bound']:15.4f}  "
-                    f"{s['posterior_return_guarantee']:16.4g}  {s['posterior_heldout_cost']:12.4f}"
+                    f"{s['posterior_return_guarantee']:{w}.4g}  "
+                    f"{s['posterior_heldout_cost']:12.4f}  {s['posterior_heldout_cost_se']:6.4f}"
                     f"  {s['posterior_heldout_return']:14.4g}  "
-                    f"{below(s['posterior_heldout_below'], s['vacuous']):>7}  "
+                    f"{below(s['posterior_heldout_below'], s['vacuous']):>6}  "
                     f"{s['clipped_step_fraction']:13.2%}  {verdict}")
     rows += ["",
              "P_k (generated window k): test-set bound, training-time PAC-Bayes bounds, held-out "
-             "cost of P_k (below bound_klinv?)",
+             "cost of P_k",
              "seed  window_cost  test_bound_pk  bound_sqrt  bound_klinv  bound_klinv_mc  "
-             "heldout_cost  below_klinv"]
-    for s in cert["seeds"]:
+             "heldout_cost      se  mean<klinv"]
+    for s in seeds:
         rows.append(f"{s['seed']:>4}  {s['window_cost']:11.4f}  {s['test_bound_pk']:13.4f}  "
                     f"{s['bound_sqrt']:10.4f}  {s['bound_klinv']:11.4f}  "
                     f"{s['bound_klinv_mc']:14.4f}  {s['heldout_cost']:12.4f}  "
-                    f"{below(s['heldout_below_bound_klinv'], s['bound_klinv'] >= VACUOUS):>11}")
-    rows += ["", cert["seeds"][0]["statement"] + (" (seed 0; one line per seed in the JSON)"
-                                                  if len(cert["seeds"]) > 1 else "")]
-    if cert.get("joint_seeds", 1) > 1 or cert.get("union_windows", 1) > 1:
-        rows.append(f"Joint: every statement above ({cert.get('joint_seeds', 1)} seeds x "
-                    f"{cert.get('union_windows', 1)} windows, each at delta "
-                    f"{cert['delta']:g}) holds at once with probability >= "
-                    f"{cert['joint_confidence']:g}")
+                    f"{s['heldout_cost_se']:6.4f}  "
+                    f"{below(s['heldout_below_bound_klinv'], s['bound_klinv'] >= VACUOUS):>10}")
+    rows += ["", seeds[0]["statement"] + (" (seed 0; one line per seed in the JSON)"
+                                          if len(seeds) > 1 else "")]
+    rows.append(joint_sentence(cert))
     parts = cert.get("part_seconds") or {}
     if "seconds" in cert:
         rows.append(f"certify took {cert['seconds']:.1f} s"
                     + (" (" + ", ".join(f"{k} {v:.1f} s" for k, v in parts.items()) + ")"
                        if parts else ""))
     return "\n".join(rows)
+
+
+def joint_sentence(cert: dict) -> str:
+    """What holds together: the headline statements of the file's seeds (and --union windows)
+    at `joint_headline_confidence`, and every statement it holds at `joint_confidence`, each
+    with its budget summed over seeds and windows (`budget.joint_statements`)."""
+    seeds, windows = len(cert["seeds"]), cert.get("union_windows", 1)
+    heads = seeds * windows
+    scope = f"{seeds} seed{'s' if seeds > 1 else ''}" + (
+        f" x {windows} windows" if windows > 1 else "")
+    paid = ", ".join(f"{s['name']} {s['budget']:.3g}" for s in cert["joint_statements"]
+                     if s["budget"] > 0)
+    free = ", ".join(s["name"] for s in cert["joint_statements"] if s["budget"] == 0)
+    head = f"the {heads} headline statements hold" if heads > 1 else "the headline holds"
+    return (f"Together ({scope}, each at delta {cert['delta']:g}): {head} at once with "
+            f"probability >= {cert['joint_headline_confidence']:g}; every statement of this "
+            f"file ({paid}"
+            + (f"; {free} hold on test_bound_pk's event" if free else "")
+            + f") at once with probability >= {cert['joint_confidence']:g}")
 
 
 CERTIFY_EPILOG = """\
@@ -266,7 +273,8 @@ def register(sub, fmt) -> None:
                         "(default %(default)s)")
     c.add_argument("--union", action="store_true",
                    help="with --all: every window at delta / K (K = windows certified), so the "
-                        "K statements hold together with probability 1 - 2 delta")
+                        "K windows' headline statements hold together with probability "
+                        "1 - 2 delta (joint_confidence counts every statement)")
     c.add_argument("--span", default="auto", metavar="auto|n1,n2,...|off",
                    help="span certificates: the last n tasks against the prior in force before "
                         "them, for each n declared here (default auto: N, 2N, 5N, 10N, 20N that "
@@ -281,8 +289,9 @@ def register(sub, fmt) -> None:
                         "core (default auto: one per core on a CPU; one jitted call keeps "
                         "XLA's CPU runtime near one core)")
     c.add_argument("--joint", action="store_true",
-                   help="all seeds together (each at delta / S, S = seeds): the S statements "
-                        "(x K windows with --all --union) hold together at the stated confidence")
+                   help="all seeds together (each at delta / S, S = seeds): the S headline "
+                        "statements (x K windows with --all --union) hold together with "
+                        "probability 1 - 2 delta; joint_confidence counts every statement")
     c.add_argument("--json", action="store_true",
                    help="print JSON instead of tables: a list with one object per seed (and per "
                         "checkpoint with --all)")

@@ -55,13 +55,18 @@ def test_certify_writes_every_field(tiny, capsys):
         # A 2-task window certifies nothing, and says so (in the JSON and the table).
         assert s["vacuous"] is True
     for key in ("posterior_bound", "posterior_return_guarantee", "test_bound_pk", "vacuous",
-                "union"):
+                "union", "statement", "joint_statements", "heldout_below", "heldout_cost_se"):
         assert key in cert["terms"]
+    # Without --joint the file still says what all its statements together are worth.
+    assert {x["name"] for x in cert["joint_statements"]} >= {"span_bound", "posterior_bound"}
+    assert cert["joint_confidence"] == pytest.approx(
+        1 - sum(x["budget"] for x in cert["joint_statements"]))
     assert cli.main(["certify", run_dir, "--tasks", "20", "--samples", "3",
                      "--cache-dir", "off"]) == 0
     table = capsys.readouterr().out
     rows = [r for r in table.splitlines() if r.strip().startswith(("0 ", "1 "))]
     assert len(rows) == 6 and all("vacuous" in r and "VACUOUS" in r for r in rows[:4])
+    assert "a sanity check, not a test" in table and "clipped_return" not in table
     # And the bounds figure picks it up.
     out = os.path.join(os.path.dirname(run_dir), "p.png")
     assert cli.main(["plot", run_dir, "--out", out]) == 0
@@ -159,9 +164,26 @@ def test_sweep_runs_a_list_of_points(tiny, capsys):
     assert "--grid 'beta' is also in" in capsys.readouterr().err
 
 
+# The probabilistic steps of each statement a file holds (docs/GUARANTEES.md, "One
+# accounting"): each step fails with probability at most the statement's delta.
+STEPS = {"span_bound": 2, "posterior_bound": 2, "test_bound_pk": 1, "heldout_test_bound": 1,
+         "posterior_heldout_test_bound": 1}
+
+
+def _counted(cert, spans: bool) -> float:
+    """1 - the failure budget of every statement of `cert`, counted from its seeds and windows."""
+    n = len(cert["seeds"]) * cert["union_windows"]
+    kinds = [k for k in STEPS if spans or k != "span_bound"]
+    for k in kinds:  # every counted statement is one the file's seeds hold
+        assert all(k in x for x in cert["seeds"]), k
+    return 1 - sum(STEPS[k] for k in kinds) * cert["delta"] * n
+
+
 def test_certify_joint_and_union_accounting(tiny, capsys):
     """--joint: each seed at delta / S; with --all --union each window of each seed at
-    delta / (K S); the file states the confidence of everything in it at once."""
+    delta / (K S): the headline statements then hold together at 1 - 2 delta, and the file
+    counts the budget of every statement it holds (span and posterior 2 delta each, the three
+    test-set bounds delta each, per seed and window)."""
     from pblrl_jax.commands.certify import statement_delta
 
     _, run_dir, _ = tiny
@@ -171,25 +193,37 @@ def test_certify_joint_and_union_accounting(tiny, capsys):
     assert cli.main(["certify", run_dir, "--tasks", "10", "--samples", "2", "--joint",
                      "--span", "2", "--cache-dir", "off"]) == 0
     table = capsys.readouterr().out
-    assert "holds at once with probability >= 0.98" in table
     with open(os.path.join(run_dir, "certificate.json")) as f:
         cert = json.load(f)
     assert cert["delta"] == pytest.approx(TINY_DELTA / 2) and cert["joint_seeds"] == 2
-    assert cert["joint_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+    assert cert["joint_headline_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+    assert cert["joint_confidence"] == pytest.approx(_counted(cert, spans=True))
+    assert cert["joint_confidence"] < cert["joint_headline_confidence"]
+    budgets = {x["name"]: x["budget"] for x in cert["joint_statements"]}
+    assert budgets["span_bound"] == pytest.approx(2 * 2 * TINY_DELTA / 2)
+    assert budgets["bound_klinv_mc"] == 0  # holds on test_bound_pk's event
+    assert (f"the 2 headline statements hold at once with probability >= "
+            f"{cert['joint_headline_confidence']:g}") in table
+    assert f"every statement of this file (span_bound {budgets['span_bound']:.3g}" in table
+    assert f"at once with probability >= {cert['joint_confidence']:g}" in table
     for s in cert["seeds"]:
         assert [r["tasks"] for r in s["span_candidates"]] == [2]
         assert s["span_delta"] == pytest.approx(TINY_DELTA / 2)  # one candidate: no split
+        assert s["statement_confidence"] == pytest.approx(1 - 2 * cert["delta"])
     steps = [k for k in rundir.checkpoint_steps(run_dir) if k >= TINY["N"]]  # past a meta update
     assert cli.main(["certify", run_dir, "--tasks", "10", "--samples", "2", "--all", "--union",
                      "--joint", "--span", "off", "--json", "--cache-dir", "off"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert len(rows) == 2 * len(steps) and all("span_bound" not in r for r in rows)
+    assert all(r["statement_of"] == "posterior_bound" for r in rows)
     for name in sorted(os.listdir(os.path.join(run_dir, "certificates"))):
         with open(os.path.join(run_dir, "certificates", name)) as f:
             c = json.load(f)
         if c["union_windows"] == len(steps):
             assert c["delta"] == pytest.approx(TINY_DELTA / (2 * len(steps)))
-            assert c["joint_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+            assert c["joint_headline_confidence"] == pytest.approx(1 - 2 * TINY_DELTA)
+            assert c["joint_confidence"] == pytest.approx(_counted(c, spans=False))
+            assert all(x["windows"] == len(steps) for x in c["joint_statements"])
     for bad, msg in ((["--span", "x"], "--span='x' is invalid"),
                      (["--span", "99"], "--span=99 is invalid: allowed 'auto' or distinct")):
         assert cli.main(["certify", run_dir, "--tasks", "10", *bad, "--cache-dir", "off"]) == 2
