@@ -113,3 +113,29 @@ def test_the_table_says_clipped_and_sanity_check():
     assert "the headline holds at once with probability >= 0.98" in table
     assert "posterior_bound 0.02, test_bound_pk 0.01" in table
     assert f"at once with probability >= {1 - 5 * 0.01:g}" in table
+
+
+@pytest.mark.slow
+def test_a_clipped_family_certifies_the_clipped_return():
+    """End to end on `test-bandit` with reward_cap 0.5 (every paying pull clipped to 0.5 inside
+    the cost): the JSON says return_guarantee_clipped, the clipped fractions are those of the
+    certificate's steps (about half pay), and the statement says no bound on the unclipped
+    return follows."""
+    import bandit_family
+    from pblrl_jax.analysis.certify import certify
+    from pblrl_jax.core.config import Config
+    from pblrl_jax.core.loop import make_train
+    from pblrl_jax.runs import experiment
+
+    bandit_family.register()
+    cfg = Config.create(env=bandit_family.NAME, env_kwargs={"reward_cap": 0.5}, horizon=1,
+                        cost_episodes=1, finetune_episodes=1, episodes_per_update=1,
+                        hidden=(4,), N=5)
+    tr = make_train(cfg)
+    res = experiment.run(cfg, n_seeds=2, n_tasks=20, trainer=tr)
+    for x in certify(tr, res.state, n_tasks=20, samples_per_task=4, seed_groups=1):
+        assert x["return_guarantee_clipped"] is True
+        assert 0.3 < x["clipped_step_fraction"] < 0.7
+        assert 0.3 < x["span_clipped_step_fraction"] < 0.7
+        assert "expected clipped return >=" in x["statement"]
+        assert "so no bound on the unclipped return follows" in x["statement"]
