@@ -88,12 +88,10 @@ def brax_family(env_name: str, max_steps: int = 200, backend: str = "mjx",
 def make_family(env_name: str, max_steps: int, *, name: str, backend: str, physics: str,
                 integrator: Optional[str], exclude_current_positions: bool,
                 task: Optional[dict], reward: Optional[dict], reward_range: Optional[list],
-                reward_defaults: Optional[dict] = None,
                 record: Optional[dict] = None) -> TaskFamily:
     """`brax_family`'s body, for it and the named families built on it (`envs.locomotion`):
-    `name` is the family's (errors, records), `reward_defaults` fill the reward declaration's
-    missing keys, `record` replaces the recorded task arguments (a named family records its
-    own factory's)."""
+    `name` is the family's (errors, records), `record` replaces the recorded task arguments (a
+    named family records its own factory's)."""
     task, reward, reward_range = thaw(task), thaw(reward), thaw(reward_range)
     if env_name not in brax_models.LAYOUTS:
         raise ValueError(f"env={PREFIX + env_name!r} is invalid: allowed {PREFIX}<name> with name "
@@ -114,7 +112,7 @@ def make_family(env_name: str, max_steps: int, *, name: str, backend: str, physi
     if reward is None:
         _fail(name, "reward", None, f"a mapping with kind one of {list(locomotion_task.KINDS)} "
                                     f"(envs/locomotion_task.py)")
-    r = locomotion_task.check_reward(name, reward, reward_defaults)
+    r = locomotion_task.check_reward(name, reward)
     t = locomotion_task.check_task(name, r, task)
     explicit = None if reward_range is None else locomotion_task.check_reward_range(
         name, reward_range)

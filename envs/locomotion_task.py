@@ -143,14 +143,13 @@ def check_reward_range(family: str, v: Any) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
-def check_reward(family: str, spec: Any, defaults: Optional[dict] = None) -> Reward:
+def check_reward(family: str, spec: Any) -> Reward:
     """The reward declaration `spec` (a mapping, see the module doc) checked and completed with
-    `defaults` (the family's) and then `Reward`'s; one-line ValueError naming the key."""
-    spec = thaw(spec)
-    if not isinstance(spec, dict):
-        _fail(family, "reward", spec, f"a mapping with kind one of {list(KINDS)} and optional "
-                                      f"keys {sorted(set(REWARD_KEYS) - {'kind'})}")
-    merged = {**(defaults or {}), **spec}
+    `Reward`'s defaults; one-line ValueError naming the key."""
+    merged = thaw(spec)
+    if not isinstance(merged, dict):
+        _fail(family, "reward", merged, f"a mapping with kind one of {list(KINDS)} and "
+                                        f"optional keys {sorted(set(REWARD_KEYS) - {'kind'})}")
     unknown = sorted(set(merged) - set(REWARD_KEYS))
     if unknown:
         _fail(family, f"reward.{unknown[0]}", merged[unknown[0]],

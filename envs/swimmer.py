@@ -38,10 +38,10 @@ Backends (`backend=`, static like the integrator; only `physics_step` differs):
   for accelerators.
 - "mujoco": the substeps in MuJoCo C, float64, on the host, through `jax.pure_callback`
   (`MuJoCoStepper`, the general stepper of `envs/mujoco_stepper.py` at 4 substeps): under any
-  nesting of `vmap` the whole batch reaches one host call, which steps it with `mujoco.rollout`. It runs on the host CPU (under a GPU backend every env step
-  would copy the batch to the host and back) and is not differentiable (no JVP rule); the
-  learners never differentiate through the env (their gradients are of the log-probabilities of
-  stored trajectories). As with MJX, each env step starts from qacc_warmstart = 0 (`rollout`
+  nesting of `vmap` the whole batch reaches one host call, which steps it with `mujoco.rollout`.
+  It runs on the host CPU (under a GPU backend every env step would copy the batch to the host
+  and back) and is not differentiable (no JVP rule); the learners never differentiate through
+  the env (their gradients are of the log-probabilities of stored trajectories). As with MJX, each env step starts from qacc_warmstart = 0 (`rollout`
   zeroes it when no `initial_warmstart` is given) and carries it across its 4 substeps; time is 0.
 """
 

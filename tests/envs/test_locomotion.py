@@ -117,9 +117,40 @@ def test_mjx_backend_matches_gymnasium_halfcheetah():
 
 
 @pytest.mark.slow
-def test_mjx_backend_matches_gymnasium_ant():
-    """Includes the contact cost from `mjx.rne_postconstraint` against MuJoCo C's."""
-    _lockstep("ant-dir", "mjx", 3, 1e-4)
+def test_mjx_backend_equals_c_backend_on_ant_contacts():
+    """Ant-Dir's MJX step against its C step from states with feet on the floor: qpos, qvel,
+    the torso's xpos and the contact cost (`mjx.rne_postconstraint` against
+    `mj_rnePostConstraint`). With elliptic friction cones on both: under gymnasium's pyramidal
+    cones MJX picks other tangent axes for a contact than MuJoCo C (e.g. (0, 1, 0) against a
+    capsule-aligned one), and a pyramid's friction depends on them (docs/LOCOMOTION.md)."""
+    import mujoco
+
+    from envs.mujoco_env import MuJoCoTaskEnv
+    from test_mujoco_stepper import _ant_states
+
+    model = brax_models.gymnasium_physics("ant").model
+    model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    reward = _family("ant-dir").env.reward
+    c_env, m_env = (MuJoCoTaskEnv(model, 5, reward, backend=b, exclude=2)
+                    for b in ("mujoco", "mjx"))
+    q, v, a = _ant_states(8, seed=3)
+    p = _family("ant-dir").sample_params(jax.random.PRNGKey(0))
+    steps = [jax.jit(e.step_env) for e in (c_env, m_env)]
+    contact = []
+    for i in range(8):
+        s = EnvState(qpos=jnp.asarray(q[i]), qvel=jnp.asarray(v[i]),
+                     position=jnp.asarray(q[i][:2]), time=0)
+        (o1, s1, r1, t1, _), (o2, s2, r2, t2, _) = (f(jax.random.PRNGKey(0), s, a[i], p)
+                                                    for f in steps)
+        np.testing.assert_allclose(np.asarray(o2), np.asarray(o1), atol=2e-3, rtol=1e-3)
+        np.testing.assert_allclose(np.asarray(s2.position), np.asarray(s1.position), atol=1e-4)
+        np.testing.assert_allclose(float(r2), float(r1), atol=2e-3)
+        assert bool(t1) == bool(t2)
+        d = mujoco.MjData(model)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = q[i], v[i], a[i]
+        mujoco.mj_step(model, d, 5)
+        contact.append(d.ncon > 0)
+    assert sum(contact) >= 2
 
 
 @pytest.mark.parametrize("name", ["halfcheetah-vel", "ant-goal"])
