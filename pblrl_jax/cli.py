@@ -2,9 +2,11 @@
 
 Each subcommand is a module of `pblrl_jax.commands` with `register(subparsers, formatter)`
 (its parser and epilog beside its code) and the `main(args)` it binds; only the module of the
-command given is imported. Errors in configs, run directories and checkpoints print one line
-and exit with status 2; a run stopped by SIGINT/SIGTERM checkpoints and exits with 128 + the
-signal number.
+command given is imported. While a command runs, stdout holds its own output alone
+(`runs.console.routed`: a dependency's prints go to stderr). Errors in configs, run directories
+and checkpoints print one line and exit with status 2 (`--debug` or PBLRL_DEBUG=1: the
+traceback too); a run stopped by SIGINT/SIGTERM checkpoints and exits with 128 + the signal
+number.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Optional, Sequence
 # Subcommand -> its module in pblrl_jax.commands, in the order `pblrl --help` lists them.
 COMMANDS = {"run": "run", "resume": "run", "plot": "plot", "certify": "certify",
             "render": "render", "sweep": "sweep", "export": "export", "merge": "merge",
-            "info": "info", "compare": "info", "bench": "bench"}
+            "info": "info", "compare": "info", "bench": "bench", "list": "list"}
 
 
 def parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
@@ -35,18 +37,31 @@ def parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     wanted = [COMMANDS[named]] if named in COMMANDS else list(dict.fromkeys(COMMANDS.values()))
     for name in wanted:
         importlib.import_module(f"pblrl_jax.commands.{name}").register(sub, fmt)
+    p.add_argument("--debug", action="store_true", help=DEBUG_HELP)
+    for command in sub.choices.values():  # `pblrl run ... --debug` as well as `pblrl --debug run`
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                             help=DEBUG_HELP)
     return p
+
+
+DEBUG_HELP = "on an error, print its traceback after the one line (or set PBLRL_DEBUG=1)"
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from pblrl_jax.runs.errors import PblrlError
 
+    from pblrl_jax.runs import console
+
     argv = sys.argv[1:] if argv is None else list(argv)
     a = parser(argv).parse_args(argv)
+    debug = getattr(a, "debug", False) or os.environ.get("PBLRL_DEBUG", "") not in ("", "0")
     try:
-        return a.main(a)
+        with console.routed():  # stdout holds the command's output alone
+            return a.main(a)
     except PblrlError as e:
         _quiet_teardown()
+        if debug:
+            _print_traceback(e)
         print(f"pblrl: error: {e}" if e.exit_code == 2 else f"pblrl: {e}", file=sys.stderr)
         return e.exit_code
     except BrokenPipeError:  # e.g. `pblrl info DIR | head`
@@ -94,6 +109,18 @@ def _peer_failed(e: Exception) -> None:
           "`pblrl resume DIR --distributed` on every process", file=sys.stderr, flush=True)
     os._exit(1)
 
+
+
+def _print_traceback(e: BaseException) -> None:
+    """--debug: `e`'s traceback with what it was raised from (a one-line error is raised
+    `from None`, which hides its cause: shown here)."""
+    import traceback
+
+    x = e
+    while x is not None:
+        x.__suppress_context__ = False
+        x = x.__cause__ or x.__context__
+    traceback.print_exception(type(e), e, e.__traceback__, file=sys.stderr)
 
 
 def _quiet_teardown() -> None:

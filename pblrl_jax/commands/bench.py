@@ -749,7 +749,7 @@ def register(sub, fmt) -> None:
 
 
 def main(a) -> int:
-    from pblrl_jax.runs import rundir
+    from pblrl_jax.runs import console, rundir
 
     def say(msg: str) -> None:
         if not a.quiet:
@@ -761,5 +761,5 @@ def main(a) -> int:
                                chunk=a.chunk, seed_groups=a.seed_groups, env_batch=a.env_batch,
                                env_steps=a.env_steps, quick=a.quick, cache_dir=a.cache_dir)
         result = bench(plan, say=say)
-    print(rundir.to_json(result) if a.json else format_report(result))
+    console.result(rundir.to_json(result) if a.json else format_report(result))
     return 0

@@ -28,10 +28,11 @@ def register(sub, fmt) -> None:
 
 
 def main(a) -> int:
+    from pblrl_jax.runs import console
     from pblrl_jax.viz import export
 
     fmt, out = ("parquet", a.parquet) if a.parquet else ("csv", a.csv or "-")
     rows = export.write(a.dir, out, fmt)
     if out != "-":
-        print(f"{rows} rows written to {out}")
+        console.result(f"{rows} rows written to {out}")
     return 0

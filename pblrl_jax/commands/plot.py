@@ -38,6 +38,7 @@ def register(sub, fmt) -> None:
 
 
 def main(a) -> int:
+    from pblrl_jax.runs import console
     from pblrl_jax.viz import plotting
 
     try:
@@ -48,5 +49,5 @@ def main(a) -> int:
               file=sys.stderr)
         return 2
     for path in paths:
-        print(path)
+        console.result(path)
     return 0

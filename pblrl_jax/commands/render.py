@@ -181,10 +181,10 @@ def main(a) -> int:
     # user chose (osmesa, glfw); without a working one Swimmer falls back to a 2-D drawing.
     if sys.platform.startswith("linux"):  # "egl" is not a valid value elsewhere
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from pblrl_jax.runs import compilation_cache, rundir
+    from pblrl_jax.runs import compilation_cache, console, rundir
 
     compilation_cache.setup(a.cache_dir)
     r = render_dir(a.dir, a.out, seed=a.seed, task=a.task, theta=a.theta,
                           horizon=a.horizon, frames=a.frames, fps=a.fps, step=a.step, key=a.key)
-    print(rundir.to_json(r) if a.json else format_result(r))
+    console.result(rundir.to_json(r) if a.json else format_result(r))
     return 0

@@ -119,11 +119,11 @@ def resume(a) -> int:
 
 
 def _report(outs, quiet: bool) -> None:
-    from pblrl_jax.runs import devices
+    from pblrl_jax.runs import console, devices
 
     if quiet or not devices.is_primary():
         return
     for o in outs:
         if o.status == "finished":
-            print(f"{o.run_dir}: finished {o.tasks_done} tasks ({o.run_s:.1f} s running, "
+            console.result(f"{o.run_dir}: finished {o.tasks_done} tasks ({o.run_s:.1f} s running, "
                   f"{o.compile_s:.1f} s compiling in total); see {o.run_dir}/summary.json")

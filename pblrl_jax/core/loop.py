@@ -146,6 +146,34 @@ def _shape(x) -> str:
     return f"{jnp.dtype(x.dtype).name}{list(x.shape)}"
 
 
+def user_frame(tb) -> str:
+    """"FILE:LINE" of the innermost frame of traceback `tb` in the user's code: outside the
+    libraries (jax, flax, optax, numpy, Python's own) and outside this package and envs/;
+    failing that, the innermost outside the libraries (a built-in method or family); "" if
+    none."""
+    import os
+    import sysconfig
+    import traceback
+
+    import flax
+    import numpy as np
+    import optax
+
+    def root(module) -> str:
+        return os.path.dirname(os.path.abspath(module.__file__)) + os.sep
+
+    libraries = tuple(root(m) for m in (jax, flax, optax, np)) + tuple(
+        os.path.abspath(sysconfig.get_paths()[k]) + os.sep for k in ("stdlib", "platstdlib"))
+    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep  # pblrl_jax/
+    ours = (root(envs), package)
+    frames = [f for f in traceback.extract_tb(tb)
+              if not os.path.abspath(f.filename).startswith(libraries)
+              and not f.filename.startswith("<")]
+    mine = [f for f in frames if not os.path.abspath(f.filename).startswith(ours)]
+    pick = (mine or frames or [None])[-1]
+    return f"{pick.filename}:{pick.lineno}" if pick is not None else ""
+
+
 def check_step(trainer: Trainer) -> None:
     """Raises ValueError, in one line naming the field, the expected and the actual shape, when
     one task step of the trainer's method returns a state unlike the one its init gives (the
@@ -155,13 +183,17 @@ def check_step(trainer: Trainer) -> None:
     from pblrl_jax.core import metrics as metrics_mod
 
     cfg = traced(trainer.config)
-    state = jax.eval_shape(lambda c: jax.tree.map(lambda x: x[0], trainer.init(jnp.arange(1))),
-                           0)
+    what = "init"
     try:
+        state = jax.eval_shape(
+            lambda c: jax.tree.map(lambda x: x[0], trainer.init(jnp.arange(1))), 0)
+        what = "task_step"
         after, metrics = jax.eval_shape(trainer.task, state, cfg)
-    except Exception as e:  # the user's step does not trace: its own first line says why
+    except Exception as e:  # the user's code does not trace: its own first line says why
         first = (str(e).strip().splitlines() or [""])[0]
-        raise ValueError(f"task_step cannot be traced: {type(e).__name__}: {first}") from None
+        where = user_frame(e.__traceback__)
+        raise ValueError(f"{what} cannot be traced: {type(e).__name__}: {first}"
+                         + (f" (at {where})" if where else "")) from None
     want = dict(jax.tree_util.tree_flatten_with_path(state.method)[0])
     got = dict(jax.tree_util.tree_flatten_with_path(after.method)[0])
     names = lambda d: sorted(jax.tree_util.keystr(p) for p in d)  # noqa: E731

@@ -17,7 +17,7 @@ import time
 from typing import Callable, Optional
 
 from pblrl_jax.core.metrics import chunk_stats, last_meta
-from pblrl_jax.runs import devices, distributed, driver, faults, footprint, metrics_store, rundir, start
+from pblrl_jax.runs import console, devices, distributed, driver, faults, footprint, metrics_store, rundir, start
 from pblrl_jax.runs.distributed import ABORT, GO, SAVE, StartSync, say
 from pblrl_jax.runs.errors import ConfigError, Diverged, Interrupted, PblrlError, RunDirError, is_disk_full
 from pblrl_jax.runs.runformat import RunSpec
@@ -186,6 +186,8 @@ class PrimaryRun:
         self.last_ckpt = session.done  # the task of the last checkpoint started
         self.start = session.done  # where this session's driver call begins
         self.bar = None  # the progress bar, opened once compiling is done
+        self.ticker = console.Ticker(quiet or not devices.is_primary())  # while it compiles
+        self.compiling: list = []  # chunk lengths still to compile
         self.tracker = None
 
     # --- files
@@ -239,8 +241,12 @@ class PrimaryRun:
 
         self.s.totals["compile_s"] += dt
         cache = jax.config.jax_compilation_cache_dir
-        say(self.quiet, f"{self.label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
-                        + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
+        line = (f"{self.label}: compiled run_chunk for {k} tasks in {dt:.1f} s"
+                + (f" (persistent cache {cache})" if cache else " (no persistent cache)"))
+        self.ticker.done(line)  # the ticking line replaced by this one (said on process 0)
+        if self.compiling:
+            self.ticker.start(f"{self.label}: compiling run_chunk for {self.compiling.pop(0)} "
+                              "tasks")
 
     def before_chunk(self) -> bool:
         """The driver's should_stop: opens the progress bar once compiling is done, and stops
@@ -248,6 +254,7 @@ class PrimaryRun:
         if self.bar is None:
             from tqdm.auto import tqdm
 
+            self.ticker.done()
             self.bar = tqdm(total=self.spec.tasks, initial=self.start, desc=self.label,
                             unit="task", disable=self.quiet, dynamic_ncols=True,
                             file=sys.stderr, smoothing=0.3)
@@ -349,12 +356,17 @@ class PrimaryRun:
 
     def loop(self) -> None:
         s, spec = self.s, self.spec
+        # The chunk lengths the driver compiles, in its order: one ticking line while each does.
+        self.compiling = sorted(set(driver.chunk_plan(spec.tasks - s.done, spec.chunk)),
+                                reverse=True)
+        self.ticker.start(f"{self.label}: compiling run_chunk for {self.compiling.pop(0)} tasks")
         try:
             driver.run_chunks(self.trainer, s.state, spec.config, spec.tasks - s.done,
                               spec.chunk, collect=False, on_compile=self.on_compile,
                               on_chunk=self.on_chunk, should_stop=self.before_chunk,
                               seed_groups=spec.seed_groups)
         finally:
+            self.ticker.done()
             if self.bar is not None:
                 self.bar.close()
 

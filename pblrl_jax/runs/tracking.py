@@ -15,7 +15,8 @@ What is logged, with the 1-based task index as the step (`chunk_scalars`):
   throughput/tasks_per_s
 
 Where they go (inside the run directory, `rundir.TRACKING_DIR`):
-  tensorboard   tracking/tensorboard/ (tensorboardX event files; `tensorboard --logdir DIR`)
+  tensorboard   tracking/tensorboard/ (tensorboardX event files; `tensorboard --logdir DIR`
+                shows them: the `tensorboard` command is in the track extra)
   csv           tracking/scalars.csv  (columns task, tag, value; one row per scalar)
   wandb         tracking/wandb/       (an optional extra: `pip install -e ".[track]"`); the mode
                 is WANDB_MODE's, offline when unset (no network needed; `wandb sync` uploads

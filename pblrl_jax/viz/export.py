@@ -13,7 +13,7 @@ columns; a run's missing ones are empty (NaN). `frame_to_metrics` inverts it (dr
 option metrics that are all empty), so a CSV written by `write` and read
 back with pandas gives every metric array exactly (floats are written with enough digits).
 
-pandas is an optional dependency (`pip install "pblrl-jax[pandas]"`); parquet also needs pyarrow.
+pandas and pyarrow (parquet) are the `export` extra (`pip install -e ".[export]"`).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import re
 
 import numpy as np
 
-from pblrl_jax.runs import metrics_store, rundir
+from pblrl_jax.runs import console, metrics_store, rundir
 from pblrl_jax.runs.errors import RunDirError
 from pblrl_jax.core.metrics import OPTION_METRIC_DOCS, task_returns
 
@@ -35,8 +35,8 @@ def _pandas():
     try:
         import pandas
     except ImportError:
-        raise RunDirError("export needs pandas: pip install 'pblrl-jax[pandas]' "
-                          "(or pip install pandas)") from None
+        raise RunDirError('export needs pandas: pip install -e ".[export]" (the export extra; '
+                          "or pip install pandas)") from None
     return pandas
 
 
@@ -102,11 +102,12 @@ def write(path: str, out: str, fmt: str = "csv") -> int:
         if out == "-":
             raise RunDirError("--parquet needs a file name, not '-'")
         if not any(_importable(m) for m in ("pyarrow", "fastparquet")):
-            raise RunDirError("--parquet needs pyarrow: pip install pyarrow (or use --csv)")
+            raise RunDirError('--parquet needs pyarrow: pip install pyarrow (it is in the export '
+                              'extra: pip install -e ".[export]"), or use --csv')
     df = metrics_frame(path)
     if out == "-":
         # pandas prints float32 values in their shortest exact form and float64 ones exactly.
-        print(df.to_csv(index=False), end="")
+        console.result(df.to_csv(index=False), end="")
     elif fmt == "parquet":
         _atomic(out, lambda tmp: df.to_parquet(tmp, index=False))
     else:
