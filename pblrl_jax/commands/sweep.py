@@ -20,7 +20,7 @@ from pblrl_jax.commands import flags
 import os
 from typing import Optional
 
-from pblrl_jax.runs import devices, metrics_store, rundir, experiment_file as yaml_config
+from pblrl_jax.runs import console, devices, metrics_store, rundir, experiment_file as yaml_config
 from pblrl_jax.runs.distributed import primary_does, say
 from pblrl_jax.runs.groups import warn_no_meta_update
 from pblrl_jax.runs.start import make_trainer
@@ -50,7 +50,10 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
                           f"{raw['method']})")
     raw["sweep"] = sweep
     raw["seed_groups"] = 1  # one vmapped call: what its points' config.yaml must say
-    exp = yaml_config.parse(raw, source=config_path)
+    exp = yaml_config.parse(raw, source=config_path,
+                            given=yaml_config.given_on_command_line(overrides, settings))
+    for note in exp.notes:
+        say(quiet, f"pblrl: note: {note}")
     specs = exp.runs
     out = out or rundir.default_out(config_path) + "-sweep"
     trainer = make_trainer(specs[0])
@@ -83,8 +86,8 @@ def sweep_to_dir(config_path: str, grid: dict, out: Optional[str] = None, overri
     if devices.is_primary():  # the metrics are whole on every process; process 0 writes them
         _write(out, config_path, raw, specs, keys, res, info, plot)
     if not quiet and devices.is_primary():
-        print(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one call: "
-              f"{wall:.1f} s ({res.compile_s:.1f} s compiling)")
+        console.result(f"{out}: {len(specs)} grid points x {seeds} seeds x {tasks} tasks in one "
+                       f"call: {wall:.1f} s ({res.compile_s:.1f} s compiling)")
     return info
 
 

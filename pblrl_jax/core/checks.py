@@ -10,9 +10,18 @@ import math
 from typing import Any
 
 
+class BadValue(ValueError):
+    """`fail`'s error: its message, and the key, value and what is allowed apart (so that a
+    reader can name where the value came from: a file, or a command-line flag)."""
+
+    def __init__(self, key: str, value: Any, allowed: str):
+        super().__init__(f"config {key}={value!r} is invalid: allowed {allowed}")
+        self.key, self.value, self.allowed = key, value, allowed
+
+
 def fail(key: str, value: Any, allowed: str) -> None:
-    """Raises ValueError("config {key}={value!r} is invalid: allowed {allowed}")."""
-    raise ValueError(f"config {key}={value!r} is invalid: allowed {allowed}")
+    """Raises BadValue, a ValueError("config {key}={value!r} is invalid: allowed {allowed}")."""
+    raise BadValue(key, value, allowed)
 
 
 def is_int(v) -> bool:

@@ -166,14 +166,52 @@ class Experiment:
     doc: dict
     runs: tuple
     grouped: bool  # True when `method` is a list or `sweep` is given: runs go to subdirs
+    notes: tuple = ()  # one line each: a batching choice adjusted to the command line's values
 
 
 def _err(source: str, msg: str) -> ConfigError:
     return ConfigError(f"{source}: {msg}")
 
 
+class _Bad(ConfigError):
+    """A bad value's one line, with its key, value and what is allowed apart: `parse` names
+    the command-line flag instead of the file where the value came from there (`given`)."""
+
+    def __init__(self, source: str, key: str, value: Any, allowed: str):
+        super().__init__(f"{source}: config {key}={value!r} is invalid: allowed {allowed}")
+        self.key, self.value, self.allowed = key, value, allowed
+
+
 def _bad(source: str, key: str, value: Any, allowed: str) -> ConfigError:
-    return _err(source, f"config {key}={value!r} is invalid: allowed {allowed}")
+    return _Bad(source, key, value, allowed)
+
+
+def given_on_command_line(overrides: Iterable[str] = (), settings: Optional[dict] = None) -> dict:
+    """{key: the flag that gave it}: "--seeds 0" for a typed setting (`settings`, the CLI's
+    --seeds / --tasks / --chunk / ...), "--set N=0" for an override (its top-level key, and
+    the flat key an `episodes.<name>` sets)."""
+    out = {}
+    for item in overrides or ():
+        key = item.split("=", 1)[0].strip()
+        parts = key.split(".")
+        out[parts[0]] = f"--set {item}"
+        if parts[0] == "episodes" and len(parts) > 1 and parts[1] in EPISODE_KEYS:
+            out[EPISODE_KEYS[parts[1]]] = f"--set {item}"
+    for key, v in (settings or {}).items():
+        if v is not None:
+            shown = " ".join(map(str, v)) if isinstance(v, (list, tuple)) else v
+            out[key] = f"--{key.replace('_', '-')} {shown}"
+    return out
+
+
+def _blamed(e: "_Bad", given: dict) -> ConfigError:
+    """`e` naming the command-line flag its key came from (`given`), or `e` as it is."""
+    flag = given.get(re.split(r"[.\[]", str(e.key))[0])
+    if flag is None:
+        return e
+    if flag.startswith("--set ") or flag != f"--{str(e.key).replace('_', '-')} {e.value}":
+        return ConfigError(f"{flag}: config {e.key}={e.value!r} is invalid: allowed {e.allowed}")
+    return ConfigError(f"{flag} is invalid: allowed {e.allowed}")
 
 
 def _check_known(source: str, keys: Iterable[str], allowed: Iterable[str], where: str = "") -> None:
@@ -233,7 +271,7 @@ def load(path: str, overrides: Iterable[str] = (), settings: Optional[dict] = No
     doc = apply_settings(apply_overrides(raw, overrides), settings)
     if doc.get("seed_ids") != raw.get("seed_ids") and doc.get("seeds") == raw.get("seeds"):
         doc.pop("seeds", None)  # a seed range given now sets the seed count: the file's goes
-    return parse(doc, source=path)
+    return parse(doc, source=path, given=given_on_command_line(overrides, settings))
 
 
 def apply_settings(doc: dict, settings: Optional[dict]) -> dict:
@@ -334,9 +372,20 @@ def point_name(point: dict) -> str:
     return ",".join(f"{k}={fmt(v)}" for k, v in point.items())
 
 
-def parse(doc: dict, source: str = "<config>") -> Experiment:
+def parse(doc: dict, source: str = "<config>", given: Optional[dict] = None) -> Experiment:
     """Maps a mapping (see the module doc) onto `Config`s and run settings: one `RunSpec` per
-    method x sweep point. Values are checked by `Config`'s own validator (and the method's)."""
+    method x sweep point. Values are checked by `Config`'s own validator (and the method's).
+    `given`: the keys set on the command line ({key: flag}, `given_on_command_line`): a bad
+    value there is blamed on its flag, not on the file, and `parallel_tasks` (a batching
+    choice) is fitted to them (`_fit_blocks`)."""
+    given = given or {}
+    try:
+        return _parse(doc, source, given)
+    except _Bad as e:
+        raise _blamed(e, given) from None
+
+
+def _parse(doc: dict, source: str, given: dict) -> Experiment:
     plugins = _load_plugins(source, doc.get("plugins"))  # first: their option keys are known
     _check_known(source, doc, allowed_keys())
     description = doc.get("description", "")
@@ -346,7 +395,9 @@ def parse(doc: dict, source: str = "<config>") -> Experiment:
     base = _config_base(source, doc)
     methods, method_list = _method_list(source, doc)
     grid = [{}] if doc.get("sweep") is None else sweep_points(source, doc["sweep"])
-    settings = _run_settings(source, doc)
+    settings, notes = _run_settings(source, doc, given)
+    fit = "parallel_tasks" not in given and any(
+        k in given for k in ("tasks", "chunk", "sweep", *config_keys()))
 
     runs = []
     for m in methods:
@@ -360,15 +411,41 @@ def parse(doc: dict, source: str = "<config>") -> Experiment:
             name = "/".join(p for p in ([str(m)] if method_list else []) + [point_name(point)]
                             if p)
             where = f"{source}" + (f" [{name}]" if name else "")
-            config = _make_config(d, where)
-            b = config.parallel_tasks
-            for key in ("tasks", "chunk"):
-                if settings[key] % b:
-                    raise _bad(where, key, settings[key], f"a multiple of parallel_tasks={b}")
+            config = _fit_blocks(d, where, settings, fit)
+            if config.parallel_tasks != d.get("parallel_tasks", config.parallel_tasks):
+                notes.append(f"{source}: parallel_tasks {d['parallel_tasks']} -> "
+                             f"{config.parallel_tasks}, so that tasks={settings['tasks']}, "
+                             f"chunk={settings['chunk']} and every window are whole blocks (a "
+                             "batching choice: the metrics equal those of any other up to float "
+                             "rounding; --set parallel_tasks=B picks another)")
             runs.append(RunSpec(config=config, name=name, description=description,
                                 plugins=plugins, logger=logger, **settings))
     return Experiment(source=source, doc=doc, runs=tuple(runs),
-                      grouped=method_list or doc.get("sweep") is not None)
+                      grouped=method_list or doc.get("sweep") is not None,
+                      notes=tuple(dict.fromkeys(notes)))
+
+
+def _fit_blocks(d: dict, where: str, settings: dict, fit: bool) -> Config:
+    """The `Config` of one run, its tasks and chunk checked to be whole blocks of
+    `parallel_tasks` B. `fit` (B from the file, other values from the command line): a B
+    that does not divide them, or a window (N), is lowered to its largest divisor that does,
+    since B is only how many of a window's tasks run side by side; otherwise refused."""
+    b = d.get("parallel_tasks", 1)
+    if fit and _is_int(b) and b > 1:
+        for c in (x for x in range(b, 0, -1) if b % x == 0):
+            if settings["tasks"] % c or settings["chunk"] % c:
+                continue
+            try:
+                return _make_config(dict(d, parallel_tasks=c), where)
+            except _Bad as e:
+                if e.key != "parallel_tasks" or c == 1:
+                    raise
+    config = _make_config(d, where)
+    b = config.parallel_tasks
+    for key in ("tasks", "chunk"):
+        if settings[key] % b:
+            raise _bad(where, key, settings[key], f"a multiple of parallel_tasks={b}")
+    return config
 
 
 def _config_base(source: str, doc: dict) -> dict:
@@ -422,9 +499,10 @@ def _method_list(source: str, doc: dict) -> tuple[list, bool]:
     return methods, True
 
 
-def _run_settings(source: str, doc: dict) -> dict:
-    """The `RunSpec` fields besides the config that every run of the file shares (seeds, seed
-    range, tasks, chunking, checkpoints, seed groups, on_diverge), checked and resolved."""
+def _run_settings(source: str, doc: dict, given: dict) -> tuple[dict, list]:
+    """(the `RunSpec` fields besides the config that every run of the file shares: seeds, seed
+    range, tasks, chunking, checkpoints, seed groups, on_diverge, checked and resolved; the
+    notes on what was fitted to the command line's values)."""
     seeds = _run_int(source, doc, "seeds", RUN_DEFAULTS["seeds"])
     seed_start = 0
     if doc.get("seed_ids") is not None:
@@ -433,8 +511,10 @@ def _run_settings(source: str, doc: dict) -> dict:
             raise _bad(source, "seed_ids", doc["seed_ids"],
                        "A:B with integers 0 <= A < B (seeds A..B-1), e.g. 0:5")
         if "seeds" in doc and doc["seeds"] != rng[1] - rng[0]:
-            raise _err(source, f"seeds={doc['seeds']} and seed_ids={doc['seed_ids']} "
-                               f"({rng[1] - rng[0]} seeds) disagree; give one of them")
+            flags = [given[k] for k in ("seeds", "seed_ids") if k in given]
+            where = ", ".join(flags) if len(flags) == 2 else ", ".join([source] + flags)
+            raise ConfigError(f"{where}: seeds={doc['seeds']} and seed_ids={doc['seed_ids']} "
+                              f"({rng[1] - rng[0]} seeds) disagree; give one of them")
         seed_start, seeds = rng[0], rng[1] - rng[0]
     tasks = _run_int(source, doc, "tasks", RUN_DEFAULTS["tasks"])
     chunk = _run_int(source, doc, "chunk", None) or min(tasks, DEFAULT_CHUNK)
@@ -446,13 +526,20 @@ def _run_settings(source: str, doc: dict) -> dict:
         raise _bad(source, "seed_groups", doc["seed_groups"], "an integer >= 1 or auto")
     if groups != seed_groups.AUTO and seeds % groups:
         raise _bad(source, "seed_groups", groups, f"auto or a divisor of seeds={seeds}")
+    notes = []
+    if ckpt % chunk and "chunk" in given and "checkpoint_every" not in given:
+        # The file's checkpoint spacing, a batching choice, rounded up to whole chunks.
+        notes.append(f"{source}: checkpoint_every {ckpt} -> {-(-ckpt // chunk) * chunk}, a "
+                     f"multiple of chunk={chunk} (when checkpoints are taken, not what is "
+                     "computed)")
+        ckpt = -(-ckpt // chunk) * chunk
     if ckpt % chunk:
         raise _bad(source, "checkpoint_every", ckpt, f"a multiple of chunk={chunk}")
     on_diverge = doc.get("on_diverge", RUN_DEFAULTS["on_diverge"])
     if on_diverge not in ON_DIVERGE:
         raise _bad(source, "on_diverge", on_diverge, " or ".join(ON_DIVERGE))
     return dict(seeds=seeds, tasks=tasks, chunk=chunk, checkpoint_every=ckpt, keep=keep,
-                seed_groups=groups, on_diverge=on_diverge, seed_start=seed_start)
+                seed_groups=groups, on_diverge=on_diverge, seed_start=seed_start), notes
 
 
 def _for_method(base: dict, method: str, listed: list) -> dict:
@@ -489,8 +576,12 @@ def _load_plugins(source: str, specs: Any) -> tuple:
 
 
 def _make_config(d: dict, where: str) -> Config:
+    from pblrl_jax.core.checks import BadValue
+
     try:
         return Config.from_dict(d)
+    except BadValue as e:  # its key, so that a flag that gave it can be named
+        raise _Bad(where, e.key, e.value, e.allowed) from None
     except (ValueError, TypeError) as e:
         raise ConfigError(f"{where}: {e}") from None
 
