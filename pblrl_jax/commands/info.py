@@ -63,7 +63,8 @@ def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
         rets.append(task_returns(m))
     t = min(r.shape[1] for r in rets)
     w = min(last, t)
-    out = {"runs": [dir_a, dir_b], "tasks": t, "last": w, "measures": {}}
+    out = {"runs": [dir_a, dir_b], "tasks": t, "last": w,
+           "config_differences": config_differences(dir_a, dir_b), "measures": {}}
     for name, sl in (("return_all", slice(0, t)), (f"return_last{w}", slice(t - w, t))):
         a, b = (r[:, sl].mean(axis=1) for r in rets)
         out["measures"][name] = {"a": intervals.interval(a), "b": intervals.interval(b),
@@ -72,13 +73,32 @@ def compare(dir_a: str, dir_b: str, last: int = 200) -> dict:
     return out
 
 
+def config_differences(dir_a: str, dir_b: str) -> list:
+    """[(key, A's value, B's value)] of the keys that change results (`RunSpec.identity`: the
+    config and seeds) on which the two runs differ."""
+    from pblrl_jax.runs import runformat
+
+    specs = [rundir.read_spec(d) for d in (dir_a, dir_b)]
+    return [list(x) for x in runformat.diff_identity(*(s.identity() for s in specs))]
+
+
+def differences_line(diffs: list) -> str:
+    """`compare`'s one line on the runs' config differences ("" when there are none)."""
+    if not diffs:
+        return ""
+    return ("the runs' configs differ: "
+            + "; ".join(f"{k}: {json.dumps(a, default=str)} (A) vs {json.dumps(b, default=str)} "
+                        "(B)" for k, a, b in diffs))
+
+
 def format_compare(d: dict) -> str:
     from pblrl_jax.core.intervals import format_interval
 
     a, b = d["runs"]
-    lines = [f"A: {a}", f"B: {b}",
-             f"per-seed mean task return over the first {d['tasks']} tasks (both runs have "
-             "them); 95% percentile-bootstrap intervals over seeds"]
+    diffs = differences_line(d.get("config_differences", []))
+    lines = [f"A: {a}", f"B: {b}"] + ([f"WARNING: {diffs}"] if diffs else [])
+    lines.append(f"per-seed mean task return over the first {d['tasks']} tasks (both runs "
+                 "have them); 95% percentile-bootstrap intervals over seeds")
     for name, m in d["measures"].items():
         poi = m["probability_of_improvement"]
         lines += [f"{name}:",
@@ -140,26 +160,38 @@ def format_info(run_dir: str, d: dict = None) -> str:
     if d["metrics_damage"]:
         lines.append(f"DAMAGED:     {d['metrics_damage']}")
     lines.append("config:")
-    for k, v in c.items():
+    for k, v in _own_keys(c).items():
         lines.append(f"  {k}: {json.dumps(v) if isinstance(v, (dict, list)) else v}")
     return "\n".join(lines)
+
+
+def _own_keys(c: dict) -> dict:
+    """config.yaml's keys without the options of another method than the run's: every stored
+    config holds MAML's first-release options (`runformat.FIRST_RELEASE`), which a PB-LRL run
+    does not read."""
+    from pblrl_jax.core import methods
+
+    owners = methods.option_keys()
+    return {k: v for k, v in c.items() if owners.get(k) in (None, c.get("method"))}
 
 
 def info(path: str, as_json: bool = False) -> str:
     return report(path, as_json)[0]
 
 
-def report(path: str, as_json: bool = False) -> tuple[str, list[str]]:
-    """(`pblrl info`'s text or JSON, the messages of the runs whose metrics are damaged): the
-    command prints the report whole, then fails on the first damage (exit 2)."""
+def report(path: str, as_json: bool = False) -> tuple[str, list[str], list[str]]:
+    """(`pblrl info`'s text or JSON, the messages of the runs whose metrics are damaged, those
+    of the runs whose config.yaml was edited): the command prints the report whole, then fails
+    on the first damage (exit 2), and on an edit with --strict."""
     runs = rundir.find_runs(path)
     if not runs:
         raise RunDirError(f"{path}: no pblrl run directories found")
     dicts = [info_dict(r) for r in runs]
     damage = [d["metrics_damage"] for d in dicts if d["metrics_damage"]]
+    edited = [d["warning"] for d in dicts if d["warning"]]
     if as_json:
-        return rundir.to_json(dicts), damage
-    return "\n\n".join(format_info(r, d) for r, d in zip(runs, dicts)), damage
+        return rundir.to_json(dicts), damage, edited
+    return "\n\n".join(format_info(r, d) for r, d in zip(runs, dicts)), damage, edited
 
 
 INFO_EPILOG = """\
@@ -178,6 +210,9 @@ def register(sub, fmt) -> None:
                        epilog=INFO_EPILOG, formatter_class=fmt)
     i.add_argument("dir", metavar="DIR", help="run or group directory")
     i.add_argument("--json", action="store_true", help="print JSON instead of text")
+    i.add_argument("--strict", action="store_true",
+                   help="exit 2 when a run's config.yaml was edited after the run was made "
+                        "(the report says so in a WARNING line either way)")
     i.set_defaults(main=main)
     _compare_parser(sub, fmt)
 
@@ -202,21 +237,33 @@ def _compare_parser(sub, fmt) -> None:
 
 
 def main(a) -> int:
-    from pblrl_jax.runs.errors import RunDirError
+    import sys
 
-    text, damage = report(a.dir, as_json=a.json)
-    print(text, flush=True)
+    from pblrl_jax.runs import console
+
+    text, damage, edited = report(a.dir, as_json=a.json)
+    console.result(text)
     if damage:  # the report is printed whole; the damage is the error
         raise RunDirError(damage[0])
+    if edited and a.strict:
+        raise ConfigError(f"{edited[0]} (--strict)")
+    if edited and a.json:  # the text report has its WARNING line; JSON says it on stderr too
+        for line in edited:
+            print(f"pblrl info: warning: {line}", file=sys.stderr)
     return 0
 
 
 def compare_main(a) -> int:
-    from pblrl_jax.runs import rundir
+    import sys
+
+    from pblrl_jax.runs import console, rundir
     from pblrl_jax.runs.errors import ConfigError
 
     if a.last < 1:
         raise ConfigError(f"--last={a.last} is invalid: allowed an integer >= 1")
     d = compare(a.dir_a, a.dir_b, a.last)
-    print(rundir.to_json(d) if a.json else format_compare(d))
+    console.result(rundir.to_json(d) if a.json else format_compare(d))
+    diffs = differences_line(d["config_differences"])
+    if diffs and a.json:  # the text has its WARNING line; JSON says it on stderr too
+        print(f"pblrl compare: warning: {diffs}", file=sys.stderr)
     return 0

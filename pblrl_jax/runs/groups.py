@@ -55,6 +55,8 @@ def run_experiment(config_path: str, out: Optional[str] = None, overrides=(),
         raise ConfigError("--resume-if-exists continues a run and --overwrite replaces it: "
                           "give one of them")
     exp = yaml_config.load(config_path, overrides, settings)
+    for note in exp.notes:  # a batching choice fitted to the command line's values
+        say(quiet, f"pblrl: note: {note}")
     out_dir = out or rundir.default_out(config_path)
     if resume_if_exists and _holds_a_run(out_dir):
         check_same_experiment(out_dir, exp, quiet)
@@ -156,6 +158,7 @@ def _run_group(out: str, exp: Experiment, *, quiet: bool, plot: Optional[Callabl
                         and metrics_store.read_summary(run_dir) is not None and step is None
                         and not (repair and metrics_store.first_damaged_task(run_dir) is not None)):
                     metrics_store.check_metrics(run_dir)  # damaged: refused, with --repair's hint
+                    rundir.check_config(run_dir)  # edited: refused, naming the keys
                     say(quiet, f"{label}: already finished ({spec.tasks} tasks)")
                     continue
                 outcomes.append(session.execute(run_dir, rundir.read_spec(run_dir), fresh=False,

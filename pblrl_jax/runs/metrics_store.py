@@ -181,9 +181,13 @@ def first_damaged_task(run_dir: str, tasks_done: Optional[int] = None) -> Option
     return None
 
 
-def load_metrics(run_dir: str) -> tuple[dict, int]:
+def load_metrics(run_dir: str, check_config: bool = True) -> tuple[dict, int]:
     """(metrics concatenated over the chunks of tasks [0, tasks done), tasks covered), every
-    chunk checked (`checked_chunks`): damage is a one-line DamagedMetrics, never a part."""
+    chunk checked (`checked_chunks`): damage is a one-line DamagedMetrics, never a part; and
+    a config.yaml edited after the run was made, a one-line ConfigError (`rundir.check_config`;
+    `check_config=False`: the run's own writer, or a reader that warns instead)."""
+    if check_config:
+        rundir.check_config(run_dir)
     parts = checked_chunks(run_dir)
     if not parts:
         return {}, 0
@@ -274,7 +278,7 @@ def write_summary(run_dir: str, config, wall_s: float, compile_s: float,
     not in `drop_seeds` (those that diverged: `extra` names them)."""
     from pblrl_jax.core.metrics import summarize
 
-    metrics, covered = load_metrics(run_dir)
+    metrics, covered = load_metrics(run_dir, check_config=False)  # the run writing its own
     if not covered:
         return None
     if drop_seeds:

@@ -399,18 +399,54 @@ def write_progress(run_dir: str, progress: dict) -> None:
             raise
 
 
-def config_edited(run_dir: str) -> Optional[str]:
-    """A one-line warning when config.yaml no longer describes the run its progress records
-    (edited by hand after the run was made); None when it does, or when it cannot tell."""
+def recorded_identity(run_dir: str) -> tuple[Optional[dict], Optional[str], str]:
+    """(identity, identity hash, where) recorded when the run was written: the latest
+    checkpoint's meta (its identity mapping and hash, read as the JSON orbax wrote), else
+    progress.json's hash (sweep points, API saves: no mapping). (None, None, "") when neither
+    says."""
+    for step in reversed(checkpoint_steps(run_dir)):
+        try:
+            meta = read_json(os.path.join(run_dir, CHECKPOINT_DIR, str(step), "meta",
+                                          "metadata"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(meta, dict) and meta.get("identity_hash"):
+            return meta.get("identity"), meta["identity_hash"], "checkpoint"
     try:
         recorded = read_progress(run_dir).get("identity_hash")
-        now = read_spec(run_dir).identity_hash()
-    except Exception:
+    except RunDirError:
+        recorded = None
+    return None, recorded, "progress.json"
+
+
+def config_edited(run_dir: str) -> Optional[str]:
+    """One line when config.yaml no longer describes the run that was written (edited by hand
+    after it was made: a key that changes results differs from the identity recorded in its
+    checkpoint, or progress.json), naming the keys where the checkpoint says; None when it
+    describes it, or when nothing recorded can tell."""
+    try:
+        spec = read_spec(run_dir)
+    except Exception:  # an unreadable config.yaml is its readers' own error
         return None
-    if recorded and recorded != now:
-        return (f"{run_dir}/{CONFIG_FILE} was edited after the run was made (identity "
-                f"{recorded} -> {now}): its metrics and plots are of the original config")
-    return None
+    identity, recorded, where = recorded_identity(run_dir)
+    now = spec.identity()
+    if not recorded or recorded == runformat.identity_hash(now):
+        return None
+    diffs = runformat.diff_identity(identity, now) if identity else []
+    what = "; ".join(f"{k}: {a!r} ({where}) -> {b!r} ({CONFIG_FILE})" for k, a, b in diffs)
+    return (f"{run_dir}/{CONFIG_FILE} was edited after the run was made ("
+            f"{what or f'identity {recorded} ({where}) -> {runformat.identity_hash(now)}'}): "
+            "its metrics are of the original config")
+
+
+def check_config(run_dir: str) -> None:
+    """Refuses (ConfigError, one line) a run whose config.yaml was edited after it was made
+    (`config_edited`): what reads its metrics as that config's would misdescribe them."""
+    from pblrl_jax.runs.errors import ConfigError
+
+    edited = config_edited(run_dir)
+    if edited:
+        raise ConfigError(f"{edited}; revert the edit (or start a new run with `pblrl run`)")
 
 
 def checkpoint_steps(run_dir: str) -> list[int]:

@@ -17,6 +17,7 @@ Runs may be partial (a run in progress plots what its metrics files hold).
 from __future__ import annotations
 
 import os
+import re
 import textwrap
 import warnings
 from typing import Optional
@@ -61,7 +62,7 @@ def _labels(dirs: list[str], names: Optional[list[str]] = None) -> list[tuple[st
         if not runs:
             raise FileNotFoundError(f"{d}: no pblrl run directories found")
         base = os.path.basename(os.path.normpath(d)) if names is None else names[i]
-        for r in runs:
+        for r in sorted(runs, key=lambda r: value_order(os.path.relpath(r, d))):
             rel = os.path.relpath(r, d)
             if rel == ".":
                 label = base
@@ -69,6 +70,16 @@ def _labels(dirs: list[str], names: Optional[list[str]] = None) -> list[tuple[st
                 label = rel if len(dirs) == 1 else f"{base}/{rel}"
             out.append((label, r))
     return out
+
+
+_NUMBER = re.compile(r"((?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
+
+
+def value_order(name: str) -> tuple:
+    """A sort key of run names that orders the numbers in them by value: N=25, N=50, N=100
+    (text order would put N=100 first); the text between numbers in text order."""
+    parts = _NUMBER.split(name)
+    return tuple(float(p) if i % 2 else p for i, p in enumerate(parts))
 
 
 def _name(label: str, cfg: dict) -> str:
@@ -159,7 +170,7 @@ def _load_runs(dirs: list[str], names: Optional[list[str]] = None) -> tuple[list
 
     runs, run_dirs = [], []
     for label, r in _labels(dirs, names):
-        m, covered = metrics_store.load_metrics(r)
+        m, covered = metrics_store.load_metrics(r, check_config=False)  # warned, below
         if covered == 0:
             continue
         warning = rundir.config_edited(r)

@@ -193,7 +193,8 @@ def test_changed_config_is_refused(baseline, tmp_path, capsys, changes, key):
     assert rc == 2, err
     assert "differs from the config the checkpoint was made with" in err and key in err
     assert "Traceback" not in err
-    assert metrics_store.load_metrics(run_dir)[1] == TINY["tasks"]  # nothing touched
+    # nothing touched (read without the edit check, which refuses this config.yaml)
+    assert metrics_store.load_metrics(run_dir, check_config=False)[1] == TINY["tasks"]
 
 
 def test_extending_tasks_continues_the_same_stream(env, baseline, tmp_path):
