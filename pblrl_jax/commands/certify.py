@@ -157,7 +157,7 @@ def format_certificate(cert: dict) -> str:
             "",
             "learned P_{k+1}: posterior bound B (PAC-Bayes + sample convergence, prob 1 - 2 delta), "
             f"guaranteed {'clipped ' if clipped else ''}return, held-out cost of P_{{k+1}}",
-            f"seed  posterior_bound  {ret}  heldout_cost      se  heldout_return  mean<B  "
+            f"seed  posterior_bound  {ret}  heldout_cost      se  heldout_return   mean<B  "
             "clipped_steps  verdict"]
 
     def below(ok: bool, vacuous: bool) -> str:
@@ -165,11 +165,11 @@ def format_certificate(cert: dict) -> str:
         return "vacuous" if vacuous else ("yes" if ok else "NO")
 
     if "span_bound" in seeds[0]:
-        rows[3:3] = ["", "span certificate of P_{k+1}: the last n tasks against the prior in "
+        rows[2:2] = ["", "span certificate of P_{k+1}: the last n tasks against the prior in "
                          "force before them, best of the declared n (prob 1 - 2 delta for all)",
                      f"seed  span_bound  tasks  from_task  span_kl  {ret}  heldout_cost      "
-                     "se  mean<B  clipped_steps  verdict   candidates n:bound"]
-        at = 6
+                     "se   mean<B  clipped_steps  verdict   candidates n:bound"]
+        at = 5
         for s in seeds:
             cands = " ".join(f"{r['tasks']}:{r['bound']:.3f}" if r["available"] else
                              f"{r['tasks']}:n/a" for r in s["span_candidates"])
@@ -178,7 +178,7 @@ def format_certificate(cert: dict) -> str:
                             f"{s['span_return_guarantee']:{w}.4g}  "
                             f"{s['posterior_heldout_cost']:12.4f}  "
                             f"{s['posterior_heldout_cost_se']:6.4f}  "
-                            f"{below(s['span_heldout_below'], s['span_vacuous']):>6}  "
+                            f"{below(s['span_heldout_below'], s['span_vacuous']):>7}  "
                             f"{s['span_clipped_step_fraction']:13.2%}  "
                             f"{'VACUOUS' if s['span_vacuous'] else 'certified':9} {cands}")
             at += 1
@@ -188,7 +188,7 @@ def format_certificate(cert: dict) -> str:
                     f"{s['posterior_return_guarantee']:{w}.4g}  "
                     f"{s['posterior_heldout_cost']:12.4f}  {s['posterior_heldout_cost_se']:6.4f}"
                     f"  {s['posterior_heldout_return']:14.4g}  "
-                    f"{below(s['posterior_heldout_below'], s['vacuous']):>6}  "
+                    f"{below(s['posterior_heldout_below'], s['vacuous']):>7}  "
                     f"{s['clipped_step_fraction']:13.2%}  {verdict}")
     rows += ["",
              "P_k (generated window k): test-set bound, training-time PAC-Bayes bounds, held-out "
