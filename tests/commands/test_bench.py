@@ -201,3 +201,47 @@ def test_roofline_and_peak():
     p = bench.peak_flops(64, reps=2)
     assert p["n"] == 64 and _positive(p["flops_per_s"])
     assert p["flops_per_s"] >= p["mean_flops_per_s"] > 0  # the best call, and the mean
+
+
+def _rows(text: str) -> set:
+    """The table's row names (its `what` column, digits as #) and its other lines' starts."""
+    import re
+
+    out = set()
+    for line in text.splitlines():
+        if line.startswith("  "):
+            out.add(re.sub(r"\d+", "#", re.split(r"\s{2,}", line.strip())[0]))
+        elif line.strip():
+            out.add(re.sub(r"\d+", "#", line.strip().split(":")[0].split(",")[0]))
+    return out
+
+
+@pytest.mark.unit
+def test_runner_shows_every_row_the_table_has():
+    """docs/RUNNER.md's real output of `pblrl bench --quick` has the rows `format_report` makes
+    of a one-seed-count result (the roofline's included), and no others."""
+    import os
+    import re
+
+    loop = {"seeds": 1, "seed_groups": 1, "env_steps_per_s_taken": 7e3, "tasks_per_s": 15.0,
+            "peak_rss_mib": 390.0, "cpu_percent": 20.0, "target_s_per_task": None,
+            "roofline": {"achieved_flops_per_s": 5e7, "fraction_of_peak": 0.001}}
+    fam = {"config": {"env_kwargs": {"mean": 0.0, "s": 0.1}, "method": "pblrl", "horizon": 300,
+                      "cost_episodes": 10, "finetune_episodes": 10}, "tasks": 2, "chunk": 1,
+           "env_step": {"ours": {"batch": 64, "steps": 50, "steps_per_s": 8e5},
+                        "reference": {"name": "gymnax CartPole-v1", "steps_per_s": 6e5,
+                                      "note": "64 envs x 50 steps, same scan"}},
+           "loop": [loop], "flops": {"per_env_step": 7170, "forward": 2500},
+           "compile": {"seeds": 1, "chunk": 1, "cold_s": 50.0, "warm_s": 8.0,
+                       "warm_start_to_first_task_s": 22.0, "target_s": 5.0,
+                       "meets_target": False}}
+    peak = {"n": 256, "reps": 5, "flops_per_s": 4.8e10}
+    result = {"backend": "cpu", "device": "cpu", "devices": 1, "cores": 2, "load_avg_1m": 13.0,
+              "load_avg_1m_end": 14.8, "jax": "0.10.2", "peak": {"before": peak, "after": peak},
+              "families": {"cartpole-goal": fam}}
+    doc = open(os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+        os.path.abspath(__file__)))), "docs", "RUNNER.md")).read()
+    block = re.search(r"Real output of `pblrl bench --quick`[^`]*?:\n\n((?:    [^\n]*\n|\n)+?)"
+                      r"\n\S", doc).group(1)
+    shown = "\n".join(line[4:] for line in block.splitlines())
+    assert _rows(shown) == _rows(bench.format_report(result))

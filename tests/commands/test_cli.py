@@ -321,7 +321,7 @@ def test_sweep_group_runs_each_point(env, tiny_yaml, tmp_path, capsys):
     assert capsys.readouterr().out.count("status:      finished") == 2
 
 
-@pytest.mark.parametrize("command", ["run", "resume", "plot", "info", "merge", "render"])
+@pytest.mark.parametrize("command", ["run", "resume", "plot", "info", "merge", "render", "list"])
 def test_help(command, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main([command, "--help"])

@@ -73,11 +73,14 @@ def test_render_json(env, family_run, tmp_path):
     assert r["out"] == gif and os.path.getsize(gif) > 0
 
 
-def test_bench_json(env, family_run):
-    """`bench --quick` of the family's config (three measuring subprocesses; on Swimmer and
-    LunarLander a few minutes on the loaded 2-core machine)."""
-    name, cfg, _ = family_run
-    r = _json(env, "bench", "--quick", "--quiet", "--config", cfg)
+@pytest.mark.parametrize("name", ["cartpole"] + [pytest.param(n, marks=pytest.mark.slow)
+                                                 for n in FAMILIES if n != "cartpole"])
+def test_bench_json(env, name, tmp_path):
+    """`bench --quick` of the family's config: three measuring subprocesses, 1-2 minutes a
+    family on the loaded 2-core machine, so the families but CartPole's are marked slow."""
+    cfg = tmp_path / f"{name}.yaml"
+    cfg.write_text(yaml.safe_dump(dict(TINY, **FAMILIES[name])))
+    r = _json(env, "bench", "--quick", "--quiet", "--config", str(cfg))
     (fam,) = r["families"].values()
     assert fam["config"]["env"] == FAMILIES[name]["env"] and fam["loop"]
 

@@ -69,3 +69,19 @@ def test_each_directory_can_be_named(tmp_path):
     assert [r for _, r in named] == [r for _, r in plotting._labels(dirs)]
     with pytest.raises(ValueError, match="one name per directory"):
         plotting._labels(dirs, ["only-one"])
+
+
+@pytest.mark.unit
+def test_a_groups_runs_are_in_value_order(tmp_path):
+    """A sweep's runs in the legend by value (N=25, N=50, N=100), not in text order (N=100
+    first); the text between the numbers still in text order."""
+    from pblrl_jax.runs import rundir
+
+    names = ["N=100", "N=25", "N=50", "beta=0.01", "beta=0.003", "beta=1e-4"]
+    for d in names + ["maml/N=100", "maml/N=25"]:
+        os.makedirs(tmp_path / "g" / d)
+        for f in (rundir.CONFIG_FILE, rundir.PROGRESS_FILE):
+            (tmp_path / "g" / d / f).write_text("{}")
+    labels = [lab for lab, _ in plotting._labels([str(tmp_path / "g")])]
+    assert labels == ["N=25", "N=50", "N=100", "beta=1e-4", "beta=0.003", "beta=0.01",
+                      "maml/N=25", "maml/N=100"]
