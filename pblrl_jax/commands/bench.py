@@ -205,8 +205,9 @@ def make_plan(envs: Optional[Sequence[str]] = None, *, method: Optional[str] = N
     names = split_names(envs) or [doc.get("env", DEFAULT_ENVS[0])]
     allowed = registry.names()
     for name in names:
-        if name not in allowed:
-            raise ConfigError(f"--env {name!r} is invalid: allowed one or more of {allowed}")
+        if not registry.is_known(name):  # a registered name, gymnax/<id> or brax/<name>
+            raise ConfigError(f"--env {name!r} is invalid: allowed one or more of {allowed}, "
+                              "gymnax/<id> or brax/<name>")
     given = {"seeds": seeds, "tasks": tasks, "env_batch": env_batch, "env_steps": env_steps}
     fams = []
     for name in names:
