@@ -123,16 +123,9 @@ def check_groups(value, n_seeds: int) -> None:
 
 
 def group_count(value, n_seeds: int) -> int:
-    """The seed groups of one evaluation of `n_seeds` seeds: "auto" is `seed_groups.default`
-    (one group per core on a CPU, 1 elsewhere); an integer G (checked against all the seeds by
-    `check_groups`) is used as the largest divisor of these seeds that is <= G: adaptive N
-    certifies the seeds in subsets of equal window length, which need not divide by G."""
-    if value == seed_groups.AUTO:
-        return seed_groups.default(n_seeds)
-    g = seed_groups.parse(value)
-    if g is None:
-        raise ValueError(f"--seed-groups={value!r} is invalid: allowed an integer >= 1 or auto")
-    return max(d for d in range(1, min(g, n_seeds) + 1) if n_seeds % d == 0)
+    """The seed groups of one evaluation of `n_seeds` seeds (`seed_groups.for_subset`: adaptive
+    N certifies the seeds in subsets of equal window length, which need not divide by G)."""
+    return seed_groups.for_subset(value, n_seeds)
 
 
 def span_seed_groups(value, n_seeds: int, one_seed_per_call: bool = True) -> int:

@@ -62,6 +62,19 @@ def resolve(value, n_seeds: int, name: str = "seed_groups") -> int:
     return g
 
 
+def for_subset(value, n_subset: int) -> int:
+    """The G of an evaluation over a subset of a run's seeds (certify's seeds of one window
+    length under adaptive N), `value` already `resolve`d against all of them: `default` of the
+    subset for auto, else the largest divisor of the subset that is <= G (a subset need not
+    divide by G; the result does not depend on G, only its speed)."""
+    g = parse(value)
+    if g is None:
+        raise ValueError(f"seed_groups={value!r} is invalid: allowed an integer >= 1 or auto")
+    if g == AUTO:
+        return default(n_subset)
+    return max(d for d in range(1, min(g, n_subset) + 1) if n_subset % d == 0)
+
+
 def split(tree, groups: int, axis: int = 0) -> list:
     """`tree`'s leaves cut into `groups` equal parts along `axis` (one part: [tree])."""
     import jax

@@ -46,3 +46,9 @@ def test_split_join_and_pool_give_back_the_tree():
     assert seed_groups.split(tree, 1) == [tree] and seed_groups.join([tree], None) is tree
     grid = jnp.zeros((2, 6, 1))  # the seed axis second, as a sweep's
     assert [p.shape for p in seed_groups.split(grid, 2, axis=1)] == [(2, 3, 1)] * 2
+
+
+def test_a_subset_of_the_seeds_takes_the_largest_divisor_up_to_g(monkeypatch):
+    monkeypatch.setattr(devices, "cores", lambda: 2)
+    assert [seed_groups.for_subset(4, n) for n in (1, 6, 7, 8)] == [1, 3, 1, 4]
+    assert seed_groups.for_subset("auto", 10) == seed_groups.default(10) == 2
