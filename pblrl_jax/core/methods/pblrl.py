@@ -499,7 +499,8 @@ def reachable_window_lengths(rule: AdaptiveNConfig, block: int = 1) -> tuple[int
     """Every window length the adaptive rule can reach from n_init, sorted: the closure of
     {n_init} under `window_length_moves` (or keeping n). The loop's compiled rule is one
     arithmetic: XLA on a CPU computes x / grow as x * (1 / grow), which differs from a float32
-    division in the last bit for many x (grow 1.2: 5 * 1.2 gives ceil 6 one way, 7 the other).
+    division in the last bit for many x (grow 1.2: 18 shrinks to floor(15.0) = 15 compiled,
+    floor(14.999999) = 14 divided).
     Whether a backend's compiler does so is its own choice, so each step takes the moves of
     both: the rule compiled here (jax.jit, the loop's constants) and the same formula in IEEE
     float32 (numpy). For grow 1.5 and 2.0 they agree; for grow 1.2 from 10 in [5, 200] the
