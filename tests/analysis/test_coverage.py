@@ -41,13 +41,14 @@ def bandit_config(**kw) -> Config:
     return Config.create(**dict(base, **kw))
 
 
-def pipeline(cfg: Config, seeds: int, tasks: int, delta: float, heldout: int = 50,
-             samples: int = 10):
-    """Train `seeds` seeds for `tasks` tasks and certify them (spans "auto") at `delta`."""
+def pipeline(cfg: Config, seeds: int, tasks: int, deltas, heldout: int = 50,
+             samples: int = 10) -> list:
+    """Train `seeds` seeds for `tasks` tasks and certify them (spans "auto") at each delta of
+    `deltas`: a list of certificate lists."""
     tr = make_train(cfg)
     res = experiment.run(cfg, n_seeds=seeds, n_tasks=tasks, trainer=tr)
-    return certify(tr, res.state, n_tasks=heldout, delta=delta, samples_per_task=samples,
-                   seed_groups=1)
+    return [certify(tr, res.state, n_tasks=heldout, delta=d, samples_per_task=samples,
+                    seed_groups=1) for d in deltas]
 
 
 def seed_failures(certs, truth: float) -> dict:
@@ -93,11 +94,16 @@ def check(failures: dict, budgets: dict, label: str) -> dict:
     return rows
 
 
-def check_covered(failures: dict) -> None:
-    """The statements with no budget of their own fail only where the one covering them does."""
-    for name, _, cover in budget.SEED_STATEMENTS:
+def check_covered(failures: dict, adaptive: bool) -> None:
+    """The statements with no budget of their own fail only where the one covering them does
+    (under adaptive N bound_klinv and bound_sqrt are diagnostics at delta, not statements:
+    their failures are printed beside delta, unchecked)."""
+    for name, _, cover in budget.seed_statements(True, adaptive):
         if cover is not None and name in failures:
             assert not np.any(failures[name] & ~failures[cover]), name
+    for name in budget.ADAPTIVE_DIAGNOSTICS if adaptive else ():
+        print(f"adaptive N: diagnostic {name} (at delta, not delta / K) failed "
+              f"{failures[name].mean():.4f}")
 
 
 def file_failures(certs, truth: float, group: int) -> tuple[dict, dict]:
@@ -120,22 +126,24 @@ def file_failures(certs, truth: float, group: int) -> tuple[dict, dict]:
              names[1]: 1.0 - budget.headline_confidence(d, group)})
 
 
-def run_coverage(cfg, seeds, tasks, delta, group, label):
-    """The whole pipeline on `seeds` replications at `delta` per statement; --joint files of
-    `group` seeds (requested delta group x delta). Asserts and prints every statement."""
+def run_coverage(cfg, seeds, tasks, plan, label):
+    """The whole pipeline on `seeds` replications, certified at each (delta, group) of `plan`:
+    every statement at delta, and --joint files of `group` seeds (requested delta group x
+    delta). Asserts and prints every statement; returns the last certificates and rows."""
     truth = bandit_family.expected_cost(M_PAY)
-    certs = pipeline(cfg, seeds, tasks, delta)
-    fails = seed_failures(certs, truth)
-    check_covered(fails)
-    rows = check(fails, seed_budgets(certs), label)
-    rows.update(check(*file_failures(certs, truth, group), label))
+    for (delta, group), certs in zip(plan, pipeline(cfg, seeds, tasks, [d for d, _ in plan])):
+        tag = f"{label}, delta {delta:g}"
+        fails = seed_failures(certs, truth)
+        check_covered(fails, adaptive=certs[0]["window_choices"] > 1)
+        rows = check(fails, seed_budgets(certs), tag)
+        rows.update(check(*file_failures(certs, truth, group), tag))
     return certs, rows
 
 
 def test_every_statement_covers_the_truth_fast():
     """400 replications at delta 0.05 per statement (fixed N = 5, 100 tasks, spans N..20N), read
     also as --joint files of 2 seeds (requested delta 0.1: every statement 0.7, headlines 0.2)."""
-    certs, rows = run_coverage(bandit_config(), seeds=400, tasks=100, delta=0.05, group=2,
+    certs, rows = run_coverage(bandit_config(), seeds=400, tasks=100, plan=[(0.05, 2)],
                                label="fixed N")
     # The learned distributions did favour their window's arm: their sample cost on the span
     # lies below the truth on average (what the KL term pays for).
@@ -153,10 +161,9 @@ def test_every_statement_covers_the_truth_full():
     for label, cfg in (("fixed N", bandit_config()),
                        ("adaptive N", bandit_config(adaptive_n={"n_min": 5, "n_max": 20,
                                                                 "n_init": 5, "grow": 1.5}))):
-        run_coverage(cfg, seeds=4000, tasks=100, delta=0.2, group=1, label=label)
-        run_coverage(cfg, seeds=4000, tasks=100, delta=0.025, group=4, label=label)
+        run_coverage(cfg, seeds=4000, tasks=100, plan=[(0.2, 1), (0.025, 4)], label=label)
     m = 0.99  # mean cost 0.01: few failures, near the kl-Chernoff bound's tight end
-    certs = pipeline(bandit_config(env_kwargs={"m": m, "w": 0.0}), 4000, 100, 0.2)
+    certs = pipeline(bandit_config(env_kwargs={"m": m, "w": 0.0}), 4000, 100, [0.2])[0]
     truth, J = 1.0 - m, len(certs[0]["span_candidates"])
     fails = np.array([any(truth > r["sample_bound"] for r in c["span_candidates"])
                       for c in certs])
