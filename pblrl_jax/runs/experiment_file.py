@@ -39,7 +39,9 @@ An experiment file is a flat mapping. Any `Config` field may appear at the top l
 
 `load(path, overrides)` returns an `Experiment` holding one `RunSpec` per grid point; every
 point is validated by `Config`'s own checks before anything runs. Errors are `ConfigError`s
-naming the file, the key, the value and what is allowed.
+naming the file (or, for a value given on the command line, its flag), the key, the value and
+what is allowed. A file's `parallel_tasks` and `checkpoint_every`, batching choices, are fitted
+to the command line's tasks, chunk and windows, each change a note (`Experiment.notes`).
 """
 
 from __future__ import annotations
