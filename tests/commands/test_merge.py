@@ -13,7 +13,8 @@ import yaml
 from pblrl_jax.runs import metrics_store, rundir
 
 from pblrl_jax import cli
-from pblrl_jax.commands import info, run
+from pblrl_jax.commands import info
+from pblrl_jax.runs.start import load_checkpoint
 
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
@@ -68,8 +69,8 @@ def test_merged_jobs_equal_the_single_run(runs, capsys):
     assert rundir.read_spec(out).seed_groups == 2
     assert rundir.checkpoint_steps(out) == rundir.checkpoint_steps(runs["full"]) == [0, 4, 8]
     # The merged checkpoint is the single run's: same leaves, same config identity.
-    _, _, s_merged, done = run.load_checkpoint(out)
-    _, _, s_full, _ = run.load_checkpoint(runs["full"])
+    _, _, s_merged, done = load_checkpoint(out)
+    _, _, s_full, _ = load_checkpoint(runs["full"])
     assert done == TINY["tasks"]
     import jax
 

@@ -81,13 +81,13 @@ def test_reptile_moves_mu_by_its_own_step_toward_the_finetuned_weights():
 def test_a_plugin_declares_and_validates_its_own_hyper_parameter():
     spec = importlib.util.spec_from_file_location("reptile_plugin_test", PLUGIN)
     spec.loader.exec_module(importlib.util.module_from_spec(spec))
-    c = Config(env="cartpole-goal-uniform", method="reptile", reptile_lr=0.25)
+    c = Config.create(env="cartpole-goal-uniform", method="reptile", reptile_lr=0.25)
     assert c.options.lr == 0.25 and c.to_dict()["reptile_lr"] == 0.25
     assert Config.from_dict(c.to_dict()) == c
     with pytest.raises(ValueError, match="config reptile_lr=2.0 is invalid: allowed a number"):
         c.replace(reptile_lr=2.0)
     with pytest.raises(ValueError, match="it is an option of method 'reptile'"):
-        Config(reptile_lr=0.25)  # PB-LRL has no such option
+        Config.create(reptile_lr=0.25)  # PB-LRL has no such option
     with pytest.raises(ValueError, match="option key 'reptile_lr' is taken by method"):
         methods.register_method("another", lambda *a: 0, lambda *a: 0,
                                 options=methods.REGISTRY["reptile"].options)
