@@ -420,8 +420,12 @@ def test_seed_groups_give_the_one_call_certificate(run):
     assert one == two
     assert certify_mod.group_count(4, 6) == 3 and certify_mod.group_count(2, 7) == 1
     assert certify_mod.group_count(1, 10) == 1
+    # A bad --seed-groups is refused before any rollout, as `pblrl run` refuses it (a G that
+    # does not divide the seeds included); adaptive N's subsets take the largest divisor.
     with pytest.raises(ValueError, match=r"--seed-groups=0 is invalid: allowed an integer"):
-        certify_mod.group_count(0, 4)
+        certify(tr, res.state, n_tasks=10, seed_groups=0)
+    with pytest.raises(ValueError, match=r"--seed-groups=3 is invalid: allowed auto or a divisor"):
+        certify(tr, res.state, n_tasks=10, seed_groups=3)
     # The span evaluation's "auto": one seed per call wherever the seeds are split at all.
     split = certify_mod.group_count("auto", 6) > 1
     assert certify_mod.span_seed_groups("auto", 6) == (6 if split else 1)
