@@ -33,29 +33,47 @@ def distributed_flags(p: argparse.ArgumentParser) -> None:
                         "or the flags below); every process runs the same command, the seeds "
                         "(or sweep points) are sharded over all their devices, process 0 "
                         "writes the output directory")
-    d.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address")
+    d.add_argument("--coordinator", metavar="HOST:PORT",
+                   help="process 0's address; its coordinator listens on that host only")
     d.add_argument("--num-processes", type=int, metavar="P", help="processes in all")
     d.add_argument("--process-id", type=int, metavar="I", help="this process, 0..P-1")
+    d.add_argument("--coordinator-bind", metavar="HOST",
+                   help="where process 0's coordinator listens instead, e.g. 0.0.0.0 (every "
+                        "interface: for hosts that reach process 0 by another address); also "
+                        "$PBLRL_COORDINATOR_BIND")
+    d.add_argument("--init-timeout", type=float, metavar="S",
+                   help="seconds for every process to join and agree (default 60)")
+    d.add_argument("--peer-timeout", type=float, metavar="S",
+                   help="seconds a process waits for a live peer at a collective before all "
+                        "stop (default 30; compiling does not count); a dead peer stops all in "
+                        "about 5 s")
 
 
 def initialize(a) -> None:
-    """--distributed: `devices.initialize_distributed` with the flags given (None: detected)."""
+    """--distributed: `devices.initialize_distributed` with the flags given (None: detected),
+    the launch checked against the other processes' (`launch.identity_of` the flags)."""
     from pblrl_jax.runs.errors import ConfigError
 
-    given = (a.coordinator, a.num_processes, a.process_id)
+    names = ("coordinator", "num_processes", "process_id", "coordinator_bind", "init_timeout",
+             "peer_timeout")
+    given = {k: getattr(a, k, None) for k in names}
     if not a.distributed:
-        if any(v is not None for v in given):
-            raise ConfigError("--coordinator, --num-processes and --process-id need "
-                              "--distributed")
+        if any(v is not None for v in given.values()):
+            raise ConfigError("--coordinator, --num-processes, --process-id, --coordinator-bind, "
+                              "--init-timeout and --peer-timeout need --distributed")
         return
-    from pblrl_jax.runs import devices
+    from pblrl_jax.runs import devices, launch
 
-    kw = {k: v for k, v in zip(("coordinator_address", "num_processes", "process_id"), given)
-          if v is not None}
+    kw = {k: v for k, v in (("init_timeout", given["init_timeout"]),
+                            ("peer_timeout", given["peer_timeout"])) if v is not None}
     try:
-        devices.initialize_distributed(**kw)
-    except Exception as e:  # a wrong address, an id out of range, no cluster found
-        raise ConfigError(f"--distributed: jax.distributed.initialize failed: "
+        devices.initialize_distributed(given["coordinator"], given["num_processes"],
+                                       given["process_id"], bind=given["coordinator_bind"],
+                                       quiet=a.quiet, identity=launch.identity_of(vars(a)), **kw)
+    except ConfigError:
+        raise
+    except Exception as e:  # a wrong address, no cluster found, ...
+        raise ConfigError(f"--distributed: joining the run failed: "
                           f"{' '.join(str(e).split())[:300]}") from None
 
 

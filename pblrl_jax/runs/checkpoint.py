@@ -165,6 +165,7 @@ class Checkpointer:
             max_to_keep=keep, create=create, enable_async_checkpointing=True, **extra,
         )
         self._ocp = ocp
+        self._sharded = sharded
         self._closed = False
         self._mngr = ocp.CheckpointManager(self.directory, options=options,
                                            item_names=("state", "meta"))
@@ -193,8 +194,9 @@ class Checkpointer:
         meta = dict(meta, format_version=FORMAT_VERSION, tasks_done=int(tasks_done),
                     structure=structure, **digest)
         ocp = self._ocp
-        self._mngr.save(int(tasks_done), args=ocp.args.Composite(
-            state=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)), force=True)
+        with self._together(f"the checkpoint at task {int(tasks_done)}"):
+            self._mngr.save(int(tasks_done), args=ocp.args.Composite(
+                state=ocp.args.StandardSave(leaves), meta=ocp.args.JsonSave(meta)), force=True)
 
     def delete(self, steps: list[int]) -> None:
         """Deletes the checkpoints at `steps` (e.g. those past a `resume --step K`)."""
@@ -279,8 +281,9 @@ class Checkpointer:
         ocp = self._ocp
         failed = None
         try:
-            out = self._mngr.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract)))
+            with self._together(f"the restore of the checkpoint at task {step}"):
+                out = self._mngr.restore(step, args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(abstract)))
             leaves = dict(out.state)
         except Exception as e:
             failed = short_error(e)
@@ -322,6 +325,17 @@ class Checkpointer:
         except Exception:
             if not quiet:
                 raise
+
+    def _together(self, what: str):
+        """A save or restore every process makes (orbax's barriers), marked for the peers'
+        deadline (`peers.collective`); a context doing nothing on one process."""
+        import contextlib
+
+        from pblrl_jax.runs import peers
+
+        if self._sharded and devices.multi_process():
+            return peers.collective(what, strict=False)
+        return contextlib.nullcontext()
 
     def _where(self, step: int) -> str:
         return os.path.join(self.directory, str(step))

@@ -8,12 +8,12 @@ from __future__ import annotations
 import sys
 from typing import Optional
 
-from pblrl_jax.runs import devices
+from pblrl_jax.runs import devices, peers
 from pblrl_jax.runs.errors import RunDirError
 
 
 def say(quiet: bool, msg: str) -> None:
-    if not quiet and devices.is_primary():  # several processes: process 0 speaks for all
+    if msg and not quiet and devices.is_primary():  # several processes: process 0 speaks
         print(msg, file=sys.stderr, flush=True)
 
 def primary_does(fn, what: str):
@@ -26,7 +26,8 @@ def primary_does(fn, what: str):
         return fn()
     if devices.is_primary():
         try:
-            out = fn()
+            with peers.busy(what.removeprefix("to ")):
+                out = fn()
         except BaseException:
             devices.broadcast(np.int32(0))
             raise

@@ -5,6 +5,14 @@ Every caller goes through `run_chunks`: the Python API (`experiment.run`), one-c
 `on_chunk` hook and stops on a signal through `should_stop`). Each distinct chunk length is
 compiled ahead of time (`lower(...).compile()`), so compile time is measured apart from run
 time. Results do not depend on the chunk size.
+
+Several processes (`jax.distributed`): the seeds are sharded over every process's devices
+(padded where they do not divide: `devices.padded_rows`), each process runs its own rows as a
+local array, the program one process of that width runs (`devices.to_local`; `Layout`), and
+each chunk's metrics are gathered whole onto every process, the padding dropped (a
+collective), so every process must make the same calls; `on_chunk` gets the state as a global
+array sharded over the processes, padding lanes included (a checkpoint saves each process's
+own shards: `checkpoint.Checkpointer`), and so does the result's `state`.
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ from typing import Callable, Optional
 import jax
 import numpy as np
 
-from pblrl_jax.runs import devices
+from pblrl_jax.runs import devices, peers
 from pblrl_jax.runs import seed_groups as seed_groups_mod
 from pblrl_jax.core.config import Config, traced
 from pblrl_jax.core.loop import Trainer
@@ -40,20 +48,12 @@ def chunk_plan(n_tasks: int, chunk_size: int) -> list[int]:
     return plan
 
 
-def run_chunks(
-    trainer: Trainer,
-    state,
-    cfg: Config,
-    n_tasks: int,
-    chunk_size: int,
-    *,
-    grid: bool = False,
-    collect: bool = True,
-    on_compile: Optional[Callable[[int, float], None]] = None,
-    on_chunk: Optional[Callable[[object, int, dict, float], None]] = None,
-    should_stop: Optional[Callable[[], bool]] = None,
-    seed_groups=1,
-) -> DriveResult:
+def run_chunks(trainer: Trainer, state, cfg: Config, n_tasks: int, chunk_size: int, *,
+               grid: bool = False, collect: bool = True,
+               on_compile: Optional[Callable[[int, float], None]] = None,
+               on_chunk: Optional[Callable[[object, int, dict, float], None]] = None,
+               should_stop: Optional[Callable[[], bool]] = None,
+               seed_groups=1) -> DriveResult:
     """Runs `n_tasks` more tasks from `state` in chunks of `chunk_size`.
 
     Args:
@@ -69,60 +69,32 @@ def run_chunks(
       should_stop: checked before each chunk; True stops the loop (the state so far returned).
       seed_groups: split the seeds into this many equal groups, each chunk's groups run side by
         side from threads, at most one per core (`seed_groups.resolve`: "auto" or a divisor of
-        the seeds). More groups
-        than cores still pays: each group's while-loops stop when its own episodes end, so
-        smaller groups pad less (docs/RESULTS.md, "Scaling in seeds"). 1 (the default) is one call, the
-        reference. Seeds are independent, but XLA vectorises float functions differently at
-        different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
+        the seeds). More groups than cores still pays: each group's while-loops stop when its
+        own episodes end, so smaller groups pad less (docs/RESULTS.md, "Scaling in seeds"). 1
+        (the default) is one call, the reference. XLA vectorises float functions differently
+        at different batch widths, so G > 1 equals G = 1 up to float rounding (1 ulp seen in
         `bound_sqrt`; tests/test_driver.py), not bit for bit.
 
-    Several processes (`jax.distributed`): the seeds are sharded over every process's devices,
-    and each chunk's metrics are gathered whole onto every process (`devices.to_host`, a
-    collective), so every process must make the same calls; `on_chunk` gets the state as it
-    is, sharded over the processes (a checkpoint saves each process's own shards:
-    `checkpoint.Checkpointer`).
+    Several processes: see the module docstring.
     """
-    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name}={v!r} must be an integer >= 1")
-    b = trainer.config.parallel_tasks
-    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
-        if v % b:
-            raise ValueError(f"{name}={v} must be a multiple of parallel_tasks={b}")
+    _check_sizes(trainer, n_tasks, chunk_size)
     trainer.check_config(cfg)
     cfg = traced(cfg)
     fn = trainer.run_chunk_grid if grid else trainer.run_chunk
-    if grid:  # the grid axis where it divides over the devices, else the seed axis
-        g = jax.tree.leaves(state)[0].shape[0]
-        state = devices.shard_leading(state, axis=0 if g % len(jax.devices()) == 0 else 1)
-    else:
-        state = devices.shard_leading(state)
     seed_axis = 1 if grid else 0
-    n_seeds = jax.tree.leaves(state)[0].shape[seed_axis]
-    groups = seed_groups_mod.resolve(seed_groups, n_seeds)
-    multi = devices.multi_process()
-    if multi and groups != 1:  # each group's gather is a collective: one order on every process
+    lay = Layout(state, seed_axis)
+    groups = seed_groups_mod.resolve(seed_groups, lay.n_seeds)
+    if lay.multi and groups != 1:  # each group's gather is a collective: one order everywhere
         raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
                          "processes run the seeds as one group (seed_groups 1)")
-
-    def split(tree):
-        return seed_groups_mod.split(tree, groups, seed_axis)
+    parts = seed_groups_mod.split(lay.local, groups, seed_axis)
 
     def join(trees, concatenate):
         return seed_groups_mod.join(trees, concatenate, seed_axis)
 
     plan = chunk_plan(n_tasks, chunk_size)
-    compiled, compile_s = {}, 0.0
-    for k in sorted(set(plan), reverse=True):
-        t0 = time.perf_counter()
-        compiled[k] = fn.lower(split(state)[0], cfg, k).compile()
-        dt = time.perf_counter() - t0
-        compile_s += dt
-        if on_compile is not None:
-            on_compile(k, dt)
+    compiled, compile_s = _compile(fn, parts[0], cfg, plan, on_compile)
     chunks, done, run_s = [], 0, 0.0
-    task_axis = 2 if grid else 1
-    parts = split(state)
     with seed_groups_mod.Pool(groups) as pool:
         for k in plan:
             if should_stop is not None and should_stop():
@@ -131,7 +103,7 @@ def run_chunks(
 
             def one(part, k=k):
                 st, mm = compiled[k](part, cfg)
-                return st, devices.to_host(mm)
+                return st, lay.gather(mm)
 
             outs = pool.map(one, parts)
             parts = [o[0] for o in outs]
@@ -142,11 +114,60 @@ def run_chunks(
             if collect:
                 chunks.append(m)
             if on_chunk is not None:
-                on_chunk(join(parts, jax.numpy.concatenate), done, m, dt)
-    state = join(parts, jax.numpy.concatenate)
+                on_chunk(lay.to_global(join(parts, jax.numpy.concatenate)), done, m, dt)
     metrics = None
     if collect and chunks:
-        metrics = {key: np.concatenate([c[key] for c in chunks], axis=task_axis)
+        metrics = {key: np.concatenate([c[key] for c in chunks], axis=seed_axis + 1)
                    for key in chunks[0]}
-    return DriveResult(state=state, tasks_done=done, metrics=metrics, compile_s=compile_s,
-                       run_s=run_s)
+    return DriveResult(state=lay.to_global(join(parts, jax.numpy.concatenate)),
+                       tasks_done=done, metrics=metrics, compile_s=compile_s, run_s=run_s)
+
+
+def _compile(fn, part, cfg, plan: list[int], on_compile) -> tuple[dict, float]:
+    """({chunk length: compiled chunk}, seconds), each length compiled ahead of time."""
+    compiled, compile_s = {}, 0.0
+    for k in sorted(set(plan), reverse=True):
+        t0 = time.perf_counter()
+        with peers.busy(f"compiling the chunk of {k} tasks"):
+            compiled[k] = fn.lower(part, cfg, k).compile()
+        dt = time.perf_counter() - t0
+        compile_s += dt
+        if on_compile is not None:
+            on_compile(k, dt)
+    return compiled, compile_s
+
+
+def _check_sizes(trainer: Trainer, n_tasks: int, chunk_size: int) -> None:
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"{name}={v!r} must be an integer >= 1")
+    b = trainer.config.parallel_tasks
+    for name, v in (("n_tasks", n_tasks), ("chunk_size", chunk_size)):
+        if v % b:
+            raise ValueError(f"{name}={v} must be a multiple of parallel_tasks={b}")
+
+
+class Layout:
+    """Where a run's rows are: the state placed over the devices (`devices.shard_leading`: the
+    grid axis where it divides over them, else the seeds, padded on several processes), this
+    process's rows of it as local arrays (`local`), and the way back: `gather` (a chunk's
+    metrics whole on every process, the padding lanes dropped) and `to_global`. The state it
+    is given holds the real seeds only (a padded state cannot be told from a real one)."""
+
+    def __init__(self, state, seed_axis: int):
+        lead = jax.tree.leaves(state)[0].shape
+        self.axis = 0 if seed_axis and lead[0] % len(jax.devices()) == 0 else seed_axis
+        self.n_seeds = lead[seed_axis]
+        self.n_rows = self.n_seeds if self.axis == seed_axis else lead[self.axis]
+        self.multi = devices.multi_process()
+        self.placed = devices.shard_leading(state, axis=self.axis)
+        self.local = devices.to_local(self.placed)
+
+    def gather(self, m: dict) -> dict:
+        if not self.multi:
+            return devices.to_host(m)
+        whole = devices.to_host(devices.to_global(m, self.placed))
+        return devices.cut_rows(whole, self.n_rows, self.axis)
+
+    def to_global(self, local):
+        return devices.to_global(local, self.placed)

@@ -11,7 +11,7 @@ import os
 import time
 from typing import Optional
 
-from pblrl_jax.runs import devices, faults, metrics_store, rundir, runformat
+from pblrl_jax.runs import devices, faults, metrics_store, peers, rundir, runformat
 from pblrl_jax.runs.distributed import StartSync, primary_does, say
 from pblrl_jax.runs.errors import CheckpointError, ConfigError, RunDirError
 from pblrl_jax.runs.runformat import RunSpec
@@ -24,9 +24,10 @@ def make_trainer(spec: RunSpec):
     from pblrl_jax.core.loop import check_step, make_train
 
     try:
-        trainer = make_train(spec.config)
-        if spec.config.method not in methods.BUILTIN:
-            check_step(trainer)
+        with peers.busy("building the trainer"):
+            trainer = make_train(spec.config)
+            if spec.config.method not in methods.BUILTIN:
+                check_step(trainer)
         return trainer
     except ValueError as e:
         raise ConfigError(f"method={spec.config.method!r} with env={spec.config.env!r} "
@@ -46,19 +47,21 @@ class Start:
     diverged: dict = dataclasses.field(default_factory=dict)  # seed -> first non-finite task
 
 def fresh(run_dir: str, spec: RunSpec, trainer, sync: StartSync) -> Start:
-    os.makedirs(run_dir, exist_ok=True)
-    rundir.write_config(run_dir, spec, header=(
-        f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
-        "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
-        "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
-        "extend a finished run), and so may prior_history (PB-LRL's priors kept for\n"
-        "span certificates)."))
-    progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks, "seeds": spec.seeds,
-                "identity_hash": spec.identity_hash(), "started_at": time.time(), "sessions": 0,
-                "run_s": 0.0, "compile_s": 0.0, "env_steps": 0}
-    # Written now, beside config.yaml and before anything compiles (init below, run_chunk
-    # later): a kill from here on leaves a run directory that `pblrl resume` starts at task 0.
-    rundir.write_progress(run_dir, progress)
+    with peers.busy("writing the run's config"):
+        os.makedirs(run_dir, exist_ok=True)
+        rundir.write_config(run_dir, spec, header=(
+            f"Resolved by `pblrl run` on {time.strftime('%Y-%m-%d %H:%M:%S')}.\n"
+            "`pblrl resume` refuses this file if a Config field or seeds differ from the\n"
+            "checkpoint's; tasks, chunk, checkpoint_every and keep may be changed (e.g. to\n"
+            "extend a finished run), and so may prior_history (PB-LRL's priors kept for\n"
+            "span certificates)."))
+        progress = {"status": "starting", "tasks_done": 0, "tasks": spec.tasks,
+                    "seeds": spec.seeds, "identity_hash": spec.identity_hash(),
+                    "started_at": time.time(), "sessions": 0, "run_s": 0.0, "compile_s": 0.0,
+                    "env_steps": 0}
+        # Written now, beside config.yaml and before anything compiles (init below, run_chunk
+        # later): a kill from here on leaves a run directory that `pblrl resume` starts at 0.
+        rundir.write_progress(run_dir, progress)
     sync.ok(0, None)
     state, _, ckpt = shared_start(run_dir, spec, trainer, None)
     return Start(state=state, done=0, digests={},
@@ -79,26 +82,67 @@ def restore(run_dir: str, spec: RunSpec, trainer, step: Optional[int] = None,
     """(state, meta, Checkpointer) of the checkpoint at `step` (default latest), the config
     checked against it once, before the arrays are read. `sharded`: a multi-process run's
     collective restore, each process reading its own shards of the seeds
-    (`devices.shard_leading`'s placement)."""
+    (`devices.shard_leading`'s placement) where the checkpoint has this run's layout. A
+    checkpoint of a multi-process run whose seeds did not divide over its devices holds
+    padding lanes (rows past the seeds): restored onto another layout (one process, another
+    process count, or its own: the driver pads anew) it is read whole and cut to the seeds,
+    so any process count resumes it."""
     import jax.numpy as jnp
 
     from pblrl_jax.runs.checkpoint import Checkpointer
 
-    template = trainer.init(jnp.asarray(spec.seed_ids))
-    if sharded:
-        template = devices.shard_leading(template)
+    with peers.busy("initialising the seeds' state"):
+        template = trainer.init(jnp.asarray(spec.seed_ids))
     ckpt = Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep, create=False,
                         sharded=sharded)
+    rows, keep_layout = spec.seeds, False
     try:
         steps = ckpt.steps()
         if steps and (step is None or step in steps):
-            _check_identity(run_dir, ckpt.read_meta(step if step is not None else steps[-1]),
-                            spec)
+            meta = ckpt.read_meta(step if step is not None else steps[-1])
+            _check_identity(run_dir, meta, spec)
+            rows = saved_rows(meta, spec.seeds)
+        template = devices.pad_rows(template, rows)
+        keep_layout = sharded and rows == spec.seeds == devices.padded_rows(spec.seeds)
+        if keep_layout:
+            template = devices.shard_leading(template)
         state, meta = ckpt.restore(template, step)
     except BaseException:
         ckpt.close(quiet=True)
         raise
+    if rows != spec.seeds and not keep_layout:  # padding lanes of another layout: dropped
+        state = jax_tree_cut(state, spec.seeds)
     return state, meta, ckpt
+
+
+def saved_rows(meta: dict, seeds: int) -> int:
+    """The rows of a checkpoint's state (`seeds`, or more: padding lanes) from its meta."""
+    shapes = meta.get("structure", {}).get("shapes") or [[seeds]]
+    rows = int(shapes[0][0]) if shapes[0] else seeds
+    return rows if rows > seeds else seeds
+
+
+def jax_tree_cut(tree, n: int):
+    import jax
+
+    return jax.tree.map(lambda x: x[:n], tree)
+
+
+def work_split(spec: RunSpec, label: str) -> str:
+    """One line saying which seeds each process runs (several processes; else "")."""
+    if not devices.multi_process():
+        return ""
+    rows = devices.layout(spec.seeds)
+    lanes = max(b - a for a, b in rows)
+    a0 = spec.seed_start
+    parts = ", ".join(f"{a0 + min(a, spec.seeds)}:{a0 + min(b, spec.seeds)}" if a < spec.seeds
+                      else "padding only" for a, b in rows)
+    pad = devices.padded_rows(spec.seeds) - spec.seeds
+    return (f"{label}: {spec.seeds} seeds on {len(rows)} processes, {lanes} lanes each: "
+            f"seeds {parts} (process 0, 1, ...)"
+            + (f"; {pad} padding lane{'s' * (pad > 1)} repeat seed {a0 + spec.seeds - 1}"
+               if pad else ""))
+
 
 def _peek(run_dir: str, spec: RunSpec, step: Optional[int]) -> tuple[dict, int]:
     """(meta, step) of the checkpoint to resume from (`step`, default the latest), its config
@@ -128,11 +172,15 @@ def shared_start(run_dir: str, spec: RunSpec, trainer, step: Optional[int],
     from pblrl_jax.runs.checkpoint import Checkpointer
 
     meta = None
+    peers.set_hint(f"continue with `pblrl resume {run_dir} --distributed` on every process")
+    say(peers.quiet(), work_split(spec, spec.name or os.path.basename(os.path.normpath(run_dir))))
     if step is None:
-        state = devices.shard_leading(trainer.init(jnp.asarray(spec.seed_ids)))
+        with peers.busy("initialising the seeds' state"):
+            state = trainer.init(jnp.asarray(spec.seed_ids))
     else:
         state, meta, ckpt = restore(run_dir, spec, trainer, step, sharded=True)
         ckpt.close()
+    if devices.padded_rows(spec.seeds) == spec.seeds:  # else the driver pads and places it
         state = devices.shard_leading(state)  # one process's checkpoint restores whole
     primary_does(before_open or (lambda: None), "to prepare the run's checkpoints")
     return state, meta, Checkpointer(rundir.RunPaths(run_dir).checkpoints, keep=spec.keep,
@@ -142,14 +190,15 @@ def resumed(run_dir: str, spec: RunSpec, trainer, step: Optional[int], quiet: bo
              label: str, sync: StartSync) -> Start:
     from pblrl_jax.runs.checkpoint import Checkpointer
 
-    progress = rundir.read_progress(run_dir)
-    meta, step = _peek(run_dir, spec, step)
-    done = int(meta["tasks_done"])
-    if spec.tasks < done:
-        raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below the "
-                          f"{done} tasks already done")
-    expected = meta.get("metrics_files", {})
-    metrics_store.verify_metrics(run_dir, done, expected)
+    with peers.busy("checking the run before it resumes"):
+        progress = rundir.read_progress(run_dir)
+        meta, step = _peek(run_dir, spec, step)
+        done = int(meta["tasks_done"])
+        if spec.tasks < done:
+            raise ConfigError(f"{rundir.RunPaths(run_dir).config}: tasks={spec.tasks} is below "
+                              f"the {done} tasks already done")
+        expected = meta.get("metrics_files", {})
+        metrics_store.verify_metrics(run_dir, done, expected)
     sync.ok(done, step)
 
     def discard() -> dict:
