@@ -110,7 +110,8 @@ def check_parts(parts: list[Part]) -> None:
             raise RunDirError(
                 f"{p.path} runs {w} seeds per seed group and {first.path} {width}: the merged "
                 "run would match no single run's rounding; rerun the jobs with --seed-groups "
-                "giving equal groups")
+                "giving equal groups (each job's seeds / gcd of the seeds and the seeds per "
+                "job: scripts/slurm_array.sbatch)")
         for key, va, vb in (("tasks done", first.progress.get("tasks_done"),
                              p.progress.get("tasks_done")),
                             ("tasks with metrics", first.covered, p.covered)):
@@ -208,8 +209,17 @@ def merge(out: str, dirs: list[str], overwrite: bool = False, quiet: bool = Fals
     say(quiet, f"{out}: merged {len(dirs)} " + ("groups" if all(groups) else "runs")
         + f": seeds {result['seed_ids']}, {result['tasks_done']} tasks, checkpoints "
         + (f"{steps}" if steps else "none (the parts keep no common step)")
-        + (f", {len(result['runs'])} runs each" if all(groups) else ""))
+        + (f", {len(result['runs'])} runs each" if all(groups) else "")
+        + "; " + width_note(result["width"], result["seeds"], result["groups"]))
     return result
+
+
+def width_note(width: int, seeds: int, groups: int) -> str:
+    """What the merged run equals: the run of its seeds in groups of the parts' width, bit for
+    bit; a run of another width (one call included) only up to float rounding."""
+    return (f"{width} seed{'s' * (width > 1)} per seed group: equal bit for bit to the run of "
+            f"these {seeds} seeds with --seed-groups {groups}, to a run of another width "
+            "(--seed-groups 1 included) up to float rounding")
 
 
 def write_run(out: str, plan: Plan) -> dict:
@@ -248,7 +258,8 @@ def write_run(out: str, plan: Plan) -> dict:
                                                    "identity_hash": spec.identity_hash(),
                                                    "merged_from": sources})
     return {"out": out, "seed_ids": runformat.format_seed_range(*spec.seed_range),
-            "tasks_done": done, "checkpoints": steps, "parts": sources}
+            "tasks_done": done, "checkpoints": steps, "parts": sources, "seeds": spec.seeds,
+            "groups": spec.seed_groups, "width": spec.seeds // spec.seed_groups}
 
 
 def _write_metrics(out: str, parts: list[Part], bounds: list[tuple[int, int]]) -> list:
@@ -317,7 +328,11 @@ examples:
 
 Refused (one line, nothing written) unless the runs share their config but the seed range,
 their seeds per seed group and their tasks done, and their ranges neither overlap nor leave
-a gap. Checkpoints are merged at every step all runs keep.
+a gap. Checkpoints are merged at every step all runs keep. The merged run equals the run of
+its seeds with groups of the parts' width bit for bit (its message says which), a run of
+another width up to float rounding. Parts of unequal sizes (7 seeds as 3 + 3 + 1) share a
+width with --seed-groups (B - A) / gcd(seeds, seeds per job) per job, as
+scripts/slurm_array.sbatch does.
 """
 
 
