@@ -195,6 +195,7 @@ def _sample_step_failures(delta: float, J: int, accounting_j: int, tight_j: int,
     return fails
 
 
+@pytest.mark.unit
 def test_sample_step_union_is_paid_for():
     """The sample step alone, on J = 5 independent samples, where the kl-Chernoff bound is
     tight (it fails at zero successes, with probability exactly (1 - p)^m). Means set tight
