@@ -1,6 +1,7 @@
-"""The sentences a certificate states: one per seed (`statement`), naming its confidence, what
+"""The words of a certificate: one sentence per seed (`statement`), naming its confidence, what
 it is over, the declared choice it is, and what return it bounds (the clipped return where the
-family clips each step's reward inside the cost, with what follows for the true return)."""
+family clips each step's reward inside the cost, with what follows for the true return); and
+`TERMS`, what each number of a certificate file means and what it costs."""
 
 from __future__ import annotations
 
