@@ -429,3 +429,35 @@ def test_gymnax_api_with_auto_reset_on_termination():
     assert bool(term) and not bool(trunc) and obs.shape == (27,)
     assert float(state2.env_state.qpos[2]) < 1.0  # reset
     assert int(state2.env_state.time) == 0
+
+
+@pytest.mark.slow
+def test_brax_family_steps_as_braxs_own_env():
+    """`brax/halfcheetah` (MJX, brax's physics, position "xpos") against brax's own env: the
+    same observations and brax's `x_velocity` metric over 3 steps from brax's reset, within
+    float32 rounding."""
+    import warnings
+
+    import brax.envs
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = brax.envs.get_environment("halfcheetah", backend="mjx")
+    fam = envs.make("brax/halfcheetah", backend="mjx", task={"velocity": {"uniform": [0, 2]}},
+                    reward={"kind": "target_velocity", "max_speed": 3.0})
+    bstate = jax.jit(ref.reset)(jax.random.PRNGKey(0))
+    ps = bstate.pipeline_state
+    state = EnvState(qpos=ps.q, qvel=ps.qd, position=ps.x.pos[0, :2], time=0)
+    np.testing.assert_allclose(np.asarray(fam.env.get_obs(state)), np.asarray(bstate.obs),
+                               atol=1e-6)
+    bstep, step = jax.jit(ref.step), jax.jit(fam.env.step_env)
+    p = fam.sample_params(jax.random.PRNGKey(1))
+    for t in range(3):
+        a = jax.random.uniform(jax.random.PRNGKey(10 + t), (6,), minval=-1, maxval=1)
+        bstate = bstep(bstate, a)
+        obs, state, _, _, info = step(jax.random.PRNGKey(0), state, a, p)
+        # float32 on both sides, other op orders: ~3e-5 on velocities of ~3 after 3 steps
+        np.testing.assert_allclose(np.asarray(obs), np.asarray(bstate.obs), atol=1e-4,
+                                   rtol=1e-5)
+        np.testing.assert_allclose(float(info["x_velocity"]),
+                                   float(bstate.metrics["x_velocity"]), atol=1e-4)
