@@ -19,9 +19,9 @@ contact forces); Ant-Goal observes its own (x, y) as well (29, as ProMP's and PE
 cannot be reached blind), `observe_xy=False` gives the 27. The task is never observed.
 
 Per-step reward ranges (the cost clips each step's reward into them; exact but for speed and
-distance): `max_speed` bounds |v| (3 m/s: random and full-amplitude actions measured up to
-3.0 m/s on HalfCheetah, p99.9 2.9 m/s on Ant with uniform actions), `max_distance` the
-distance to the goal (the farthest goal's distance from the origin, 3 sqrt(2) in L1, plus 4 m).
+distance): `max_speed` bounds |v| (3 m/s, above the speeds random and full-amplitude actions
+reach: docs/LOCOMOTION.md), `max_distance` the distance to the goal (the farthest goal's
+distance from the origin, 3 sqrt(2) in L1, plus 4 m).
 """
 
 from __future__ import annotations

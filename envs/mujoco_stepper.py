@@ -150,16 +150,15 @@ class MuJoCoStepper:
     float32 arrays with the input's leading dims: (qpos, qvel), then xpos [..., len(bodies), 3]
     if `bodies`, then cfrc_ext [..., nbody, 6] if `contact_forces` (`outputs` names them).
     Without extras one `mujoco.rollout` call steps the whole batch, with its checks skipped and
-    its arrays preallocated per batch size (the Python around the C call costs ~0.1 ms, a third
-    of a 10-row Swimmer call); with extras each row is one `mj_step(m, d, frame_skip)`.
+    its arrays preallocated per batch size (docs/SWIMMER.md measures what that saves); with
+    extras each row is one `mj_step(m, d, frame_skip)`.
 
     Threads: rows are independent, so the result is bit-identical whatever the thread count. A
     batch of at least `min_rows` rows per worker is split over `threads` worker threads (one
     shared pool); smaller batches, and a call that finds the pool busy (the loop's seed
     groups, `driver.run_chunks(seed_groups=G)`, call in from G threads at once), step on the
     calling thread, so the cores are never oversubscribed and small batches do not pay the
-    pool's hand-off (measured on 2 cores, Swimmer: 20 rows 0.67 ms on one thread, 0.54 ms on
-    two; 100 rows 3.2 ms against 2.0 ms).
+    pool's hand-off.
 
     Pools are kept in a free list, not in a `threading.local`: XLA runs the callback on its own
     worker threads, whose Python thread state (a `_DummyThread`'s) is cleared when each call
