@@ -181,7 +181,7 @@ def test_add_grid_crosses_points_and_extends_axes():
     ({"env_kwargs": {"s": [1]}}, "env 'cartpole-goal': s=[1] is invalid: allowed a finite number"),
     ({"env_kwargs": {"s": True}}, "env 'cartpole-goal': s=True is invalid: allowed a finite number"),
     ({"env_kwargs": {"s": "abc"}}, "env 'cartpole-goal': s='abc' is invalid: allowed a finite number"),
-    ({"method": "ppo"}, "config method='ppo' is invalid: allowed one of ['pblrl', 'single_task', 'maml']"),
+    ({"method": "ppo"}, "config method='ppo' is invalid: allowed one of ['pblrl', 'single_task', 'maml'"),  # + plug-ins registered earlier
     ({"method": []}, "config method=[] is invalid"),
     ({"method": ["pblrl", "pblrl"]}, "a non-empty list of methods without repeats"),
     ({"alpah": 0.1}, "unknown key 'alpah' (did you mean 'alpha'?)"),
