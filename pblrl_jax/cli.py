@@ -91,8 +91,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
 def _peer_failed(e: Exception) -> None:
     """In a multi-process run, a collective that fails means another process died or failed:
-    one line, and exit at once (before JAX's distributed client aborts this process with a
-    stack trace of its own). Elsewhere: nothing (the error is raised as it is)."""
+    one line, and exit at once (`runs.peers.failed`, which names the lost process; without
+    its watch, this generic line). Elsewhere: nothing (the error is raised as it is)."""
     from pblrl_jax.runs import devices
 
     try:
@@ -101,6 +101,9 @@ def _peer_failed(e: Exception) -> None:
         multi = False
     if not multi:
         return
+    from pblrl_jax.runs import peers
+
+    peers.failed(e)  # names the lost process and the command that resumes (never returns)
     import jax
 
     text = " ".join(str(e).split())[:200]

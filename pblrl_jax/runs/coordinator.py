@@ -14,9 +14,10 @@ starts (`start`), not inside process 0:
   of JAX's client aborting them at once.
 
 The process (`python -m pblrl_jax.runs.coordinator HOST:PORT P HEARTBEAT_S`) says `ready`
-(or `error ...`) on its stdout, then reads its stdin: `done` (every process has shut its
-client down) ends it at once; end of file without it (process 0 gone) ends it GRACE_S later,
-once the other processes have seen the loss and left. It ignores SIGINT and SIGTERM (a stop on
+(or `error ...`) on its stdout, then reads its stdin until process 0 says `done` or ends, and
+ends once every process has said `bye` at the rendezvous (`bye`: its client has shut down; a
+client still polling a service that went away aborts its process), or GRACE_S later (after a
+loss the others end without a client shutdown, within seconds). It ignores SIGINT and SIGTERM (a stop on
 Ctrl-C or a job's SIGTERM checkpoints through it) and runs in a session of its own, so a
 terminal's Ctrl-C never reaches it. Also what a coordinator address is (`split_address`),
 where it listens (`bind_host`) and the check that it can (`check_bindable`).
@@ -125,8 +126,19 @@ def start(bind_ip: str, port: int, num_processes: int, heartbeat_s: int,
     return proc
 
 
+def bye(host: str, port: int, me: int) -> None:
+    """Tells the coordinator that this process's client has shut down (it ends once every
+    process has said so: a client still polling a service that went away aborts)."""
+    try:
+        with socket.create_connection((host, port), timeout=2.0) as conn:
+            conn.sendall((json.dumps({"bye": me}) + "\n").encode())
+    except OSError:
+        pass
+
+
 def finish(proc: subprocess.Popen) -> None:
-    """Tells the service process that every client has shut down: it ends now."""
+    """Tells the coordinator process that process 0 is done (it ends once every process has
+    said `bye`, at most GRACE_S later)."""
     try:
         proc.stdin.write(b"done\n")
         proc.stdin.flush()
@@ -161,6 +173,8 @@ class Rendezvous:
         self.started = False
         self.lock = threading.Lock()
         self.service = None  # JAX's, held here while the process lives
+        self.byes: set = set()  # processes whose client has shut down
+        self.all_gone = threading.Event()
 
     def fail(self, message: str) -> None:
         self.error = message
@@ -192,6 +206,13 @@ class Rendezvous:
             if not isinstance(r, dict):
                 raise ValueError(line)
         except (OSError, ValueError):
+            conn.close()
+            return
+        if "bye" in r:  # a process whose client has shut down
+            with self.lock:
+                self.byes.add(r["bye"])
+                if len(self.byes) >= self.n:
+                    self.all_gone.set()
             conn.close()
             return
         with self.lock:
@@ -317,8 +338,9 @@ def _serve(address: str, num_processes: int, heartbeat_s: int) -> int:
             meet.fail(f"the coordinator could not start JAX's service: "
                       f"{' '.join(str(e).split())[:200]}")
     meet.up.set()
-    line = sys.stdin.readline()
-    time.sleep(0.5 if line.strip() == "done" else GRACE_S)
+    sys.stdin.readline()  # process 0's "done", or its end
+    meet.all_gone.wait(GRACE_S)  # every client shut down, or the others out after a loss
+    time.sleep(0.2)
     os._exit(0)
 
 

@@ -83,6 +83,7 @@ def run_chunks(trainer: Trainer, state, cfg: Config, n_tasks: int, chunk_size: i
     fn = trainer.run_chunk_grid if grid else trainer.run_chunk
     seed_axis = 1 if grid else 0
     lay = Layout(state, seed_axis)
+    cfg = lay.local_config(cfg)
     groups = seed_groups_mod.resolve(seed_groups, lay.n_seeds)
     if lay.multi and groups != 1:  # each group's gather is a collective: one order everywhere
         raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
@@ -156,12 +157,25 @@ class Layout:
 
     def __init__(self, state, seed_axis: int):
         lead = jax.tree.leaves(state)[0].shape
+        self.seed_axis = seed_axis
         self.axis = 0 if seed_axis and lead[0] % len(jax.devices()) == 0 else seed_axis
         self.n_seeds = lead[seed_axis]
         self.n_rows = self.n_seeds if self.axis == seed_axis else lead[self.axis]
         self.multi = devices.multi_process()
         self.placed = devices.shard_leading(state, axis=self.axis)
         self.local = devices.to_local(self.placed)
+
+    def local_config(self, cfg):
+        """`cfg` for this process's rows: a grid's f32[G] leaves cut to its grid points when
+        the grid axis is the one split (several processes), else `cfg` itself."""
+        if not self.multi or self.axis != 0 or self.axis == self.seed_axis:
+            return cfg
+        first = jax.tree.leaves(self.local)[0]
+        start = min(s.index[0].indices(self.n_rows)[0]
+                    for s in jax.tree.leaves(self.placed)[0].addressable_shards)
+        stop = start + first.shape[0]
+        return jax.tree.map(lambda x: x[start:stop] if np.ndim(x) and np.shape(x)[0] ==
+                            self.n_rows else x, cfg)
 
     def gather(self, m: dict) -> dict:
         if not self.multi:

@@ -35,7 +35,7 @@ PEER_TIMEOUT_S = 30.0
 PER_PROCESS = {"process_id", "quiet", "no_plot", "cache_dir", "debug", "coordinator",
                "coordinator_bind", "init_timeout", "peer_timeout", "main", "num_processes",
                "distributed"}
-_state = {"service": None, "kept": []}
+_state = {"service": None, "kept": [], "rendezvous": None}
 
 
 def identity_of(args: dict) -> dict:
@@ -167,6 +167,7 @@ def join(coordinator_address=None, num_processes=None, process_id=None, *, bind=
         _state["service"] = coordinator.start(ip, port, n, heartbeat, init_timeout)
     mine = peers.record(n, me, identity or {})
     records, service_port = coordinator.rendezvous(host, port, mine, deadline)
+    _state["rendezvous"] = (host, port)
     peers.check_records(mine, records)
     client = _connect(coordinator.join_address(host, service_port), me, n,
                       time.monotonic() + init_timeout, heartbeat, local, records)
@@ -185,6 +186,7 @@ def _shutdown() -> None:
     except Exception:
         pass
     st.client = None
+    coordinator.bye(*_state["rendezvous"], st.process_id)
     if _state["service"] is not None:
         coordinator.finish(_state["service"])
 

@@ -156,6 +156,7 @@ class Watch:
         self.busy: Optional[str] = None
         self.state = "run"  # run | leave | abort
         self.lost: Optional[int] = None
+        self.late = False  # the lost process missed the deadline (it is alive)
         self.hint = "rerun the same command on every process"
         now = time.monotonic()
         self.seen = {j: {"n": -1, "changed": now, "excused": now, "beat": {}}
@@ -169,7 +170,8 @@ class Watch:
         waits = list(self.waits)  # the main thread changes it
         w = waits[-1] if waits else None
         return json.dumps({"n": self.count, "seq": self.seq, "wait": w[1] if w else None,
-                           "busy": self.busy, "state": self.state, "lost": self.lost})
+                           "busy": self.busy, "state": self.state, "lost": self.lost,
+                           "late": self.late})
 
     # the thread
 
@@ -220,11 +222,16 @@ class Watch:
             b = s["beat"]
             if b.get("state") == "abort":
                 lost = b.get("lost")
-                if lost == self.me:
+                if lost == self.me:  # others go by this process's own beat from now on
                     return stop(f"process {j} stopped the run, taking this process for lost "
-                                "(it was late at a collective: --peer-timeout)", j)
+                                "(it was late at a collective: --peer-timeout)", self.me,
+                                late=True)
                 if lost is None:
                     return stop(f"process {j} failed (its own message says why)", j)
+                if b.get("late"):
+                    seen = "" if lost == j else f"process {j} saw it first: "
+                    return stop(f"process {lost} of {self.n} missed the deadline ({seen}"
+                                "--peer-timeout)", lost, late=True)
                 return stop(f"process {lost} of {self.n} is lost (process {j} saw it first)",
                             lost)
             waits = list(self.waits)  # the main thread changes it
@@ -252,7 +259,7 @@ class Watch:
         if late:
             return stop(f"process {late[0]} has not reached {what} within "
                         f"{self.peer_timeout:g} s (--peer-timeout): it is alive but busy with "
-                        "its own work (a slow chunk? a stuck process?)", late[0])
+                        "its own work (a slow chunk? a stuck process?)", late[0], late=True)
         if not strict:
             return
         if behind:
@@ -282,7 +289,7 @@ def set_hint(hint: str) -> None:
         _watch.hint = hint
 
 
-def stop(line: str, lost: Optional[int]) -> None:
+def stop(line: str, lost: Optional[int], late: bool = False) -> None:
     """This process's one line, then its end at once (see the module docstring); the other
     processes learn it from its heartbeat (`abort`). Never returns."""
     w = _watch
@@ -291,7 +298,7 @@ def stop(line: str, lost: Optional[int]) -> None:
             time.sleep(1)
     me = w.me if w else "?"
     if w is not None:
-        w.state, w.lost = "abort", lost
+        w.state, w.lost, w.late = "abort", lost, late
         w.halt.set()
         _publish(w)
     hint = w.hint if w else "rerun the same command on every process"
@@ -333,11 +340,19 @@ def collective(what: str, strict: bool = True):
         yield
     except Exception as e:  # gloo's error when a peer died: name the peer, never a traceback
         w.waits.pop()
-        if strict:
+        if strict or _runtime_error(e):
             failed(e)
         raise
     else:
         w.waits.pop()
+
+
+def _runtime_error(e: BaseException) -> bool:
+    """A JAX runtime error (gloo's, a barrier's) that is not a full disk: in a collective, a
+    peer's failure more likely than this process's own."""
+    from pblrl_jax.runs.errors import is_disk_full
+
+    return type(e).__name__ in ("JaxRuntimeError", "XlaRuntimeError") and not is_disk_full(e)
 
 
 @contextlib.contextmanager
@@ -357,16 +372,16 @@ def busy(what: str):
 
 def failed(e: BaseException) -> None:
     """The main thread's exception `e` in a multi-process run (a collective that raised, most
-    often because a peer died): waits for the heartbeat to name the lost process (its stop
-    ends the process), else stops with `e` as this process's own failure."""
+    often because a peer died; `cli` calls it for any other error there): waits for the
+    heartbeat to name the lost process (its stop ends the process), else stops with `e` as
+    this process's own failure. Nothing to do (returns) without a watch."""
     w = _watch
     if w is None or w.state != "run":
         return
     t0 = time.monotonic()
     while time.monotonic() - t0 < DEAD_AFTER_S + 2 * BEAT_S:
         time.sleep(BEAT_S / 2)
-    stop(f"a collective failed here ({_one_line(e)}) and no other process is known lost",
-         None)
+    stop(f"this process failed ({_one_line(e)}) and no other process is known lost", None)
 
 
 def leave(shutdown) -> None:

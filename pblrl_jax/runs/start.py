@@ -140,8 +140,8 @@ def work_split(spec: RunSpec, label: str) -> str:
     pad = devices.padded_rows(spec.seeds) - spec.seeds
     return (f"{label}: {spec.seeds} seeds on {len(rows)} processes, {lanes} lanes each: "
             f"seeds {parts} (process 0, 1, ...)"
-            + (f"; {pad} padding lane{'s' * (pad > 1)} repeat seed {a0 + spec.seeds - 1}"
-               if pad else ""))
+            + (f"; {pad} padding lane{'s repeat' if pad > 1 else ' repeats'} seed "
+               f"{a0 + spec.seeds - 1}" if pad else ""))
 
 
 def _peek(run_dir: str, spec: RunSpec, step: Optional[int]) -> tuple[dict, int]:
