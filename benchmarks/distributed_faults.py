@@ -8,8 +8,9 @@ printed as it is measured:
    run lasts long enough to be hit anywhere), kill -9 of a random process at a random moment
    between the run's start (progress.json written: every process joined) and 90% of the
    reference's run time; for each survivor the seconds from the kill to its exit, its exit
-   status and its stderr lines; then `pblrl resume DIR --distributed` on 3 processes and the
-   metrics compared with the reference bit for bit;
+   status and its stderr lines (whole in OUT/try<i>-kill-p<j>.err); then `pblrl resume DIR
+   --distributed` on 3 processes (OUT/try<i>-resume-p<j>.err) and the metrics compared with
+   the reference bit for bit;
 3. bad launches: process counts that disagree, an id given twice, another --out on one
    process, a coordinator port in use, no process 0; each process's exit status, seconds from
    its start and its stderr, and whether anything was written.
@@ -125,6 +126,7 @@ def one_try(out: str, cfg: str, ref: str, run_s: float, i: int, delay: float) ->
                 exits[j] = time.time() - t_kill
         time.sleep(0.02)
     outs = [p.communicate() for p in procs]
+    _keep(out, f"try{i}-kill", outs)
     lines = {j: [x for x in outs[j][1].splitlines() if x.strip()] for j in exits}
     res = {"try": i, "victim": victim, "at_s": round(wait, 1),
            "exit_s": {j: round(t, 2) for j, t in exits.items()},
@@ -133,6 +135,7 @@ def one_try(out: str, cfg: str, ref: str, run_s: float, i: int, delay: float) ->
            "said": {j: (v[0][:150] if v else "") for j, v in lines.items()}}
     procs = launch(out, ["resume", run, "--no-plot"])
     routs = [p.communicate() for p in procs]
+    _keep(out, f"try{i}-resume", routs)
     if all(p.returncode == 0 for p in procs):
         a, b = metrics(run), metrics(ref)
         res["resume_bit_identical"] = sorted(a) == sorted(b) and all(
@@ -141,6 +144,13 @@ def one_try(out: str, cfg: str, ref: str, run_s: float, i: int, delay: float) ->
         res["resume_bit_identical"] = f"resume failed: {[o[1][-300:] for o in routs]}"
     print(res, flush=True)
     return res
+
+
+def _keep(out: str, name: str, outs: list) -> None:
+    """Each process's stderr, whole, as OUT/NAME-p<i>.err."""
+    for j, (_, err) in enumerate(outs):
+        with open(os.path.join(out, f"{name}-p{j}.err"), "w") as f:
+            f.write(err)
 
 
 def bad_launches(out: str, cfg: str, timeout: int) -> None:

@@ -291,9 +291,10 @@ def test_more_bad_launches(setup, env, tmp_path):
 
 @pytest.mark.slow
 def test_sweep_on_two_processes_equals_one(setup, env):
-    """`pblrl sweep --distributed`: the 2 grid points sharded over the 2 processes, process 0
-    writing DIR; returns and costs bit for bit against one process, kl and bounds rounded
-    (one point per process is another width than both points in one call)."""
+    """`pblrl sweep --distributed`: the 2 grid points split over the 2 processes (each runs
+    its point, its config cut to it), process 0 writing DIR; returns and costs bit for bit
+    against one process, kl and bounds allowed float rounding (one point per process is
+    another width than both points in one call; measured: bit for bit too)."""
     d = setup["d"]
     two, one = str(d / "sweep-two"), str(d / "sweep-one")
     args = ["sweep", setup["cfg"], "--grid", "beta=0.01,0.05", "--tasks", "4", "--no-plot"]

@@ -3,6 +3,7 @@ and bind rules, the rendezvous (its refusals and its answer, over real sockets i
 launch records' comparison, the command's identity, the native-output filter, the padding
 helpers and the merge's width line."""
 
+import json
 import os
 import socket
 import threading
@@ -154,3 +155,47 @@ def test_the_merge_line_says_the_width():
     assert note.startswith("2 seeds per seed group: equal bit for bit to the run of these 4 "
                            "seeds with --seed-groups 2")
     assert "--seed-groups 1 included) up to float rounding" in note
+
+
+class _Stopped(Exception):
+    pass
+
+
+def test_the_watch_names_the_lost_or_late_peer(monkeypatch):
+    """`peers.Watch._judge` on made-up heartbeats (no thread, no service): an ended or silent
+    peer is lost, a failed one says so, a live peer behind a collective past --peer-timeout
+    is late unless it is compiling or in a collective itself."""
+    def stop(line, lost, late=False):
+        raise _Stopped(line, lost, late)
+
+    monkeypatch.setattr(peers, "stop", stop)
+    records = {j: {"pid": 10 ** 7 + j, "host_id": "elsewhere"} for j in range(3)}
+    w = peers.Watch(None, 0, 3, peer_timeout=30, records=records)
+    now = time.monotonic()
+
+    def beats(b=None):
+        return {f"{peers.PREFIX}beat/{j}": json.dumps(dict(
+            {"n": 1, "seq": 5, "state": "run"}, **(b or {}).get(j, {}))) for j in (1, 2)}
+
+    w._update(beats(), now)
+    w._judge(now)  # all well
+    w._update(beats({2: {"state": "abort", "lost": None}}), now)
+    with pytest.raises(_Stopped, match="process 2 failed"):
+        w._judge(now)
+    w._update(beats(), now)
+    with pytest.raises(_Stopped, match="process 1 of 3 is lost: it sent no heartbeat"):
+        w._judge(now + peers.DEAD_AFTER_S + 1)
+    w.waits = [(6, "the gather", now - 40, True)]  # this process waits at collective 6
+    w._update(beats({1: {"n": 2, "seq": 6}, 2: {"n": 2, "busy": "compiling"}}), now)
+    w._judge(now)  # process 2 is behind but compiling: excused
+    w._update(beats({1: {"n": 3, "seq": 6}, 2: {"n": 3}}), now + 31)
+    with pytest.raises(_Stopped, match="process 2 has not reached the gather within 30 s") as e:
+        w._judge(now + 31.5)
+    assert e.value.args[1:] == (2, True)
+    w.seen[2]["excused"] = now + 31
+    w._update(beats({1: {"n": 4, "seq": 6}, 2: {"n": 4, "seq": 6}}), now + 40)
+    w._judge(now + 40)  # every process reached it: its own clock starts
+    w._update(beats({1: {"n": 5, "seq": 6}, 2: {"n": 5, "seq": 6}}), now + 70)
+    w._judge(now + 70)
+    with pytest.raises(_Stopped, match=r"has not completed within 30 s \(--peer-timeout\) although every"):
+        w._judge(now + 71)
