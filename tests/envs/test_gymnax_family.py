@@ -125,6 +125,10 @@ def test_yaml_shorthand_and_identity_round_trip(tmp_path):
     hash(c.static_part().values().__repr__())
     jax.tree_util.tree_structure(c).__hash__()  # static fields hashable: the jit cache needs it
     again = Config.from_dict(c.to_dict())
-    assert again == c and runformat.RunSpec(config=again, seeds=1, tasks=2, chunk=2,
-                                              checkpoint_every=2, keep=1).identity_hash() \
-        == spec.identity_hash()
+    assert again == c
+    # The identity of a spec rebuilt from the round-tripped config, with the run settings the
+    # file gave (keep and seed groups included), is the file's: before and after resolving auto.
+    rebuilt = runformat.RunSpec(config=again, seeds=1, tasks=2, chunk=2, checkpoint_every=2,
+                                keep=spec.keep, seed_groups=spec.seed_groups)
+    assert rebuilt.identity_hash() == spec.identity_hash()
+    assert rebuilt.resolved().identity_hash() == spec.resolved().identity_hash()
