@@ -119,11 +119,20 @@ def make_policy(
     gaussian = action_kind == "continuous"
     fast = kernels in ("fast", "closed")
     module = MLP(hidden=tuple(hidden), out_dim=action_dim, gaussian=gaussian, fast_tanh=fast)
-    dummy = jnp.zeros((obs_dim,), jnp.float32)
-    # The parameter structure from shapes alone: an eager `module.init` would compile ~30 small
-    # programs before the first task (seconds of a warm start).
-    shapes = jax.eval_shape(module.init, jax.random.PRNGKey(0), dummy)["params"]
-    flat, unravel = ravel_pytree(jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), shapes))
+    dummy = np.zeros((obs_dim,), np.float32)
+    # The parameter structure and its unravel from shapes alone (`jax.eval_shape`, the key too):
+    # an eager `module.init` would compile ~30 small programs before the first task, and an
+    # eager `ravel_pytree` or `PRNGKey` one for each reshape and concatenation.
+    shapes = jax.eval_shape(module.init, jax.ShapeDtypeStruct((2,), jnp.uint32), dummy)["params"]
+    unravels = []
+
+    def ravel(tree):
+        flat, unravel = ravel_pytree(tree)
+        unravels.append(unravel)  # static: the leaves' shapes and offsets, no traced value
+        return flat
+
+    flat = jax.eval_shape(ravel, shapes)
+    unravel = unravels[0]
 
     def init_theta(key: jax.Array) -> jax.Array:
         return ravel_pytree(module.init(key, dummy)["params"])[0]

@@ -88,10 +88,17 @@ def run_chunks(trainer: Trainer, state, cfg: Config, n_tasks: int, chunk_size: i
     if lay.multi and groups != 1:  # each group's gather is a collective: one order everywhere
         raise ValueError(f"seed_groups={groups} with {jax.process_count()} processes: several "
                          "processes run the seeds as one group (seed_groups 1)")
+    # The groups' states are cut and joined on the host (numpy), then placed as the whole
+    # state is (`Layout.place`): no slice or concatenate program is compiled.
     parts = seed_groups_mod.split(lay.local, groups, seed_axis)
+    parts = [lay.place(p) for p in parts] if groups > 1 else parts
 
     def join(trees, concatenate):
         return seed_groups_mod.join(trees, concatenate, seed_axis)
+
+    def whole(trees):
+        return trees[0] if len(trees) == 1 else lay.place(join(jax.device_get(trees),
+                                                               np.concatenate))
 
     plan = chunk_plan(n_tasks, chunk_size)
     compiled, compile_s = _compile(fn, parts[0], cfg, plan, on_compile)
@@ -115,12 +122,12 @@ def run_chunks(trainer: Trainer, state, cfg: Config, n_tasks: int, chunk_size: i
             if collect:
                 chunks.append(m)
             if on_chunk is not None:
-                on_chunk(lay.to_global(join(parts, jax.numpy.concatenate)), done, m, dt)
+                on_chunk(lay.to_global(whole(parts)), done, m, dt)
     metrics = None
     if collect and chunks:
         metrics = {key: np.concatenate([c[key] for c in chunks], axis=seed_axis + 1)
                    for key in chunks[0]}
-    return DriveResult(state=lay.to_global(join(parts, jax.numpy.concatenate)),
+    return DriveResult(state=lay.to_global(whole(parts)),
                        tasks_done=done, metrics=metrics, compile_s=compile_s, run_s=run_s)
 
 
@@ -164,6 +171,13 @@ class Layout:
         self.multi = devices.multi_process()
         self.placed = devices.shard_leading(state, axis=self.axis)
         self.local = devices.to_local(self.placed)
+
+    def place(self, tree):
+        """A tree of host (numpy) or device arrays placed as a one-process state is: over the
+        devices along the same axis where it divides (`devices.shard_leading`), else on the
+        default device (`jax.device_put`: a transfer, no program compiled). Seed groups only
+        (one process)."""
+        return jax.device_put(devices.shard_leading(tree, axis=self.axis))
 
     def local_config(self, cfg):
         """`cfg` for this process's rows: a grid's f32[G] leaves cut to its grid points when

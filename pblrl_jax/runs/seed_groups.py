@@ -76,19 +76,28 @@ def for_subset(value, n_subset: int) -> int:
 
 
 def split(tree, groups: int, axis: int = 0) -> list:
-    """`tree`'s leaves cut into `groups` equal parts along `axis` (one part: [tree])."""
+    """`tree`'s leaves cut into `groups` equal parts along `axis` (one part: [tree]), on the
+    host: numpy views of one `jax.device_get` of the tree. No program is compiled (a slice of a
+    jax array is one compiled program per leaf shape and part: 12 for a PB-LRL state in two
+    groups); the values are the same bits."""
     import jax
+    import numpy as np
 
     if groups == 1:
         return [tree]
-    n = jax.tree.leaves(tree)[0].shape[axis]
-    size = n // groups
-    return [jax.tree.map(lambda x: jax.lax.slice_in_dim(x, i * size, (i + 1) * size, axis=axis),
-                         tree) for i in range(groups)]
+    host = jax.tree.map(np.asarray, jax.device_get(tree))
+    size = jax.tree.leaves(host)[0].shape[axis] // groups
+
+    def part(i: int):
+        cut = (slice(None),) * axis + (slice(i * size, (i + 1) * size),)
+        return jax.tree.map(lambda x: x[cut], host)
+
+    return [part(i) for i in range(groups)]
 
 
 def join(trees: Sequence, concatenate: Callable, axis: int = 0):
-    """The parts of `split` joined back with `concatenate(xs, axis=axis)`."""
+    """The parts of `split` joined back with `concatenate(xs, axis=axis)` (`np.concatenate` on
+    the host compiles nothing; `jnp.concatenate` one program per leaf shape)."""
     import jax
 
     if len(trees) == 1:

@@ -39,6 +39,8 @@ def test_split_join_and_pool_give_back_the_tree():
     tree = {"a": jnp.arange(12.0).reshape(6, 2), "b": jnp.arange(6)}
     parts = seed_groups.split(tree, 3)
     assert [p["b"].tolist() for p in parts] == [[0, 1], [2, 3], [4, 5]]
+    # cut on the host: numpy views, no slice program compiled per leaf and part
+    assert all(isinstance(x, np.ndarray) for p in parts for x in p.values())
     with seed_groups.Pool(3) as pool:
         doubled = pool.map(lambda p: {k: v * 2 for k, v in p.items()}, parts)
     back = seed_groups.join(doubled, jnp.concatenate)
