@@ -163,6 +163,17 @@ def clipped_return_bounds(max_steps: int, reward_range: tuple[float, float],
     return float(lo), float(hi)
 
 
+def invalid(family: str, key: str, value: Any, allowed: str):
+    """Raises the one-line ValueError every family check gives: the family, the argument, its
+    value and what is allowed."""
+    raise ValueError(f"env {family!r}: {key}={value!r} is invalid: allowed {allowed}")
+
+
+def is_number(v: Any) -> bool:
+    """A finite int or float, booleans refused (YAML reads `true` as one)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def check_number(family: str, key: str, value: Any, *, minimum: float | None = None,
                  strict: bool = False) -> float:
     """`value` as a float, or ValueError naming the family, the argument and what is allowed.

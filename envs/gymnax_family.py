@@ -33,11 +33,10 @@ import jax
 import jax.numpy as jnp
 from gymnax.environments import environment, spaces
 
-from envs.family import TaskFamily, clipped_return_bounds, thaw
+from envs import scalar_distribution
+from envs.family import TaskFamily, clipped_return_bounds, invalid, is_number, thaw
 
 PREFIX = "gymnax/"
-DISTRIBUTIONS = ("normal", "uniform", "choice")
-CLIPS = ("min", "max")
 # Environments whose step_env ignores its key (no step keys drawn then).
 DETERMINISTIC = ("Pendulum-v1", "CartPole-v1", "MountainCar-v0", "MountainCarContinuous-v0")
 
@@ -172,21 +171,14 @@ def env_ids() -> list[str]:
     return list(gymnax.registered_envs)
 
 
-def _fail(name: str, key: str, value: Any, allowed: str):
-    raise ValueError(f"env {name!r}: {key}={value!r} is invalid: allowed {allowed}")
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def check_task(name: str, params, task: Optional[dict]) -> dict:
     """The task spec checked against the env's `EnvParams` fields; returns it normalised
     ({field: {dist: [floats], min?: float, max?: float}})."""
     if task is None:
         return {}
     if not isinstance(task, dict):
-        _fail(name, "task", task, "a mapping {field: {normal|uniform|choice: [...], min, max}}")
+        invalid(name, "task", task,
+                "a mapping {field: {normal|uniform|choice: [...], min, max}}")
     fields = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
     sampleable = sorted(k for k, v in fields.items()
                         if k != "max_steps_in_episode" and jnp.ndim(v) == 0
@@ -194,51 +186,20 @@ def check_task(name: str, params, task: Optional[dict]) -> dict:
     out = {}
     for field, d in task.items():
         if field not in sampleable:
-            _fail(name, f"task.{field}", d, f"a field of its EnvParams: {sampleable}"
-                  + (" (max_steps_in_episode is the run's horizon)"
-                     if field == "max_steps_in_episode" else ""))
-        where = f"task.{field}"
-        if not isinstance(d, dict):
-            _fail(name, where, d, "a mapping like {normal: [mean, std], min: 0.0}")
-        dists = [k for k in d if k in DISTRIBUTIONS]
-        extra = sorted(set(d) - set(DISTRIBUTIONS) - set(CLIPS))
-        if len(dists) != 1 or extra:
-            _fail(name, where, d, f"exactly one of {list(DISTRIBUTIONS)}, plus optional "
-                                  f"{list(CLIPS)}")
-        kind, args = dists[0], d[dists[0]]
-        if not isinstance(args, (list, tuple)) or not args or not all(map(_is_num, args)):
-            _fail(name, f"{where}.{kind}", args, "a list of finite numbers")
-        if kind in ("normal", "uniform") and len(args) != 2:
-            _fail(name, f"{where}.{kind}", args, "[mean, std]" if kind == "normal"
-                  else "[low, high]")
-        if kind == "normal" and args[1] < 0:
-            _fail(name, f"{where}.normal", args, "a std >= 0")
-        if kind == "uniform" and args[1] < args[0]:
-            _fail(name, f"{where}.uniform", args, "low <= high")
-        norm = {kind: [float(a) for a in args]}
-        for c in CLIPS:
-            if c in d:
-                if not _is_num(d[c]):
-                    _fail(name, f"{where}.{c}", d[c], "a finite number")
-                norm[c] = float(d[c])
-        if "min" in norm and "max" in norm and norm["max"] < norm["min"]:
-            _fail(name, f"{where}.max", norm["max"], f"a number >= min={norm['min']}")
+            invalid(name, f"task.{field}", d, f"a field of its EnvParams: {sampleable}"
+                    + (" (max_steps_in_episode is the run's horizon)"
+                       if field == "max_steps_in_episode" else ""))
+        norm = scalar_distribution.check(name, f"task.{field}", d,
+                                         "a mapping like {normal: [mean, std], min: 0.0}")
         out[str(field)] = norm
     return dict(sorted(out.items()))
 
 
 def _draw(key, d: dict, like) -> jax.Array:
-    if "normal" in d:
-        m, s = d["normal"]
-        v = m + s * jax.random.normal(key, ())
-    elif "uniform" in d:
-        v = jax.random.uniform(key, (), minval=d["uniform"][0], maxval=d["uniform"][1])
-    else:
-        v = jax.random.choice(key, jnp.asarray(d["choice"], jnp.float32))
-    v = jnp.clip(v, d.get("min", -jnp.inf), d.get("max", jnp.inf))
+    v = scalar_distribution.draw(key, d)
     if jnp.issubdtype(jnp.asarray(like).dtype, jnp.integer):
         return jnp.round(v).astype(jnp.int32)
-    return v.astype(jnp.float32)
+    return v
 
 
 def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None,
@@ -257,16 +218,16 @@ def gymnax_family(env_id: str, max_steps: int = 300, task: Optional[dict] = None
     ranges = check_task(name, params, task)
     if reward_range is None:
         if env_id not in KNOWN_RANGES:
-            _fail(name, "reward_range", None, "[low, high], the per-step reward range (needed: "
-                  f"{env_id}'s is not known here; known: {sorted(KNOWN_RANGES)})")
+            invalid(name, "reward_range", None, "[low, high], the per-step reward range "
+                    f"(needed: {env_id}'s is not known here; known: {sorted(KNOWN_RANGES)})")
         try:
             rr = KNOWN_RANGES[env_id](params, ranges)
         except ValueError as e:
             raise ValueError(f"env {name!r}: task.{e}") from None
     else:
         if (not isinstance(reward_range, (list, tuple)) or len(reward_range) != 2
-                or not all(map(_is_num, reward_range)) or reward_range[1] <= reward_range[0]):
-            _fail(name, "reward_range", reward_range, "[low, high] with low < high")
+                or not all(map(is_number, reward_range)) or reward_range[1] <= reward_range[0]):
+            invalid(name, "reward_range", reward_range, "[low, high] with low < high")
         rr = (float(reward_range[0]), float(reward_range[1]))
     base = params.replace(max_steps_in_episode=max_steps)
     fields = list(ranges)

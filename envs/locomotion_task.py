@@ -42,13 +42,12 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment
 
-from envs.family import thaw
+from envs import scalar_distribution
+from envs.family import invalid, is_number, thaw
 
 KINDS = ("target_velocity", "direction", "goal")
 TASK_KEYS = {"target_velocity": ("velocity",), "direction": ("direction", "angle"),
              "goal": ("goal",)}
-SCALAR_DISTRIBUTIONS = ("normal", "uniform", "choice")
-CLIPS = ("min", "max")
 POINT_DISTRIBUTIONS = ("disk",)
 NORMS = ("l1", "l2")
 POSITIONS = ("xpos", "qpos")
@@ -109,26 +108,18 @@ class Quantities:
     healthy: jax.Array
 
 
-def _fail(family: str, key: str, value: Any, allowed: str):
-    raise ValueError(f"env {family!r}: {key}={value!r} is invalid: allowed {allowed}")
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _number(family, key, v, minimum=None, strict=False) -> float:
-    ok = _is_num(v) and (minimum is None or (v > minimum if strict else v >= minimum))
+    ok = is_number(v) and (minimum is None or (v > minimum if strict else v >= minimum))
     if not ok:
         bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
-        _fail(family, key, v, f"a finite number{bound}")
+        invalid(family, key, v, f"a finite number{bound}")
     return float(v)
 
 
 def _range(family, key, v) -> tuple[float, float]:
-    if (not isinstance(v, (list, tuple)) or len(v) != 2 or not all(map(_is_num, v))
+    if (not isinstance(v, (list, tuple)) or len(v) != 2 or not all(map(is_number, v))
             or v[1] < v[0]):
-        _fail(family, key, v, "[low, high], finite, low <= high")
+        invalid(family, key, v, "[low, high], finite, low <= high")
     return float(v[0]), float(v[1])
 
 
@@ -137,9 +128,9 @@ REWARD_KEYS = tuple(f.name for f in dataclasses.fields(Reward))
 
 def check_reward_range(family: str, v: Any) -> tuple[float, float]:
     """A declared per-step `reward_range` [low, high] with low < high."""
-    if (not isinstance(v, (list, tuple)) or len(v) != 2 or not all(map(_is_num, v))
+    if (not isinstance(v, (list, tuple)) or len(v) != 2 or not all(map(is_number, v))
             or v[1] <= v[0]):
-        _fail(family, "reward_range", v, "[low, high], finite, low < high")
+        invalid(family, "reward_range", v, "[low, high], finite, low < high")
     return float(v[0]), float(v[1])
 
 
@@ -148,15 +139,15 @@ def check_reward(family: str, spec: Any) -> Reward:
     `Reward`'s defaults; one-line ValueError naming the key."""
     merged = thaw(spec)
     if not isinstance(merged, dict):
-        _fail(family, "reward", merged, f"a mapping with kind one of {list(KINDS)} and "
-                                        f"optional keys {sorted(set(REWARD_KEYS) - {'kind'})}")
+        invalid(family, "reward", merged, f"a mapping with kind one of {list(KINDS)} and "
+                                          f"optional keys {sorted(set(REWARD_KEYS) - {'kind'})}")
     unknown = sorted(set(merged) - set(REWARD_KEYS))
     if unknown:
-        _fail(family, f"reward.{unknown[0]}", merged[unknown[0]],
-              f"one of the keys {sorted(REWARD_KEYS)}")
+        invalid(family, f"reward.{unknown[0]}", merged[unknown[0]],
+                f"one of the keys {sorted(REWARD_KEYS)}")
     kind = merged.get("kind")
     if kind not in KINDS:
-        _fail(family, "reward.kind", kind, f"one of {list(KINDS)}")
+        invalid(family, "reward.kind", kind, f"one of {list(KINDS)}")
     out: dict = {"kind": kind}
     for key in ("weight", "ctrl_cost", "contact_cost", "survive"):
         if key in merged:
@@ -172,57 +163,34 @@ def check_reward(family: str, spec: Any) -> Reward:
     if "terminate_when_unhealthy" in merged:
         v = merged["terminate_when_unhealthy"]
         if not isinstance(v, bool):
-            _fail(family, "reward.terminate_when_unhealthy", v, "true or false")
+            invalid(family, "reward.terminate_when_unhealthy", v, "true or false")
         out["terminate_when_unhealthy"] = v
     for key, allowed in (("norm", NORMS), ("position", POSITIONS)):
         if key in merged and merged[key] not in allowed:
-            _fail(family, f"reward.{key}", merged[key], f"one of {list(allowed)}")
+            invalid(family, f"reward.{key}", merged[key], f"one of {list(allowed)}")
         if key in merged:
             out[key] = merged[key]
     r = Reward(**out)
     if r.terminate_when_unhealthy and r.healthy_z is None:
-        _fail(family, "reward.terminate_when_unhealthy", True,
-              "only with reward.healthy_z (the range that defines healthy)")
+        invalid(family, "reward.terminate_when_unhealthy", True,
+                "only with reward.healthy_z (the range that defines healthy)")
     if kind == "goal" and r.max_speed is not None:
-        _fail(family, "reward.max_speed", r.max_speed, "only for the kinds target_velocity "
-                                                       "and direction (goal: max_distance)")
+        invalid(family, "reward.max_speed", r.max_speed, "only for the kinds target_velocity "
+                                                         "and direction (goal: max_distance)")
     if kind != "goal" and r.max_distance is not None:
-        _fail(family, "reward.max_distance", r.max_distance, "only for the kind goal")
+        invalid(family, "reward.max_distance", r.max_distance, "only for the kind goal")
     return r
 
 
 def _check_scalar(family: str, where: str, d: Any) -> dict:
-    """A scalar distribution {normal|uniform|choice: [...], min?, max?}, normalised."""
-    if not isinstance(d, dict):
-        _fail(family, where, d, "a mapping like {uniform: [low, high]}, {normal: [mean, std], "
-                                "min: ..., max: ...} or {choice: [v1, v2]}")
-    dists = [k for k in d if k in SCALAR_DISTRIBUTIONS]
-    extra = sorted(set(d) - set(SCALAR_DISTRIBUTIONS) - set(CLIPS))
-    if len(dists) != 1 or extra:
-        _fail(family, where, d, f"exactly one of {list(SCALAR_DISTRIBUTIONS)}, plus optional "
-                                f"{list(CLIPS)}")
-    kind, args = dists[0], d[dists[0]]
-    if not isinstance(args, (list, tuple)) or not args or not all(map(_is_num, args)):
-        _fail(family, f"{where}.{kind}", args, "a list of finite numbers")
-    if kind in ("normal", "uniform") and len(args) != 2:
-        _fail(family, f"{where}.{kind}", args, "[mean, std]" if kind == "normal"
-              else "[low, high]")
-    if kind == "normal" and args[1] < 0:
-        _fail(family, f"{where}.normal", args, "a std >= 0")
-    if kind == "uniform" and args[1] < args[0]:
-        _fail(family, f"{where}.uniform", args, "low <= high")
-    out = {kind: [float(a) for a in args]}
-    for c in CLIPS:
-        if c in d:
-            out[c] = _number(family, f"{where}.{c}", d[c])
-    if "min" in out and "max" in out and out["max"] < out["min"]:
-        _fail(family, f"{where}.max", out["max"], f"a number >= min={out['min']}")
-    return out
+    return scalar_distribution.check(
+        family, where, d, "a mapping like {uniform: [low, high]}, {normal: [mean, std], "
+        "min: ..., max: ...} or {choice: [v1, v2]}")
 
 
 def _check_point(family: str, where: str, d: Any) -> dict:
     if not isinstance(d, dict) or set(d) != {"disk"}:
-        _fail(family, where, d, "{disk: radius} (uniform in the disk of that radius)")
+        invalid(family, where, d, "{disk: radius} (uniform in the disk of that radius)")
     return {"disk": _number(family, f"{where}.disk", d["disk"], minimum=0.0)}
 
 
@@ -232,8 +200,8 @@ def check_task(family: str, reward: Reward, spec: Any) -> dict:
     spec = thaw(spec)
     keys = TASK_KEYS[reward.kind]
     if not isinstance(spec, dict) or len(spec) != 1 or next(iter(spec)) not in keys:
-        _fail(family, "task", spec, f"a mapping with exactly one of {list(keys)} (the task "
-                                    f"parameter of reward kind {reward.kind!r})")
+        invalid(family, "task", spec, f"a mapping with exactly one of {list(keys)} (the task "
+                                      f"parameter of reward kind {reward.kind!r})")
     (key, d), = spec.items()
     check = _check_point if key == "goal" else _check_scalar
     return {key: check(family, f"task.{key}", d)}
@@ -241,15 +209,10 @@ def check_task(family: str, reward: Reward, spec: Any) -> dict:
 
 def largest_abs(family: str, where: str, d: dict) -> float:
     """The largest |value| a scalar distribution draws (its clips where it has them)."""
-    lo, hi = -math.inf, math.inf
-    if "uniform" in d:
-        lo, hi = d["uniform"]
-    elif "choice" in d:
-        lo, hi = min(d["choice"]), max(d["choice"])
-    lo, hi = max(lo, d.get("min", -math.inf)), min(hi, d.get("max", math.inf))
+    lo, hi = scalar_distribution.support(d)
     if not (math.isfinite(lo) and math.isfinite(hi)):
-        _fail(family, where, d, "a bounded draw to derive the reward range from (give min "
-                                "and max, or declare reward_range)")
+        invalid(family, where, d, "a bounded draw to derive the reward range from (give min "
+                                  "and max, or declare reward_range)")
     return max(abs(lo), abs(hi))
 
 
@@ -269,13 +232,13 @@ def reward_range(family: str, reward: Reward, task: dict, ctrl_max: float,
     (key, d), = task.items()
     if reward.kind == "goal":
         if reward.max_distance is None:
-            _fail(family, "reward.max_distance", None, "a number > 0: the distance beyond "
-                  "which a step's reward is clipped (the goal reward has no bound)")
+            invalid(family, "reward.max_distance", None, "a number > 0: the distance beyond "
+                    "which a step's reward is clipped (the goal reward has no bound)")
         lo -= reward.weight * reward.max_distance
     else:
         if reward.max_speed is None:
-            _fail(family, "reward.max_speed", None, "a number > 0: the speed beyond which a "
-                  f"step's reward is clipped (the {reward.kind} reward has no bound)")
+            invalid(family, "reward.max_speed", None, "a number > 0: the speed beyond which a "
+                    f"step's reward is clipped (the {reward.kind} reward has no bound)")
         scale = 1.0 if key == "angle" else largest_abs(family, f"task.{key}", d)
         if reward.kind == "target_velocity":
             lo -= reward.weight * (reward.max_speed + scale)
@@ -285,26 +248,16 @@ def reward_range(family: str, reward: Reward, task: dict, ctrl_max: float,
     return float(lo), float(hi)
 
 
-def _draw_scalar(key: jax.Array, d: dict) -> jax.Array:
-    if "normal" in d:
-        m, s = d["normal"]
-        v = m + s * jax.random.normal(key, ())
-    elif "uniform" in d:
-        v = jax.random.uniform(key, (), minval=d["uniform"][0], maxval=d["uniform"][1])
-    else:
-        v = jax.random.choice(key, jnp.asarray(d["choice"], jnp.float32))
-    return jnp.clip(v, d.get("min", -jnp.inf), d.get("max", jnp.inf)).astype(jnp.float32)
-
-
 def sample(key: jax.Array, task: dict, base: EnvParams) -> EnvParams:
     """One task drawn from the checked distribution `task` (`base` for everything else)."""
     (name, d), = task.items()
     if name == "velocity":
-        return base.replace(velocity=_draw_scalar(key, d))
+        return base.replace(velocity=scalar_distribution.draw(key, d))
     if name == "direction":
-        return base.replace(direction=jnp.stack([_draw_scalar(key, d), jnp.float32(0.0)]))
+        return base.replace(direction=jnp.stack([scalar_distribution.draw(key, d),
+                                                 jnp.float32(0.0)]))
     if name == "angle":
-        a = _draw_scalar(key, d)
+        a = scalar_distribution.draw(key, d)
         return base.replace(direction=jnp.stack([jnp.cos(a), jnp.sin(a)]))
     kr, ka = jax.random.split(key)
     r = d["disk"] * jnp.sqrt(jax.random.uniform(kr, (), jnp.float32))
