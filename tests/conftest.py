@@ -3,6 +3,7 @@
 import os
 
 import pytest
+import yaml
 
 from pblrl_jax.core.config import Config
 from pblrl_jax.runs import compilation_cache
@@ -49,3 +50,11 @@ def env(request, tmp_path_factory):
         os.environ.pop(compilation_cache.CACHE_ENV, None)
     else:
         os.environ[compilation_cache.CACHE_ENV] = old
+
+
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory):
+    """The path of an experiment file holding TINY (one per test module)."""
+    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
+    p.write_text(yaml.safe_dump(TINY))
+    return str(p)

@@ -32,13 +32,6 @@ from conftest import SLOW_CLI, TINY  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def tiny_yaml(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    p.write_text(yaml.safe_dump(TINY))
-    return str(p)
-
-
-@pytest.fixture(scope="module")
 def baseline(env, tiny_yaml, tmp_path_factory):
     """An uninterrupted run of the tiny config (in process)."""
     out = str(tmp_path_factory.mktemp("runs") / "baseline")

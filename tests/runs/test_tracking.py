@@ -9,7 +9,6 @@ import struct
 
 import numpy as np
 import pytest
-import yaml
 
 from pblrl_jax.runs import metrics_store, rundir, tracking
 
@@ -20,13 +19,6 @@ from pblrl_jax.core.metrics import task_returns
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 
 from conftest import TINY  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def tiny_yaml(tmp_path_factory):
-    p = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
-    p.write_text(yaml.safe_dump(TINY))
-    return str(p)
 
 
 @pytest.fixture(scope="module")
