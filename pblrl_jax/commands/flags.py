@@ -77,6 +77,23 @@ def initialize(a) -> None:
                           f"{' '.join(str(e).split())[:300]}") from None
 
 
+def start_jax(a) -> None:
+    """What a command does before anything starts a JAX backend: joins the processes of a
+    --distributed run (`initialize`; a command without those flags has none), then turns on
+    the persistent compilation cache (--cache-dir)."""
+    from pblrl_jax.runs import compilation_cache
+
+    if hasattr(a, "distributed"):
+        initialize(a)
+    compilation_cache.setup(a.cache_dir)
+
+
+def overrides_flag(p: argparse.ArgumentParser, help: str) -> None:
+    """--set KEY=VALUE (repeatable) into `a.overrides`, as `run` and `sweep` take it."""
+    p.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
+                   metavar="KEY=VALUE", help=help)
+
+
 def common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     p.add_argument("--cache-dir", metavar="DIR",

@@ -17,6 +17,7 @@ from typing import Optional
 import jax
 import numpy as np
 
+from pblrl_jax.commands import flags
 from pblrl_jax.runs.errors import ConfigError
 
 
@@ -181,9 +182,9 @@ def main(a) -> int:
     # user chose (osmesa, glfw); without a working one Swimmer falls back to a 2-D drawing.
     if sys.platform.startswith("linux"):  # "egl" is not a valid value elsewhere
         os.environ.setdefault("MUJOCO_GL", "egl")
-    from pblrl_jax.runs import compilation_cache, console, rundir
+    from pblrl_jax.runs import console, rundir
 
-    compilation_cache.setup(a.cache_dir)
+    flags.start_jax(a)
     r = render_dir(a.dir, a.out, seed=a.seed, task=a.task, theta=a.theta,
                           horizon=a.horizon, frames=a.frames, fps=a.fps, step=a.step, key=a.key)
     console.result(rundir.to_json(r) if a.json else format_result(r))

@@ -49,10 +49,8 @@ def _run_parser(sub, fmt) -> None:
     r.add_argument("--seeds", type=int, metavar="S", help="seeds (overrides the YAML's seeds)")
     r.add_argument("--tasks", type=int, metavar="T", help="tasks per seed (overrides tasks)")
     r.add_argument("--out", metavar="DIR", help="run directory (default runs/<config name>)")
-    r.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
-                   metavar="KEY=VALUE",
-                   help="override a config key (YAML value; dotted keys reach into "
-                        "mappings: env_kwargs.s=0.5, episodes.cost=4); repeatable")
+    flags.overrides_flag(r, "override a config key (YAML value; dotted keys reach into "
+                            "mappings: env_kwargs.s=0.5, episodes.cost=4); repeatable")
     r.add_argument("--chunk", type=int, metavar="K", help="tasks per jitted call")
     r.add_argument("--checkpoint-every", type=int, metavar="K",
                    help="tasks between checkpoints, a multiple of the chunk (default: the chunk)")
@@ -95,10 +93,9 @@ def _resume_parser(sub, fmt) -> None:
 
 
 def run(a) -> int:
-    from pblrl_jax.runs import compilation_cache, groups
+    from pblrl_jax.runs import groups
 
-    flags.initialize(a)  # before anything starts a JAX backend
-    compilation_cache.setup(a.cache_dir)
+    flags.start_jax(a)
     outs = groups.run_experiment(a.config, out=a.out, overrides=a.overrides,
                                  settings=flags.settings(a), overwrite=a.overwrite,
                                  quiet=a.quiet, plot=flags.plotter(a),
@@ -108,10 +105,9 @@ def run(a) -> int:
 
 
 def resume(a) -> int:
-    from pblrl_jax.runs import compilation_cache, groups
+    from pblrl_jax.runs import groups
 
-    flags.initialize(a)
-    compilation_cache.setup(a.cache_dir)
+    flags.start_jax(a)
     outs = groups.resume(a.dir, quiet=a.quiet, step=a.step, plot=flags.plotter(a),
                          repair=a.repair, logger=a.logger)
     _report(outs, a.quiet)

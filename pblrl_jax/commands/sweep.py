@@ -146,8 +146,7 @@ def register(sub, fmt) -> None:
     w.add_argument("--seeds", type=int, metavar="S")
     w.add_argument("--tasks", type=int, metavar="T")
     w.add_argument("--out", metavar="DIR", help="output directory (default runs/<config>-sweep)")
-    w.add_argument("--set", dest="overrides", action="extend", nargs="+", default=[],
-                   metavar="KEY=VALUE", help="override a config key, as in `pblrl run`")
+    flags.overrides_flag(w, "override a config key, as in `pblrl run`")
     w.add_argument("--overwrite", action="store_true", help="replace an existing DIR")
     flags.common(w)
     flags.distributed_flags(w)
@@ -155,12 +154,10 @@ def register(sub, fmt) -> None:
 
 
 def main(a) -> int:
-    flags.initialize(a)  # before anything starts a JAX backend
-    from pblrl_jax.runs import compilation_cache
+    flags.start_jax(a)
     from pblrl_jax.runs.errors import ConfigError
     from pblrl_jax.runs.sweep import parse_grid
 
-    compilation_cache.setup(a.cache_dir)
     try:
         grid = parse_grid(a.grid)
     except ValueError as e:
