@@ -9,6 +9,8 @@ compiling, from progress.json). Writes
   "return_last200": [...], "seconds": s, "finished": bool}}, T the tasks done so far;
 - `--md`: the table, mean +- std over seeds and a 95% percentile-bootstrap interval of the mean
   (`intervals.interval`: 10,000 resamples of the seeds, numpy, seed 0);
+- `--common`: every run cut to the tasks all of them have done (runs in progress compared on
+  the same tasks);
 - `--plot`: `pblrl plot` of all the runs together, each labelled by its NAME (mean and the 95%
   bootstrap interval of the mean over seeds at each task).
 
@@ -35,18 +37,22 @@ from pblrl_jax.core.intervals import interval, probability_of_improvement
 from pblrl_jax.core.metrics import task_returns
 
 
-def run_result(run_dir: str) -> dict:
+def run_result(run_dir: str, tasks: int | None = None) -> dict:
+    """One run's per-seed figures over its tasks done, or over its first `tasks` of them."""
     m, done = metrics_store.load_metrics(run_dir)
     if done == 0:
         raise SystemExit(f"{run_dir}: no metrics yet")
     ret = task_returns(m)  # [S, T]
     prog = rundir.read_progress(run_dir)
+    finished = prog.get("status") == "finished" and done == prog.get("tasks")
+    if tasks is not None:
+        ret, done = ret[:, :tasks], min(done, tasks)
     return {"seeds": int(ret.shape[0]), "tasks": int(done),
             "return_all": ret.mean(axis=1).tolist(),
             "return_first200": ret[:, :200].mean(axis=1).tolist(),
             "return_last200": ret[:, -200:].mean(axis=1).tolist(),
             "seconds": float(prog.get("run_s", 0.0)) + float(prog.get("compile_s", 0.0)),
-            "finished": prog.get("status") == "finished" and done == prog.get("tasks"),
+            "finished": finished,
             "tasks_planned": int(prog.get("tasks", done)),
             "episodes_per_task": int(sum(m[k].shape[2] for k in ("cost_returns",
                                                                   "finetune_returns") if k in m))}
@@ -81,7 +87,9 @@ def table(results: dict, title: str, reference: str | None = None) -> str:
              "| run | seeds x tasks | return, all tasks | first 200 | last 200 | seconds |",
              "|---|---|---|---|---|---|"]
     for name, r in results.items():
-        done = "" if r["finished"] else f" (of {r['tasks_planned']}: unfinished)"
+        done = (f" (of {r['tasks_planned']}: unfinished)" if not r["finished"] else
+                f" (first {r['tasks']} of {r['tasks_planned']})" if r["tasks"] < r["tasks_planned"]
+                else "")
         lines.append(f"| {name} | {r['seeds']} x {r['tasks']}{done} | {cell(r['return_all'])} | "
                      f"{cell(r['return_first200'])} | {cell(r['return_last200'])} | "
                      f"{r['seconds']:.0f} |")
@@ -108,6 +116,9 @@ def main() -> None:
     ap.add_argument("--title", default="results")
     ap.add_argument("--reference", help="the run whose probability of improvement over each "
                                         "other is reported (default: the first NAME)")
+    ap.add_argument("--common", action="store_true",
+                    help="cut every run to the tasks all of them have done (runs in progress "
+                         "compared on the same tasks; the plot keeps every task)")
     a = ap.parse_args()
     pairs = []
     for item in a.runs:
@@ -119,7 +130,10 @@ def main() -> None:
         if split is None:
             raise SystemExit(f"{item!r}: expected NAME=DIR with DIR a run directory")
         pairs.append(split)
-    results = {name: run_result(d) for name, d in pairs}
+    common = None
+    if a.common:
+        common = min(metrics_store.load_metrics(d)[1] for _, d in pairs)
+    results = {name: run_result(d, common) for name, d in pairs}
     if a.json:
         with open(a.json, "w") as f:
             json.dump(results, f, indent=1)
