@@ -38,6 +38,9 @@ from pblrl_jax.core.methods.common import MethodContext
 from pblrl_jax.core.policy import make_policy
 
 
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+
+
 @struct.dataclass
 class LoopState:
     """Per-seed loop state. `key` is raw uint32[2] key data (checkpoint-friendly)."""
@@ -133,10 +136,20 @@ def make_train(config: Config) -> Trainer:
     per_seed = jax.vmap(run_one, in_axes=(0, None, None))
     run_chunk = jax.jit(per_seed, static_argnums=2)
     run_chunk_grid = jax.jit(jax.vmap(per_seed, in_axes=(0, 0, None)), static_argnums=2)
-    jit_init = jax.jit(jax.vmap(init_one, in_axes=(0, None)))
+    # The init runs once per run: LLVM at level 1 compiles it in ~0.4x the time of the default
+    # level 3 and gives the same bits on every family and method tried (key arithmetic and
+    # elementwise draws; scripts/refactor_digests.py, tests/core/test_loop.py). The chunk
+    # program keeps level 3: level 1 changes its bits (docs/RESULTS.md, "Compile").
+    # (A jit with compiler options cannot be nested: traced inside another transformation,
+    # `jax.eval_shape(trainer.init, ...)` say, init is the plain jit.)
+    batched_init = jax.vmap(init_one, in_axes=(0, None))
+    jit_init = jax.jit(batched_init, compiler_options=INIT_COMPILER_OPTIONS)
+    nested_init = jax.jit(batched_init)
 
     def init(seed_ids) -> LoopState:
-        return jit_init(jnp.asarray(seed_ids), traced(config))
+        ids = jnp.asarray(seed_ids)
+        return (nested_init if isinstance(ids, jax.core.Tracer) else jit_init)(ids,
+                                                                               traced(config))
 
     return Trainer(config=config, family=family, context=ctx, init=init, run_chunk=run_chunk,
                    run_chunk_grid=run_chunk_grid, task=task)

@@ -122,3 +122,22 @@ def test_bad_parallel_tasks_are_named(kw, needle):
 def test_parallel_chunks_must_be_whole_blocks():
     with pytest.raises(ValueError, match="chunk_size=3 must be a multiple of parallel_tasks=2"):
         experiment.run(TINY.replace(parallel_tasks=2), n_seeds=1, n_tasks=6, chunk_size=3)
+
+
+@pytest.mark.parametrize("kw", [
+    {},  # the default: flax's initialisation of CartPole's policy
+    dict(init="authors", method="maml"),
+    dict(env="lunarlander-goal", init_std=0.3, meta_steps=3, adaptive_n=True),
+    dict(env="swimmer-vel", env_kwargs={"backend": "mujoco"}, method="single_task"),
+])
+def test_init_compiled_at_its_level_gives_the_default_levels_bits(kw):
+    """The init program is compiled at LLVM level 1 (`loop.INIT_COMPILER_OPTIONS`: a fraction
+    of the compile) because its bits equal the default level's; the same program nested in
+    another jit is compiled at the default level."""
+    import jax
+
+    trainer = make_train(Config.create(**kw))
+    ids = jnp.arange(5)
+    level_1, level_3 = trainer.init(ids), jax.jit(trainer.init)(ids)
+    for a, b in zip(jax.tree.leaves(level_1), jax.tree.leaves(level_3)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
