@@ -12,6 +12,16 @@ and the init program likewise. Prints one JSON line:
         --set N=50 --chunk 200          # the paper protocol as `pblrl run` compiles it
     python benchmarks/compile_parts.py experiments/fig4.yaml --set method=pblrl
 
+`--parts` also compiles, each alone at the loop's shapes (the seed group vmapped, abstract
+inputs, nothing run), the pieces one task step is made of, and reports each one's
+`<part>_lower_s` (trace + lower) and `<part>_compile_s`: `sample` (the task's keys and env
+params), `task_work` (a window-parallel method's work: PB-LRL's theta ~ P, cost rollout and
+gradient, and fine-tuning) with two of its pieces, `cost` (the cost rollout of
+`cost_episodes` episodes, its costs and `vpg.surrogate_grad`) and `finetune` (`vpg.finetune`
+of `finetune_episodes`), `task_fold` (the window sum, the meta step and its bounds), and
+`task_step` (one whole task, what the scan body holds). The parts overlap (task_step holds
+the others), so their sum exceeds `compile_s`; their ratio says where it goes.
+
 `--opt-level L` compiles the same lowered program a second time at LLVM optimisation level L
 (XLA's `xla_backend_optimization_level`; its default is 3), runs both compiled programs once
 from the initial state and reports whether every output is bit-identical, so a user sees what a
@@ -42,6 +52,8 @@ def main() -> None:
     ap.add_argument("--opt-level", type=int, default=None, choices=range(4),
                     help="also compile at this xla_backend_optimization_level and compare")
     ap.add_argument("--xla-flags", default="", help="extra XLA_FLAGS for this process")
+    ap.add_argument("--parts", action="store_true",
+                    help="also compile the pieces of one task step alone")
     a = ap.parse_args()
     if a.xla_flags:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + a.xla_flags).strip()
@@ -107,7 +119,64 @@ def main() -> None:
             runs[name] = jax.block_until_ready(prog(state, cfg))
             out[f"run_s_{name}"] = time.perf_counter() - t0
         out["bit_identical"] = _same(*runs.values())
+    if a.parts:
+        out.update(_parts(trainer, state, cfg))
     print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()}))
+
+
+def _parts(trainer, state, cfg) -> dict:
+    """{part_lower_s, part_compile_s} of each piece of one task step (module doc, `--parts`),
+    each jitted alone over the seed group (vmapped; `cfg` an argument, as in the loop),
+    lowered from abstract inputs."""
+    import jax
+    import jax.numpy as jnp
+
+    from pblrl_jax.core import costs, rollout, vpg
+    from pblrl_jax.core.loop import task_keys
+    from pblrl_jax.core.methods import get as get_method
+    from pblrl_jax.core.methods.common import finetune
+
+    ctx, fam, pol = trainer.context, trainer.family, trainer.context.policy
+    method = get_method(trainer.config.method)
+    one = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), state)
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    params = jax.eval_shape(fam.sample_params, key)
+    theta = jax.ShapeDtypeStruct((pol.n_params,), jnp.float32)
+
+    def sample(s, c):
+        return fam.sample_params(task_keys(s.key, s.task_index)[0])
+
+    def cost(k, th, p, c):
+        traj = rollout.rollout(k, th, fam.env, p, pol, c.cost_episodes, c.horizon)
+        return (jnp.mean(costs.trajectory_costs(traj, fam)),
+                vpg.surrogate_grad(th, traj, costs.cost_weights(traj, fam), pol))
+
+    parts = {"sample": (sample, (one,)),
+             "cost": (cost, (key, theta, params)),
+             "finetune": (lambda k, th, p, c: finetune(ctx, c, k, th, p, c.finetune_episodes),
+                          (key, theta, params)),
+             "task_step": (trainer.task, (one,))}
+    if method.task_work is not None:
+        def work(m, k, p, i, c):
+            return method.task_work(ctx, m, k, p, i, c)
+
+        abstract = (one.method, key, params, one.task_index)
+        w = jax.eval_shape(work, *abstract, cfg)
+        parts["task_work"] = (work, abstract)
+        parts["task_fold"] = (lambda m, w_, i, c: method.task_fold(ctx, m, w_, i, c),
+                              (one.method, w, one.task_index))
+    width = jax.tree.leaves(state)[0].shape[0]
+    out = {}
+    for name, (fn, args) in parts.items():
+        batched = jax.tree.map(lambda x: jax.ShapeDtypeStruct((width,) + x.shape, x.dtype), args)
+        prog = jax.jit(jax.vmap(fn, in_axes=(0,) * len(args) + (None,)))
+        t0 = time.perf_counter()
+        lowered = prog.lower(*batched, cfg)
+        out[f"{name}_lower_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        lowered.compile()
+        out[f"{name}_compile_s"] = time.perf_counter() - t0
+    return out
 
 
 def _same(a, b) -> bool:
