@@ -5,8 +5,8 @@
 
 `span`: the last N tasks re-created, L (default 50) fresh thetas of the learned distribution on
 each, one episode each (`certify._span_program` through `certify.by_groups`); `heldout`: the
-held-out sets of P_k and P_{k+1} on M tasks (`certify._programs`). Each is called twice; the
-first call includes compiling. Prints both times and the mean cost (which moves in the last
+held-out set of P_k on M tasks (`certify._programs`; certify calls the same executable for
+P_{k+1}). Each is called twice; the first call includes compiling. Prints both times and the mean cost (which moves in the last
 digits with the call shape: vectorisation width changes XLA's rounding).
 Docs/RESULTS.md ("Span certificates", LunarLander) has the figures for Fig 4's run.
 """
@@ -31,9 +31,9 @@ def main(argv) -> None:
     ms = state.method
     sid = jnp.asarray(spec.seed_ids)
     t_end = int(np.asarray(state.task_index)[0])
-    if part == "heldout":
+    if part == "heldout":  # P_k's held-out costs (P_{k+1}'s are a second call of the same)
         prog, _ = C._programs(trainer, int(ms.last_window.n[0]), size, min(batch, size), 10)
-        args = (sid, ms.last_window.dist, ms.dist)
+        args = (sid, ms.last_window.dist)
     else:
         L = int(argv[5]) if len(argv) > 5 else C.SPAN_SAMPLES
         prog = C._span_program(trainer, size, L, batch, C.SPAN_EPISODES)

@@ -45,8 +45,9 @@ import numpy as np
 
 from pblrl_jax.analysis import budget, programs, statements
 from pblrl_jax.analysis.budget import window_choices, window_lengths
-from pblrl_jax.analysis.programs import (by_groups, check_groups, group_count, span_program,
-                                         span_seed_groups, window_programs)
+from pblrl_jax.analysis.programs import (by_groups, check_groups, compile_ahead, compiled,
+                                         group_count, span_program, span_seed_groups,
+                                         window_programs)
 from pblrl_jax.core import bounds
 from pblrl_jax.core.distributions import kl
 from pblrl_jax.core.loop import Trainer
@@ -54,6 +55,11 @@ from pblrl_jax.core.loop import Trainer
 VACUOUS = 0.99
 _kl_inverse = jax.jit(bounds.kl_inverse)
 _kl_inverse_bound = jax.jit(bounds.kl_inverse_bound)
+# Eq. 5's float32 arithmetic as one compiled program, not six op-by-op dispatches (each of which
+# compiles once per process). The KL stays op by op: compiled as one program, XLA's fused sum
+# rounds differently (1.9e-5 relative on CartPole), and every bound that reads it would move.
+_sqrt_bound = jax.jit(bounds.sqrt_bound)
+_kl_rows = jax.vmap(kl)
 # Names read from here: the streams (tests) and the jitted programs' former names
 # (benchmarks/certify_parts.py).
 HELDOUT_STREAM, POSTERIOR_STREAM, SPAN_STREAM = (programs.HELDOUT_STREAM,
@@ -170,19 +176,33 @@ def certify(trainer: Trainer, state, n_tasks: int = 1000, delta: float | None = 
 def _certify_checked(trainer: Trainer, state, n_tasks, delta, seed_ids, batch, samples_per_task,
                      initial_cost, spans, span_samples, span_episodes, seed_groups,
                      seconds) -> list[dict]:
-    """`certify` of seeds whose last windows have one length, its arguments checked."""
+    """`certify` of seeds whose last windows have one length, its arguments checked. The
+    evaluations' programs (held-out, posterior, span) are compiled side by side before the
+    first runs (`programs.compile_ahead`); each part's seconds count the compile it waits for."""
     groups = group_count(seed_groups, state.task_index.shape[0])
     n = int(np.asarray(state.method.last_window.n)[0])
-    out = _window_certificates(trainer, state, n, n_tasks, delta, seed_ids,
-                               min(batch, n_tasks), samples_per_task, initial_cost, groups,
-                               seconds)
-    if spans is not None:
+    window = _window_jobs(trainer, state, n, n_tasks, seed_ids, min(batch, n_tasks),
+                          samples_per_task, groups)
+    span = None if spans is None else _span_job(trainer, state, spans, span_samples, seed_ids,
+                                                None, span_episodes, seed_groups)
+    jobs = dict(window["jobs"], **({} if span is None else {"span": span["job"]}))
+    # One compile per program: the first call's arguments give the shapes.
+    ahead = compile_ahead({k: (p, g, calls[0]) for k, (p, g, calls) in jobs.items()})
+    outs = {}
+    for name, (_, groups_, calls) in jobs.items():  # held-out, posterior, span, as before
+        with _timed(seconds, name):
+            exe = ahead[name].result()
+            outs[name] = [jax.tree.map(np.asarray, by_groups(exe, groups_, *args))
+                          for args in calls]
+    out = _window_certificates(trainer, state, n, n_tasks, delta, seed_ids, samples_per_task,
+                               initial_cost, window["starts"], outs["heldout"],
+                               outs["posterior"][0])
+    if span is not None:
         with _timed(seconds, "span"):
-            span = span_certificates(trainer, state, delta, spans, span_samples, seed_ids,
-                                     heldout_cost=[x["posterior_heldout_cost"] for x in out],
-                                     initial_cost=initial_cost, episodes=span_episodes,
-                                     seed_groups=seed_groups)
-        for x, sp in zip(out, span):
+            rows = _span_rows(trainer, state, span, delta, *outs["span"][0], seed_ids,
+                              heldout_cost=[x["posterior_heldout_cost"] for x in out],
+                              initial_cost=initial_cost)
+        for x, sp in zip(out, rows):
             x.update(sp)
     fam = trainer.family
     for x in out:
@@ -248,35 +268,48 @@ def _by_window_length(state, n_win, seed_ids, initial_cost, part) -> list[dict]:
     return out
 
 
-def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: float,
-                         seed_ids, batch: int, L: int, initial_cost, groups: int,
-                         seconds: dict) -> list[dict]:
-    """The one-window certificate (`FIELDS`) of every seed, whose last windows all have n tasks:
-    the held-out costs of P_k and P_{k+1}, and window k's tasks re-created for P_{k+1}."""
+def _window_jobs(trainer: Trainer, state, n: int, n_tasks: int, seed_ids, batch: int, L: int,
+                 groups: int) -> dict:
+    """The one-window certificate's evaluations, each (program, seed groups, [the arguments of
+    each call]): "heldout" (P_k's and P_{k+1}'s costs on the M held-out tasks: two calls of one
+    program) and "posterior" (window k's tasks re-created, L fresh thetas of P_{k+1} each); and
+    each seed's window start."""
     ms = state.method
-    lw = ms.last_window
     # Window k ends where the current (open) window began.
     starts = np.asarray(state.task_index) - np.asarray(ms.window.count).astype(np.int64) - n
     run_heldout, run_posterior = window_programs(trainer, n, n_tasks, batch, L)
-    with _timed(seconds, "heldout"):
-        h_pk, h_post = map(np.asarray, by_groups(run_heldout, groups, jnp.asarray(seed_ids),
-                                                 lw.dist, ms.dist))
-    with _timed(seconds, "posterior"):
-        post = by_groups(run_posterior, groups, jnp.asarray(seed_ids), state.key,
-                         jnp.asarray(starts, jnp.int32), ms.dist)
-        post_costs, post_clipped, task_params = map(np.asarray, post)
-    kl_k = np.asarray(jax.vmap(kl)(lw.dist, lw.prior))
-    kl_post = np.asarray(jax.vmap(kl)(ms.dist, lw.prior))
+    sid = jnp.asarray(seed_ids)
+    return dict(starts=starts, jobs={
+        "heldout": (run_heldout, groups, [(sid, ms.last_window.dist), (sid, ms.dist)]),
+        "posterior": (run_posterior, groups,
+                      [(sid, state.key, jnp.asarray(starts, jnp.int32), ms.dist)])})
+
+
+def _window_certificates(trainer: Trainer, state, n: int, n_tasks: int, delta: float,
+                         seed_ids, L: int, initial_cost, starts, heldout, posterior) -> list[dict]:
+    """The one-window certificate (`FIELDS`) of every seed, whose last windows all have n tasks,
+    from its evaluations (`_window_jobs`): `heldout` = (costs of P_k, of P_{k+1}) on the
+    held-out tasks, `posterior` = (costs, clipped fractions, task parameters) of window k's
+    tasks re-created for P_{k+1}."""
+    ms = state.method
+    lw = ms.last_window
+    h_pk, h_post = heldout
+    post_costs, post_clipped, task_params = posterior
+    kl_k = np.asarray(_kl_rows(lw.dist, lw.prior))
+    kl_post = np.asarray(_kl_rows(ms.dist, lw.prior))
     # Adaptive N: the certified window is chosen by the data; its statements (those that take
     # the window's tasks as the sample: test_bound_pk, Maurer's step of posterior_bound) pay a
     # union over every window it could be. 1 for a fixed N.
     choices = window_choices(trainer.config)
     _check_reached_lengths(trainer.config, state)
     init = None if initial_cost is None else np.asarray(initial_cost)
+    # Per-seed values from host copies: indexing a device array is a dispatch (and, the first
+    # time in a process, a compile) per element.
+    trained, win_cost = np.asarray(state.task_index), np.asarray(lw.cost)
     return [_seed_certificate(
         trainer.family, n, n_tasks, delta, L, choices, seed=int(seed_ids[i]),
-        tasks_trained=int(state.task_index[i]), start=int(starts[i]),
-        window_cost=float(lw.cost[i]), kl_k=kl_k[i], kl_post=float(kl_post[i]),
+        tasks_trained=int(trained[i]), start=int(starts[i]),
+        window_cost=float(win_cost[i]), kl_k=kl_k[i], kl_post=float(kl_post[i]),
         post_costs=post_costs[i], post_clipped=post_clipped[i], task_params=task_params[i],
         h_pk=h_pk[i], h_post=h_post[i], init=None if init is None else float(init[i]))
         for i in range(len(seed_ids))]
@@ -313,7 +346,7 @@ def _seed_certificate(family, n, n_tasks, d, L, choices, *, seed, tasks_trained,
     wc, dw = window_cost, d / choices
     # The training-time window bound, with the loop's own arithmetic (bounds.py): at d, the
     # loop's objective (under adaptive N not a statement: budget.ADAPTIVE_DIAGNOSTICS).
-    b_sqrt = float(bounds.sqrt_bound(wc, kl_k, n, d))
+    b_sqrt = float(_sqrt_bound(wc, kl_k, n, d))
     b_klinv = float(_kl_inverse_bound(wc, kl_k, n, d))
     # Both of its steps read the window's recorded costs, which chose the window under adaptive
     # N: delta / K in each (with K = 1 unchanged). It is >= test_bound_pk's inverse.
@@ -397,7 +430,7 @@ def prior_entries(method_state, i: int, tasks_trained: int) -> list:
     the next entry's start (every meta update writes the ring), so "the prior in force at task
     j" is known for every j from the oldest start on. `tasks_trained`: the state's task index
     (the open window began `window.count` tasks before it)."""
-    ms = method_state
+    ms = jax.device_get(method_state)  # host arrays: no dispatch per row
 
     def row(x):
         return np.asarray(x[i], np.float64)
@@ -420,8 +453,9 @@ def prior_entries(method_state, i: int, tasks_trained: int) -> list:
 
 def all_prior_entries(method_state, tasks_trained: int) -> list[list]:
     """`prior_entries` of every seed of `method_state` [S]."""
-    return [prior_entries(method_state, i, tasks_trained)
-            for i in range(int(np.asarray(method_state.window.count).shape[0]))]
+    ms = jax.device_get(method_state)
+    return [prior_entries(ms, i, tasks_trained)
+            for i in range(int(np.asarray(ms.window.count).shape[0]))]
 
 
 def span_reach(entries: list[list], tasks_trained: int) -> int:
@@ -485,31 +519,55 @@ def span_certificates(trainer: Trainer, state, delta: float, spans="auto",
       seed_groups: "auto" (`span_seed_groups`: one seed per call on a CPU, where the family's
         `span_batch` asks for it) or an integer, as `certify`'s.
     """
+    seed_ids = np.arange(state.task_index.shape[0]) if seed_ids is None else np.asarray(seed_ids)
+    span = _span_job(trainer, state, spans, samples, seed_ids, task_batch, episodes, seed_groups)
+    program, groups, (args,) = span["job"]
+    costs, clipped = map(np.asarray, by_groups(compiled(program, groups, *args), groups, *args))
+    return _span_rows(trainer, state, span, delta, costs, clipped, seed_ids,
+                      heldout_cost=heldout_cost, initial_cost=initial_cost)
+
+
+def _span_job(trainer: Trainer, state, spans, samples: int, seed_ids, task_batch, episodes: int,
+              seed_groups) -> dict:
+    """The span certificates' one evaluation, as a job ("job": (program, seed groups, [its one
+    call's arguments])), with what `_span_rows` reads: the candidates, every seed's known priors,
+    the longest span evaluated and the tasks trained."""
     ms = state.method
     n_seeds = state.task_index.shape[0]
-    seed_ids = np.arange(n_seeds) if seed_ids is None else np.asarray(seed_ids)
     trained = np.asarray(state.task_index)
     if len(set(trained.tolist())) != 1:
         raise ValueError(f"seeds have trained different task counts {sorted(set(trained))}")
     t_end = int(trained[0])
     cands = span_candidates(trainer.config, t_end, spans)
-    J = len(cands)
     entries = all_prior_entries(ms, t_end)
     # Only the tasks some seed's span can use are evaluated: a task's costs do not depend on
     # how many tasks before it are evaluated (its thetas come from its own index).
     reach = span_reach(entries, t_end)
     n_big = max([n for n in cands if n <= reach] or [min(cands)])
-    fam = trainer.family
-    lo, hi = fam.return_bounds
-    fam_batch, one_seed = fam.span_batch
+    fam_batch, one_seed = trainer.family.span_batch
     task_batch = fam_batch if task_batch is None else task_batch
     program = span_program(trainer, n_big, samples, min(task_batch, n_big), episodes)
-    costs, clipped = map(np.asarray, by_groups(
-        program, span_seed_groups(seed_groups, n_seeds, one_seed), jnp.asarray(seed_ids), state.key,
-        jnp.full((n_seeds,), t_end - n_big, jnp.int32), ms.dist))
+    args = (jnp.asarray(seed_ids), state.key, jnp.full((n_seeds,), t_end - n_big, jnp.int32),
+            ms.dist)
+    return dict(job=(program, span_seed_groups(seed_groups, n_seeds, one_seed), [args]),
+                cands=cands, entries=entries, n_big=n_big, t_end=t_end, samples=samples,
+                episodes=episodes)
+
+
+def _span_rows(trainer: Trainer, state, span: dict, delta: float, costs, clipped, seed_ids,
+               heldout_cost=None, initial_cost=None) -> list[dict]:
+    """Every seed's `SPAN_FIELDS` from the span evaluation's costs and clipped fractions
+    f32[S, n_big, L] (`_span_job`)."""
+    ms = state.method
+    n_seeds = state.task_index.shape[0]
+    cands, entries, n_big, t_end = span["cands"], span["entries"], span["n_big"], span["t_end"]
+    samples, episodes = span["samples"], span["episodes"]
+    J = len(cands)
+    lo, hi = trainer.family.return_bounds
     out = []
+    dist = jax.device_get(ms.dist)
     for i in range(n_seeds):
-        mu, lv = (np.asarray(x[i], np.float64) for x in (ms.dist.mu, ms.dist.log_var))
+        mu, lv = (np.asarray(x[i], np.float64) for x in (dist.mu, dist.log_var))
         rows = []
         for n in cands:
             p0 = prior_in_force(entries[i], t_end - n)

@@ -1,12 +1,15 @@
 """The jitted evaluations behind `pblrl certify` and how seeds are spread over cores.
 
-- `heldout_program`: the costs of P_k and P_{k+1} on M fresh held-out tasks;
+- `heldout_program`: the costs of a distribution on M fresh held-out tasks (called for P_k
+  and for P_{k+1}: one executable, the same tasks);
 - `posterior_program`: window k's tasks re-created with L fresh thetas of P_{k+1} each (the
   one-window certificate's sample);
 - `span_program`: the last n tasks re-created with L fresh thetas of the learned distribution
   each (every span candidate's sample: a shorter span is a suffix of the longest);
 - `by_groups`, `group_count`, `span_seed_groups`: one vmapped call cut into seed groups run
-  from threads, bit for bit the one call's result.
+  from threads, bit for bit the one call's result;
+- `compile_ahead`: a certificate's programs compiled side by side from threads before (and
+  while) the first of them runs, each the executable `by_groups` then calls.
 
 Every key comes from a stream of its own (`HELDOUT_STREAM`, `POSTERIOR_STREAM`, `SPAN_STREAM`),
 independent of training and of each other (docs/GUARANTEES.md).
@@ -15,6 +18,9 @@ independent of training and of each other (docs/GUARANTEES.md).
 from __future__ import annotations
 
 import functools
+import threading
+from collections import OrderedDict
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -51,9 +57,10 @@ def window_programs(trainer: Trainer, n: int, n_tasks: int, batch: int, L: int):
 @functools.lru_cache(maxsize=8)
 def heldout_program(trainer: Trainer, n_tasks: int, batch: int):
     """Jitted, vmapped over seeds (cached: one compile per shape, whatever the window's length):
-    (seed_id, d_k, d_k1) -> (costs f32[M] of d_k, costs f32[M] of d_k1) on the seed's M =
-    `n_tasks` held-out tasks (`HELDOUT_STREAM`), one theta and `cost_episodes` episodes each,
-    in batches of `batch`; both distributions meet the same tasks."""
+    (seed_id, dist) -> costs f32[M] of `dist` on the seed's M = `n_tasks` held-out tasks
+    (`HELDOUT_STREAM`), one theta and `cost_episodes` episodes each, in batches of `batch`.
+    The keys depend on the seed only, so P_k and P_{k+1} (two calls of one executable) meet
+    the same tasks."""
     cfg = trainer.config
     fam = trainer.family
     n_batches = -(-n_tasks // batch)
@@ -68,7 +75,7 @@ def heldout_program(trainer: Trainer, n_tasks: int, batch: int):
         keys = jax.random.split(key, n_batches * batch).reshape(n_batches, batch, -1)
         return jax.lax.map(jax.vmap(one), keys).reshape(-1)[:n_tasks]
 
-    return jax.jit(jax.vmap(lambda sid, d_k, d_k1: (heldout(sid, d_k), heldout(sid, d_k1))))
+    return jax.jit(jax.vmap(heldout))
 
 
 @functools.lru_cache(maxsize=16)
@@ -148,3 +155,47 @@ def by_groups(program, groups: int, *args):
     with seed_groups.Pool(groups) as pool:
         outs = pool.map(lambda a: jax.device_get(program(*a)), seed_groups.split(args, groups))
     return seed_groups.join(outs, np.concatenate)
+
+
+_COMPILED: "OrderedDict" = OrderedDict()  # the most recent executables, oldest evicted
+_COMPILED_KEEP = 16
+_COMPILED_LOCK = threading.Lock()
+
+
+def _signature(args) -> tuple:
+    leaves, tree = jax.tree.flatten(args)
+    return tree, tuple((np.shape(x), np.dtype(x.dtype) if hasattr(x, "dtype") else type(x),
+                        bool(getattr(x, "weak_type", False))) for x in leaves)
+
+
+def compiled(program, groups: int, *args):
+    """`program` compiled ahead of time at the shapes of one of `args`' `groups` seed groups
+    (what `by_groups(program, groups, *args)` calls), kept per (program, shapes) for the
+    process as jit's own cache would (`--all`, adaptive N's groups and repeated calls compile
+    once). The executable is jit's own for those shapes: the same bits."""
+    part = seed_groups.split(args, groups)[0]
+    key = (program, _signature(part))
+    with _COMPILED_LOCK:
+        hit = _COMPILED.get(key)
+    if hit is None:
+        hit = program.lower(*part).compile()
+        with _COMPILED_LOCK:
+            _COMPILED[key] = hit
+            while len(_COMPILED) > _COMPILED_KEEP:
+                _COMPILED.popitem(last=False)
+    return hit
+
+
+def compile_ahead(jobs: dict) -> dict:
+    """{name: (program, groups, args)} -> {name: Future of `compiled(program, groups, *args)`},
+    each compiled from a thread of its own, all started at once: XLA compiles (or reads the
+    persistent cache) without the GIL, so a certificate's programs compile side by side, and
+    a later one's compile overlaps the earlier ones' evaluation. Call `.result()` before
+    running each."""
+    if not jobs:
+        return {}
+    pool = ThreadPoolExecutor(len(jobs), thread_name_prefix="certify-compile")
+    out: dict[str, Future] = {name: pool.submit(compiled, prog, groups, *args)
+                              for name, (prog, groups, args) in jobs.items()}
+    pool.shutdown(wait=False)
+    return out

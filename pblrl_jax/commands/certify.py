@@ -21,7 +21,7 @@ from pblrl_jax.core import methods
 from pblrl_jax.runs import metrics_store, rundir
 from pblrl_jax.analysis import budget, statements
 from pblrl_jax.analysis.certify import VACUOUS, initial_cost
-from pblrl_jax.runs.start import load_checkpoint
+from pblrl_jax.runs.start import load_checkpoint, make_trainer
 from pblrl_jax.runs.errors import CheckpointError, ConfigError
 
 TERMS = statements.TERMS
@@ -59,10 +59,11 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
                 step: Optional[int] = None, samples: int = 10, union_k: int = 1,
                 spans="auto", span_samples: Optional[int] = None,
                 span_episodes: Optional[int] = None, joint: bool = False,
-                seed_groups="auto") -> dict:
+                seed_groups="auto", trainer=None) -> dict:
     """Certify one checkpoint of `run_dir` and write its certificate files. `span_samples` and
     `span_episodes` default to `certify.SPAN_SAMPLES` / `SPAN_EPISODES`; `seed_groups` as
-    `certify.certify`'s."""
+    `certify.certify`'s; `trainer`: the run's, from an earlier call (`certify_all`), so that
+    the programs compiled for one checkpoint serve the next."""
     from pblrl_jax.analysis.certify import SPAN_EPISODES, SPAN_SAMPLES, certify
 
     span_samples = SPAN_SAMPLES if span_samples is None else span_samples
@@ -70,7 +71,7 @@ def certify_dir(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
 
     if rundir.is_run_dir(run_dir):  # damaged metrics: one line, before any compute
         metrics_store.check_metrics(run_dir)
-    spec, trainer, state, done = load_checkpoint(run_dir, step)
+    spec, trainer, state, done = load_checkpoint(run_dir, step, trainer)
     if not methods.get(spec.config.method).has_bound:
         raise ConfigError(f"{run_dir}: certify needs a PB-LRL run; its method is "
                           f"{spec.config.method!r}")
@@ -133,9 +134,12 @@ def certify_all(run_dir: str, n_tasks: int = 1000, delta: Optional[float] = None
         raise CheckpointError(f"{run_dir}: no checkpoint at or after the first meta update (task "
                               f"{spec.config.N}); checkpoints: {rundir.checkpoint_steps(run_dir)}")
     k = len(steps) if union else 1
+    # One trainer for every checkpoint: the programs (lru-cached per trainer) and their
+    # executables (`programs.compiled`) are traced and compiled once, not once per checkpoint.
+    trainer = make_trainer(spec)
     return [certify_dir(run_dir, n_tasks, delta, step=s, samples=samples, union_k=k,
                         spans=spans, span_samples=span_samples, span_episodes=span_episodes,
-                        joint=joint, seed_groups=seed_groups)
+                        joint=joint, seed_groups=seed_groups, trainer=trainer)
             for s in steps]
 
 

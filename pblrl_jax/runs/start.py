@@ -243,16 +243,17 @@ def repair_step(run_dir: str, quiet: bool, label: str) -> tuple[bool, Optional[i
                + (f"the checkpoint at task {before[-1]}" if before else "task 0"))
     return (False, before[-1]) if before else (True, None)
 
-def load_checkpoint(run_dir: str, step: Optional[int] = None):
+def load_checkpoint(run_dir: str, step: Optional[int] = None, trainer=None):
     """(RunSpec, Trainer, LoopState, tasks_done) of a run's checkpoint (default latest), for
-    tools that read a run (certify)."""
+    tools that read a run (certify). `trainer`: this run's, from an earlier call (certify
+    --all reads every checkpoint with one trainer, so its compiled programs are reused)."""
     if not rundir.is_run_dir(run_dir):
         raise RunDirError(f"{run_dir} is not a pblrl run directory (no config.yaml/progress.json)")
     spec = rundir.read_spec(run_dir)
     if not os.path.isdir(rundir.RunPaths(run_dir).checkpoints):
         raise CheckpointError(f"{run_dir} has no checkpoints/ (a sweep point, a saved API run, "
                               "or a run stopped before its first checkpoint): nothing to restore")
-    trainer = make_trainer(spec)
+    trainer = make_trainer(spec) if trainer is None else trainer
     state, meta, ckpt = restore(run_dir, spec, trainer, step)
     ckpt.close(quiet=True)
     return spec, trainer, state, int(meta["tasks_done"])
