@@ -1,7 +1,7 @@
 # Figure 6(c) of the paper: PB-LRL on Swimmer-Vel for different meta-update periods N (the
 # caption repeats "LunarLander" for (c); the text says Swimmer). N in {25, 50, 100} as in
 # fig6a; fig5's task setting (v_goal ~ U(0.1, 0.2), RK4 on MuJoCo C, 1000 tasks, horizon 300,
-# 25 tasks vmapped: a divisor of every N here). ~25 min per N at 10 seeds on 2 CPU cores.
+# 25 tasks vmapped: a divisor of every N here). ~36 min per N at 10 seeds on 2 CPU cores.
 #   pblrl run experiments/fig6c.yaml             # -> runs/fig6c/N=25, N=50, N=100 (checkpointed)
 # The N=25 run is fig5's PB-LRL run (same identity): `pblrl run` of one reuses nothing of the
 # other, but their metrics are equal.
