@@ -4,7 +4,8 @@
 # Physics on MuJoCo C (`backend: mujoco`, the CPU path) and each window's 25 tasks vmapped
 # (`parallel_tasks: 25`: every method here reads its state only at window starts, so this is
 # the sequential loop up to float rounding): ~2.1 s per task at 10 seeds on 2 CPU cores,
-# ~36 min per method (docs/SWIMMER.md, "What a fresh run gives"). On a GPU use MJX: `--set env_kwargs.backend=mjx`.
+# ~36 min per method (docs/SWIMMER.md, "What a fresh run gives"). On a GPU use MJX:
+# `--set env_kwargs.backend=mjx`.
 description: Fig. 5 Swimmer-Vel, N=25, 1000 tasks
 env: swimmer-vel
 env_kwargs: {v_min: 0.1, v_max: 0.2, integrator: rk4, backend: mujoco}
